@@ -15,7 +15,7 @@ import pandas as pd
 from scipy.optimize import curve_fit
 
 from sim.drive import DriveSpec, SimConfig, _Car, build_model
-from sim.road import Road
+from sim.road import Road, events_frame
 from sim.scene import SceneConfig
 from sim.vehicle import CORNERS, Camera, VehicleParams
 
@@ -28,8 +28,7 @@ class Mode:
 
 def flat_road(length_m: float = 60.0, dx: float = 0.02) -> Road:
     x = np.arange(int(length_m / dx) + 1) * dx
-    empty = pd.DataFrame(columns=["label", "kind", "x_start", "x_end", "amplitude_m", "tracks"])
-    return Road(x=x, z=np.zeros((2, x.size)), segments=pd.DataFrame(), events=empty)
+    return Road(x=x, z=np.zeros((2, x.size)), segments=pd.DataFrame(), events=events_frame([]))
 
 
 def free_decay(v: VehicleParams, *, body_m: float = 0.0, wheel_m: float = 0.0,

@@ -8,7 +8,6 @@ import numpy as np
 
 from sim import MUJOCO_GL
 
-
 HIDDEN_GROUP = 5  # geoms moved here are not drawn
 CAR_GROUP = 1  # the car's own body and wheels: never in the front camera's view
 

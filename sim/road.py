@@ -150,7 +150,9 @@ def iri(profile: np.ndarray, dx: float, lead_in_m: float = IRI_LEAD_IN_M) -> flo
     if profile.size < lead + 2:
         raise ValueError(f"profile of {profile.size * dx:.2f} m is shorter than the lead-in")
     base = max(1, int(round(IRI_BASE_M / dx)))
-    y = np.convolve(np.pad(profile, (base // 2, base - 1 - base // 2), mode="edge"),
+    # Odd reflection continues a slope straight, so the average does not bend the ends.
+    pad = (base // 2, base - 1 - base // 2)
+    y = np.convolve(np.pad(profile, pad, mode="reflect", reflect_type="odd"),
                     np.ones(base) / base, mode="valid")
     x = np.arange(y.size) * dx
     # A constant slope is an exact steady state of the quarter car (zs = zu = y, no
@@ -300,6 +302,11 @@ def _events_table(segments: pd.DataFrame, defects: list[dict]) -> pd.DataFrame:
     for d in defects:
         rows.append({**d, "severity": min(1.0, d["amplitude_m"] / SEVERITY_REF_M),
                      "iso_class": "", "iri": np.nan})
+    return events_frame(rows)
+
+
+def events_frame(rows: list[dict]) -> pd.DataFrame:
+    """The events table (EVENT_COLUMNS, typed), sorted by x_start."""
     events = pd.DataFrame(rows, columns=EVENT_COLUMNS).astype(
         {"x_start": float, "x_end": float, "severity": float, "amplitude_m": float, "iri": float,
          "label": str, "kind": str, "tracks": str, "iso_class": str})

@@ -14,6 +14,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from sim.mjcf import el
+
 ROAD_WIDTH_M = 8.0  # three 2.6 m lanes between edge lines; the car drives on y = 0
 ROAD_TEXTURE_M = 8.0  # one road texture tile covers 8 m x 8 m
 VERGE_M = 400.0  # width of the grass on each side
@@ -145,38 +147,49 @@ def _roadside(length_m: float, style: SceneStyle, rng: np.random.Generator) -> l
         while x < length_m + 200:
             kind = rng.choice(["tree", "pole", "building", "hedge", "sign"], p=[0.4, 0.2, 0.2, 0.1, 0.1])
             y = side * rng.uniform(6.0, 14.0)
+            leaves = f"leaves{int(rng.integers(2))}"
             if kind == "tree":
                 h = rng.uniform(3, 9)
-                geoms.append(f'<geom type="cylinder" size="{rng.uniform(0.1, 0.3):.2f} {h / 2:.2f}" pos="{x:.2f} {y:.2f} {h / 2:.2f}" material="bark"/>')
-                geoms.append(f'<geom type="ellipsoid" size="{rng.uniform(1, 2.5):.2f} {rng.uniform(1, 2.5):.2f} {rng.uniform(1.5, 3):.2f}" pos="{x:.2f} {y:.2f} {h:.2f}" material="leaves{int(rng.integers(2))}"/>')
+                geoms.append(el("geom", type="cylinder", size=(rng.uniform(0.1, 0.3), h / 2),
+                                pos=(x, y, h / 2), material="bark"))
+                crown = (rng.uniform(1, 2.5), rng.uniform(1, 2.5), rng.uniform(1.5, 3))
+                geoms.append(el("geom", type="ellipsoid", size=crown, pos=(x, y, h), material=leaves))
             elif kind == "pole":
                 h = rng.uniform(5, 9)
-                geoms.append(f'<geom type="cylinder" size="0.12 {h / 2:.2f}" pos="{x:.2f} {side * 4.8:.2f} {h / 2:.2f}" material="concrete"/>')
+                geoms.append(el("geom", type="cylinder", size=(0.12, h / 2), pos=(x, side * 4.8, h / 2),
+                                material="concrete"))
             elif kind == "building":
-                sx, sy, sz = rng.uniform(4, 12), rng.uniform(4, 10), rng.uniform(3, 12)
-                y = side * (rng.uniform(14, 30) + sy)
-                geoms.append(f'<geom type="box" size="{sx:.2f} {sy:.2f} {sz:.2f}" pos="{x:.2f} {y:.2f} {sz:.2f}" material="facade{int(rng.integers(3))}"/>')
+                size = (rng.uniform(4, 12), rng.uniform(4, 10), rng.uniform(3, 12))
+                y = side * (rng.uniform(14, 30) + size[1])
+                geoms.append(el("geom", type="box", size=size, pos=(x, y, size[2]),
+                                material=f"facade{int(rng.integers(3))}"))
             elif kind == "hedge":
-                sx = rng.uniform(3, 10)
-                geoms.append(f'<geom type="box" size="{sx:.2f} 0.5 {rng.uniform(0.5, 1.2):.2f}" pos="{x:.2f} {side * rng.uniform(6, 9):.2f} 0.5" material="leaves{int(rng.integers(2))}"/>')
+                size = (rng.uniform(3, 10), 0.5, rng.uniform(0.5, 1.2))
+                geoms.append(el("geom", type="box", size=size, pos=(x, side * rng.uniform(6, 9), 0.5),
+                                material=leaves))
             else:
-                geoms.append(f'<geom type="box" size="0.05 0.5 0.4" pos="{x:.2f} {side * 5.0:.2f} 2.0" material="sign"/>')
-                geoms.append(f'<geom type="cylinder" size="0.04 1.0" pos="{x:.2f} {side * 5.0:.2f} 1.0" material="concrete"/>')
+                geoms.append(el("geom", type="box", size=(0.05, 0.5, 0.4), pos=(x, side * 5.0, 2.0),
+                                material="sign"))
+                geoms.append(el("geom", type="cylinder", size=(0.04, 1.0), pos=(x, side * 5.0, 1.0),
+                                material="concrete"))
             x += rng.exponential(10.0 / style.density) + 1.0
     return geoms
 
 
 def _defect_geoms(events: pd.DataFrame, track_m: float) -> list[str]:
+    """Visible bumps (half-buried ellipsoids across the road) and potholes (dark patches
+    under the affected tracks)."""
     geoms = []
     for e in events.itertuples():
         length, xc = e.x_end - e.x_start, (e.x_start + e.x_end) / 2
         if e.label == "bump":
-            mat = "hump" if e.kind == "hump" else "bump"
-            geoms.append(f'<geom type="ellipsoid" size="{length / 2:.3f} {ROAD_WIDTH_M / 2 - 0.3:.2f} {e.amplitude_m:.3f}" pos="{xc:.3f} 0 0" material="{mat}"/>')
+            geoms.append(el("geom", type="ellipsoid", size=(length / 2, ROAD_WIDTH_M / 2 - 0.3, e.amplitude_m),
+                            pos=(xc, 0, 0), material="hump" if e.kind == "hump" else "bump"))
         elif e.label == "pothole":
-            half = {"left": (track_m / 2, 0.45), "right": (-track_m / 2, 0.45), "both": (0.0, track_m / 2 + 0.45)}
-            yc, hw = half[e.tracks]
-            geoms.append(f'<geom type="box" size="{length / 2:.3f} {hw:.3f} 0.002" pos="{xc:.3f} {yc:.3f} 0.001" material="pothole"/>')
+            yc, half_width = {"left": (track_m / 2, 0.45), "right": (-track_m / 2, 0.45),
+                              "both": (0.0, track_m / 2 + 0.45)}[e.tracks]
+            geoms.append(el("geom", type="box", size=(length / 2, half_width, 0.002), pos=(xc, yc, 0.001),
+                            material="pothole"))
     return geoms
 
 
@@ -206,25 +219,29 @@ def scene_mjcf(length_m: float, events: pd.DataFrame, track_m: float, style: Sce
     mats = []
     for k in textures:
         rep = repeat.get(k, 0.5)
-        mats.append(f'<texture name="{k}" type="2d" file="{k}.png"/>'
-                    f'<material name="{k}" texture="{k}" texrepeat="{rep} {rep}" texuniform="true" specular="0.1" shininess="0.1"/>')
-    hor = " ".join(f"{c:.3f}" for c in style.sky_horizon)
+        mats.append(el("texture", name=k, type="2d", file=f"{k}.png"))
+        mats.append(el("material", name=k, texture=k, texrepeat=(rep, rep), texuniform=True,
+                       specular=0.1, shininess=0.1))
     asset = "".join(mats)
-    extent = 100.0
-    visual = f"""
-    <global offwidth="{offscreen[0]}" offheight="{offscreen[1]}"/>
-    <quality shadowsize="0" numslices="10" numstacks="5" numquads="1"/>
-    <map znear="{0.2 / extent}" zfar="{600 / extent}" fogstart="{style.fog_start_m / extent:.4f}" fogend="{style.fog_end_m / extent:.4f}"/>
-    <rgba fog="{hor} 1" haze="{hor} 1"/>
-    <headlight ambient="{style.ambient:.3f} {style.ambient:.3f} {style.ambient:.3f}" diffuse="{style.diffuse * 0.4:.3f} {style.diffuse * 0.4:.3f} {style.diffuse * 0.4:.3f}" specular="0 0 0"/>"""
-    ld = " ".join(f"{c:.4f}" for c in style.light_dir)
-    dif = f"{style.diffuse:.3f} {style.diffuse:.3f} {style.diffuse * 0.95:.3f}"
+    extent = 100.0  # the model's <statistic extent>; map distances are in its units
+    fog = (*style.sky_horizon, 1.0)
+    visual = "".join([
+        el("global", offwidth=offscreen[0], offheight=offscreen[1]),
+        el("quality", shadowsize=0, numslices=10, numstacks=5, numquads=1),
+        el("map", znear=0.2 / extent, zfar=600 / extent, fogstart=style.fog_start_m / extent,
+           fogend=style.fog_end_m / extent),
+        el("rgba", fog=fog, haze=fog),
+        el("headlight", ambient=(style.ambient,) * 3, diffuse=(0.4 * style.diffuse,) * 3, specular=(0, 0, 0)),
+    ])
     half_len = (length_m + 400) / 2
     world = [
-        f'<light directional="true" pos="0 0 100" dir="{ld}" diffuse="{dif}" castshadow="false"/>',
-        f'<geom name="road" type="plane" size="{half_len:.1f} {ROAD_WIDTH_M / 2} {PLANE_GRID_M}" pos="{half_len - 100:.1f} 0 0" material="road"/>',
+        el("light", directional=True, pos=(0, 0, 100), dir=style.light_dir, castshadow=False,
+           diffuse=(style.diffuse, style.diffuse, 0.95 * style.diffuse)),
+        el("geom", name="road", type="plane", size=(half_len, ROAD_WIDTH_M / 2, PLANE_GRID_M),
+           pos=(half_len - 100, 0, 0), material="road"),
         # Verges left and right of the road, not under it: overdraw costs software GL.
-        *(f'<geom name="verge{i}" type="plane" size="{half_len:.1f} {VERGE_M / 2} {PLANE_GRID_M}" pos="{half_len - 100:.1f} {side * (ROAD_WIDTH_M + VERGE_M) / 2} -0.01" material="grass"/>'
+        *(el("geom", name=f"verge{i}", type="plane", size=(half_len, VERGE_M / 2, PLANE_GRID_M),
+             pos=(half_len - 100, side * (ROAD_WIDTH_M + VERGE_M) / 2, -0.01), material="grass")
           for i, side in enumerate((1, -1))),
         *_defect_geoms(events, track_m),
         *_roadside(length_m, style, rng),

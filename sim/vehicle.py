@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from sim.mjcf import el
+
 G = 9.81  # m/s^2
 
 CORNERS = ("fl", "fr", "rl", "rr")
@@ -59,9 +61,18 @@ class VehicleParams:
     def corner_y(self, corner: str) -> float:
         return self.track_m / 2 if corner[1] == "l" else -self.track_m / 2
 
+    def sprung_com(self) -> tuple[float, float]:
+        """(x, z) of the sprung body's CoM (m) such that, with the four wheels at their
+        static positions, the whole car's CoM is ``com``."""
+        mu, ms = 4 * self.unsprung_kg, self.sprung_kg
+        wx = (self.front_axle_x + self.rear_axle_x) / 2
+        # Static wheel-centre height, before deflections: close enough for the CoM.
+        wz = self.wheel_radius_m - self.origin_height_m
+        return ((self.mass_kg * self.com[0] - mu * wx) / ms, (self.mass_kg * self.com[1] - mu * wz) / ms)
+
     def static_corner_load(self, corner: str) -> float:
-        """Sprung mass (kg) carried by one corner at rest, from the CoM position."""
-        front_share = (self.com[0] - self.rear_axle_x) / self.wheelbase
+        """Sprung mass (kg) carried by one corner at rest, from the sprung CoM position."""
+        front_share = (self.sprung_com()[0] - self.rear_axle_x) / self.wheelbase
         share = front_share if corner[0] == "f" else 1 - front_share
         return self.sprung_kg * share / 2
 
@@ -147,49 +158,46 @@ def vehicle_mjcf(v: VehicleParams, camera: Camera, x0: float = 0.0) -> tuple[str
     """MJCF of the car at x0 (m): its <body>, its <sensor> entries and its <actuator>
     entries, as three XML strings to place in a model."""
     sprung = v.sprung_kg
-    # CoM of the sprung body so that, with the wheels, the whole car's CoM is v.com.
-    wz = sum(v.wheel_centre_z(c) for c in CORNERS) / 4
-    wx = sum(v.corner_x(c) for c in CORNERS) / 4
-    com_x = (v.mass_kg * v.com[0] - 4 * v.unsprung_kg * wx) / sprung
-    com_z = (v.mass_kg * v.com[1] - 4 * v.unsprung_kg * wz) / sprung
+    com_x, com_z = v.sprung_com()
     pitch = math.radians(v.camera_pitch_deg)
-    cam_axes = f"0 -1 0 {math.sin(pitch):.6f} 0 {math.cos(pitch):.6f}"
+    # MuJoCo cameras look along their -z with +y up: x_cam = right (-y), y_cam tilted up.
+    cam_axes = (0, -1, 0, math.sin(pitch), 0, math.cos(pitch))
     bx, by, bz = v.body_size
     r = v.wheel_radius_m
-    wheel_inertia = (0.6 * v.unsprung_kg * r**2 / 2, 0.6 * v.unsprung_kg * r**2 / 2)
-    corners = []
-    for c in CORNERS:
-        corners.append(f"""
-      <body name="wheel_{c}" pos="{v.corner_x(c):.4f} {v.corner_y(c):.4f} {v.wheel_centre_z(c):.5f}">
-        <joint name="susp_{c}" type="slide" axis="0 0 1" stiffness="{v.spring_rate(c):.2f}"
-               springref="{v.spring_ref(c):.6f}" damping="{v.damper_rate(c):.2f}"
-               range="{-v.travel_m} {v.travel_m}" limited="true" solreflimit="0.01 1"/>
-        <inertial pos="0 0 0" mass="{v.unsprung_kg}" diaginertia="{wheel_inertia[0]:.4f} {wheel_inertia[1]:.4f} {wheel_inertia[0]:.4f}"/>
-        <site name="hub_{c}" pos="0 0 0"/>
-        <body name="rim_{c}">
-          <joint name="spin_{c}" type="hinge" axis="0 1 0" damping="0.1"/>
-          <inertial pos="0 0 0" mass="1" diaginertia="0.05 0.1 0.05"/>
-          <geom type="cylinder" size="{r} 0.11" euler="1.5708 0 0" rgba="0.08 0.08 0.08 1" group="1"/>
-        </body>
-      </body>""")
-    body = f"""
-    <body name="chassis" pos="{x0} 0 {v.origin_height_m}">
-      <freejoint name="root"/>
-      <inertial pos="{com_x:.4f} 0 {com_z:.4f}" mass="{sprung}" diaginertia="{v.inertia_kgm2[0]} {v.inertia_kgm2[1]} {v.inertia_kgm2[2]}"/>
-      <geom type="box" size="{bx / 2} {by / 2} {bz / 4}" pos="0 0 {-bz / 8}" rgba="{v.color[0]} {v.color[1]} {v.color[2]} 1" group="1"/>
-      <site name="imu" pos="{v.imu_pos[0]} {v.imu_pos[1]} {v.imu_pos[2]}"/>
-      <site name="cam_mount" pos="{v.camera_pos[0]} {v.camera_pos[1]} {v.camera_pos[2]}"/>
-      <camera name="front" pos="{v.camera_pos[0]} {v.camera_pos[1]} {v.camera_pos[2]}" xyaxes="{cam_axes}" fovy="{camera.fovy_deg}"/>
-      {''.join(corners)}
-    </body>"""
-    sensors = """
-    <accelerometer name="acc" site="imu"/>
-    <gyro name="gyro" site="imu"/>
-    <accelerometer name="cam_acc" site="cam_mount"/>
-    <gyro name="cam_gyro" site="cam_mount"/>""" + "".join(
-        f'\n    <framelinvel name="hubvel_{c}" objtype="site" objname="hub_{c}"/>' for c in CORNERS
+    i_wheel = 0.3 * v.unsprung_kg * r**2
+    corners = [
+        el("body",
+           el("joint", name=f"susp_{c}", type="slide", axis=(0, 0, 1), stiffness=v.spring_rate(c),
+              springref=v.spring_ref(c), damping=v.damper_rate(c), range=(-v.travel_m, v.travel_m),
+              limited=True, solreflimit=(0.01, 1)),
+           el("inertial", pos=(0, 0, 0), mass=float(v.unsprung_kg), diaginertia=(i_wheel, 2 * i_wheel, i_wheel)),
+           el("site", name=f"hub_{c}", pos=(0, 0, 0)),
+           el("body",
+              el("joint", name=f"spin_{c}", type="hinge", axis=(0, 1, 0), damping=0.1),
+              el("inertial", pos=(0, 0, 0), mass=1.0, diaginertia=(0.05, 0.1, 0.05)),
+              el("geom", type="cylinder", size=(r, 0.11), euler=(math.pi / 2, 0, 0), rgba=(0.08, 0.08, 0.08, 1),
+                 group=1),
+              name=f"rim_{c}"),
+           name=f"wheel_{c}", pos=(v.corner_x(c), v.corner_y(c), v.wheel_centre_z(c)))
+        for c in CORNERS
+    ]
+    body = el(
+        "body",
+        el("freejoint", name="root"),
+        el("inertial", pos=(com_x, 0, com_z), mass=float(sprung), diaginertia=v.inertia_kgm2),
+        el("geom", type="box", size=(bx / 2, by / 2, bz / 4), pos=(0, 0, -bz / 8), rgba=(*v.color, 1), group=1),
+        el("site", name="imu", pos=v.imu_pos),
+        el("site", name="cam_mount", pos=v.camera_pos),
+        el("camera", name="front", pos=v.camera_pos, xyaxes=cam_axes, fovy=camera.fovy_deg),
+        *corners,
+        name="chassis", pos=(x0, 0, v.origin_height_m),
     )
-    actuators = "".join(
-        f'\n    <velocity name="spin_{c}" joint="spin_{c}" kv="20"/>' for c in CORNERS
-    )
+    sensors = "".join([
+        el("accelerometer", name="acc", site="imu"),
+        el("gyro", name="gyro", site="imu"),
+        el("accelerometer", name="cam_acc", site="cam_mount"),
+        el("gyro", name="cam_gyro", site="cam_mount"),
+        *(el("framelinvel", name=f"hubvel_{c}", objtype="site", objname=f"hub_{c}") for c in CORNERS),
+    ])
+    actuators = "".join(el("velocity", name=f"spin_{c}", joint=f"spin_{c}", kv=20) for c in CORNERS)
     return body, sensors, actuators

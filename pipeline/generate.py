@@ -1,0 +1,230 @@
+"""`pipeline generate`: simulated drives over labeled defects, resumable and atomic.
+
+Each drive is rendered into ``drives/.tmp-<id>-<pid>/`` and renamed into place only
+when every file is written, so a drive folder either is complete or does not exist.
+The manifest (``meta/drives.parquet``, then ``meta/info.json``) is written last. A rerun
+with the same arguments skips complete drives; other arguments on the same folder are
+refused instead of mixing two datasets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from pipeline import layout
+from pipeline.config import (
+    ConfigError,
+    GenerateConfig,
+    check_int,
+    config_hash,
+    load_generate_config,
+    to_dict,
+)
+from pipeline.io import InputError, read_parquet, write_parquet
+
+
+@dataclasses.dataclass(frozen=True)
+class DrivePlan:
+    """Everything that decides one drive; derived from (seed, index) alone, so adding
+    drives later does not change the earlier ones."""
+
+    index: int
+    drive_id: str
+    seed: int
+    vehicle: str
+    speed_mps: float
+    duration_s: float
+    split: str
+
+
+def split_pattern(val: float, test: float, n: int = 20) -> list[str]:
+    """Split of drive i is pattern[i % n]: train, val, test first (so even a 3-drive set
+    has every split), then spread to match the fractions."""
+    target = {"train": 1 - val - test, "val": val, "test": test}
+    out = [s for s in ("train", "val", "test") if s == "train" or target[s] > 0]
+    while len(out) < n:
+        counts = {s: out.count(s) for s in target}
+        out.append(max(target, key=lambda s: target[s] * (len(out) + 1) - counts[s]))
+    return out
+
+
+def plan_drives(cfg: GenerateConfig, n: int, seed: int) -> list[DrivePlan]:
+    pattern = split_pattern(cfg.split.val_fraction, cfg.split.test_fraction)
+    plans = []
+    for i in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, 0)))
+        drive_seed = int(np.random.SeedSequence(seed, spawn_key=(i, 1)).generate_state(1)[0])
+        plans.append(DrivePlan(
+            index=i, drive_id=layout.drive_id(i), seed=drive_seed,
+            vehicle=str(rng.choice(cfg.drive.vehicles)),
+            speed_mps=round(float(rng.uniform(*cfg.drive.speed_mps)), 3),
+            duration_s=cfg.drive.duration_s, split=pattern[i % len(pattern)]))
+    return plans
+
+
+def dataset_identity(cfg: GenerateConfig, seed: int) -> str:
+    return f"{config_hash(cfg)}-{seed}"
+
+
+def drive_is_complete(root: Path, plan: DrivePlan, identity: str) -> bool:
+    """True if the drive folder holds every file, each readable, from this dataset."""
+    d = layout.drive_dir(root, plan.drive_id)
+    try:
+        meta = json.loads((d / layout.DRIVE_META).read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    if meta.get("identity") != identity or not (d / meta.get("video", "-")).is_file():
+        return False
+    try:
+        for t in layout.DRIVE_TABLES:
+            read_parquet(d / f"{t}.parquet", layout.SCHEMAS[t], columns=[])
+    except InputError:
+        return False
+    return (d / meta["video"]).stat().st_size > 0
+
+
+def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: str) -> dict:
+    """Simulate, render and write one drive (runs in a worker process)."""
+    import sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+    from sim.drive import DriveSpec, run_drive
+    from sim.vehicle import get_vehicle
+    from sim.video import VideoWriter, video_name
+
+    root = Path(root)
+    final = layout.drive_dir(root, plan.drive_id)
+    tmp = final.parent / f".tmp-{plan.drive_id}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    spec = DriveSpec(vehicle=get_vehicle(plan.vehicle), speed_mps=plan.speed_mps,
+                     duration_s=plan.duration_s, seed=plan.seed)
+    cam = cfg.camera
+    video = video_name(cfg.video.codec)
+    t0 = time.perf_counter()
+    with VideoWriter(tmp / video, cam.fps, cam.width, cam.height, cfg.video.codec) as writer:
+        result = run_drive(spec, cam, cfg.sim, cfg.road, cfg.scene, frame_sink=writer.write)
+    road = pd.DataFrame({"x": result.road.x, "z_left": result.road.z[0], "z_right": result.road.z[1]})
+    tables = {"imu": result.imu, "truth": result.truth, "events": result.events,
+              "segments": result.segments, "road": road.astype("float32")}
+    for name, df in tables.items():
+        write_parquet(df, tmp / f"{name}.parquet", layout.SCHEMAS[name])
+    row = {**dataclasses.asdict(plan), "n_frames": result.n_frames,
+           "n_events": int(len(result.events)), "video": video}
+    meta = {**row, "identity": identity, "timings_s": result.timings,
+            "wall_s": time.perf_counter() - t0}
+    (tmp / layout.DRIVE_META).write_text(json.dumps(meta, indent=2))
+    if final.exists():  # a damaged leftover: keep it aside rather than delete it
+        final.rename(final.parent / f".stale-{plan.drive_id}-{int(time.time())}")
+    os.replace(tmp, final)
+    return row
+
+
+def _check_existing(root: Path, identity: str) -> None:
+    info = root / layout.INFO_PATH
+    if info.exists():
+        try:
+            data = json.loads(info.read_text())
+        except json.JSONDecodeError:
+            raise InputError(f"{info}: corrupt; move it away to rebuild the manifest") from None
+        old = f"{data.get('config_hash')}-{data.get('seed')}"
+        if old != identity:
+            raise InputError(
+                f"{root} holds a dataset made with other settings (config {data.get('config_hash')}, "
+                f"seed {data.get('seed')}); choose another --out or remove it")
+    elif root.exists() and any(root.iterdir()) and not (root / "drives").is_dir():
+        raise InputError(f"{root} exists and is not a roadvib dataset; choose another --out")
+
+
+def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, workers: int = 1,
+             progress: bool = True) -> pd.DataFrame:
+    """Make (or finish) the dataset at ``root``; returns the drives manifest."""
+    root = Path(root)
+    identity = dataset_identity(cfg, seed)
+    _check_existing(root, identity)
+    plans = plan_drives(cfg, n, seed)
+    (root / "drives").mkdir(parents=True, exist_ok=True)
+    todo = [p for p in plans if not drive_is_complete(root, p, identity)]
+    bar = tqdm(total=len(plans), initial=len(plans) - len(todo), unit="drive",
+               desc="generate", disable=not progress)
+    if workers <= 1:
+        for p in todo:
+            run_drive_task(p, str(root), cfg, identity)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(run_drive_task, p, str(root), cfg, identity) for p in todo]
+            for f in as_completed(futures):
+                f.result()
+                bar.update()
+    bar.close()
+    return write_manifest(cfg, root, plans, seed)
+
+
+def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed: int) -> pd.DataFrame:
+    rows, videos = [], set()
+    for p in plans:
+        meta = json.loads((layout.drive_dir(root, p.drive_id) / layout.DRIVE_META).read_text())
+        videos.add(meta["video"])
+        rows.append({"drive_id": p.drive_id, "split": p.split, "seed": p.seed,
+                     "vehicle": p.vehicle, "speed_mps": p.speed_mps,
+                     "duration_s": p.duration_s, "n_frames": meta["n_frames"],
+                     "n_events": meta["n_events"]})
+    drives = pd.DataFrame(rows)
+    write_parquet(drives, root / layout.DRIVES_PATH, layout.SCHEMAS["drives"])
+    cam = cfg.camera
+    layout.InfoJson(
+        codebase_version=layout.CODEBASE_VERSION, fps=cam.fps, width=cam.width,
+        height=cam.height, **cam.intrinsics(), fovy_deg=cam.fovy_deg, imu_hz=cfg.sim.imu_hz,
+        classes=list(layout.CLASSES), video=videos.pop(),
+        seed=seed, n_drives=len(plans), config_hash=config_hash(cfg), config=to_dict(cfg),
+    ).save(root)
+    return drives
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("generate", help="simulate labeled drives (video, IMU, ground truth)")
+    p.add_argument("--out", required=True, type=Path, help="dataset folder")
+    p.add_argument("--drives", type=int, default=4, help="number of drives (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    p.add_argument("--config", type=Path, help="scenario TOML (see configs/)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--duration", type=float, help="override drive.duration_s (s)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    n = check_int("--drives", args.drives, 1, 100_000)
+    seed = check_int("--seed", args.seed, 0, 2**63 - 1)
+    workers = check_int("--workers", args.workers, 1, 256)
+    cfg = load_generate_config(args.config)
+    if args.duration is not None:
+        cfg = _override(cfg, "drive", "duration_s", args.duration)
+    t0 = time.perf_counter()
+    drives = generate(cfg, args.out, n, seed, workers)
+    wall = time.perf_counter() - t0
+    sim_s = float(drives.duration_s.sum())
+    print(f"{len(drives)} drives, {sim_s:.0f} s simulated, in {args.out} "
+          f"({wall:.0f} s wall); splits: {drives.split.value_counts().to_dict()}")
+    return 0
+
+
+def _override(cfg: GenerateConfig, section: str, name: str, value: object) -> GenerateConfig:
+    from pipeline.config import from_dict
+
+    data = to_dict(cfg)
+    data[section][name] = value
+    try:
+        return from_dict(GenerateConfig, data).check()
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace(f"{section}.{name}", f"--{name.split('_')[0]}")) from None

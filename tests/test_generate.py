@@ -1,0 +1,128 @@
+"""`pipeline generate` and `pipeline inspect` end to end, on tiny drives."""
+
+import json
+import os
+
+import cv2
+import duckdb
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline import layout
+from pipeline.cli import main
+from pipeline.generate import split_pattern
+
+TINY = """
+[drive]
+duration_s = 4.0
+[camera]
+width = 160
+height = 120
+"""
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gen")
+    cfg = root / "tiny.toml"
+    cfg.write_text(TINY)
+    out = root / "data"
+    assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "7",
+                 "--config", str(cfg), "--workers", "2"]) == 0
+    return out, cfg
+
+
+def test_layout_and_manifest(dataset):
+    out, _ = dataset
+    info = layout.InfoJson.load(out)
+    assert info.codebase_version == layout.CODEBASE_VERSION
+    assert (info.width, info.height, info.fps) == (160, 120, 30)
+    assert info.fy == pytest.approx(60.0 / np.tan(np.radians(30.0)))
+    assert info.classes == ["smooth", "rough", "bump", "pothole"]
+    drives = pd.read_parquet(out / layout.DRIVES_PATH)
+    assert list(drives.columns[:7]) == ["drive_id", "split", "seed", "vehicle", "speed_mps",
+                                        "duration_s", "n_frames"]
+    assert sorted(drives.split) == ["test", "train", "val"]
+    assert (drives.n_frames == 120).all()
+    for did in drives.drive_id:
+        d = layout.drive_dir(out, did)
+        imu = pd.read_parquet(d / "imu.parquet")
+        assert {"t", "acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "cam_acc_z"} <= set(imu)
+        assert imu.acc_z.mean() == pytest.approx(9.81, abs=0.3)
+        truth = pd.read_parquet(d / "truth.parquet")
+        assert {"t", "frame", "x", "heave", "pitch", "roll", "speed", "travel_fl"} <= set(truth)
+        events = pd.read_parquet(d / "events.parquet")
+        assert {"label", "x_start", "x_end", "t_front", "t_rear", "severity", "tracks"} <= set(events)
+        assert set(events.label) <= {"bump", "pothole", "rough"}
+        meta = pq.read_schema(d / "imu.parquet").metadata
+        assert meta[b"roadvib_schema"] == layout.SCHEMAS["imu"].encode()
+        cap = cv2.VideoCapture(str(d / info.video))
+        assert cap.get(cv2.CAP_PROP_FPS) == 30
+        n = 0
+        while cap.read()[0]:
+            n += 1
+        assert n == 120
+    # Every output is plain Parquet: DuckDB reads the whole dataset with one glob.
+    rows = duckdb.sql(f"select count(*) from '{out}/drives/*/imu.parquet'").fetchall()[0][0]
+    assert rows == 3 * 4 * 200
+
+
+def test_rerun_with_same_arguments_skips_complete_drives(dataset, capsys):
+    out, cfg = dataset
+    video = layout.drive_dir(out, "drive_00000") / "video.mp4"
+    before = video.stat().st_mtime_ns
+    assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "7", "--config", str(cfg)]) == 0
+    assert video.stat().st_mtime_ns == before
+
+
+def test_killed_run_is_finished_by_a_rerun(tmp_path, dataset):
+    out, cfg = dataset
+    copy = tmp_path / "copy"
+    os.system(f"cp -r {out} {copy}")
+    # What a kill leaves: a half-written temp folder, a drive folder without its
+    # drive.json (impossible through the atomic rename, but a disk can lose it), and no
+    # manifest. None of it may be taken for a complete drive.
+    (copy / "drives" / ".tmp-drive_00001-999").mkdir()
+    (copy / "drives" / ".tmp-drive_00001-999" / "imu.parquet").write_bytes(b"partial")
+    (layout.drive_dir(copy, "drive_00002") / layout.DRIVE_META).unlink()
+    (copy / layout.INFO_PATH).unlink()
+    (copy / layout.DRIVES_PATH).unlink()
+    keep = (layout.drive_dir(copy, "drive_00000") / "video.mp4").stat().st_mtime_ns
+    assert main(["generate", "--out", str(copy), "--drives", "3", "--seed", "7", "--config", str(cfg)]) == 0
+    assert (layout.drive_dir(copy, "drive_00000") / "video.mp4").stat().st_mtime_ns == keep
+    assert (layout.drive_dir(copy, "drive_00002") / layout.DRIVE_META).is_file()
+    stale = [p.name for p in (copy / "drives").iterdir() if p.name.startswith(".stale-drive_00002")]
+    assert len(stale) == 1, "the damaged folder is kept aside, not deleted"
+    a = pd.read_parquet(layout.drive_dir(out, "drive_00002") / "imu.parquet")
+    b = pd.read_parquet(layout.drive_dir(copy, "drive_00002") / "imu.parquet")
+    pd.testing.assert_frame_equal(a, b)
+    assert len(pd.read_parquet(copy / layout.DRIVES_PATH)) == 3
+
+
+def test_other_settings_on_the_same_folder_are_refused(dataset, capsys):
+    out, cfg = dataset
+    assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "8", "--config", str(cfg)]) == 2
+    assert "other settings" in capsys.readouterr().err
+    assert json.loads((out / layout.INFO_PATH).read_text())["seed"] == 7
+
+
+def test_inspect_writes_a_png(dataset, tmp_path):
+    out, _ = dataset
+    png = tmp_path / "look.png"
+    assert main(["inspect", str(layout.drive_dir(out, "drive_00000")), "--out", str(png)]) == 0
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[0] > 500
+
+
+def test_inspect_of_a_missing_drive_is_a_clear_error(tmp_path, capsys):
+    assert main(["inspect", str(tmp_path / "nope")]) == 2
+    assert "not a complete drive folder" in capsys.readouterr().err
+
+
+def test_split_pattern_covers_every_split_early_and_matches_fractions():
+    p = split_pattern(0.15, 0.15)
+    assert p[:3] == ["train", "val", "test"]
+    assert p.count("val") == 3 and p.count("test") == 3 and p.count("train") == 14
+    assert "test" not in split_pattern(0.2, 0.0)
