@@ -5,7 +5,7 @@ RTF = simulated seconds / seconds spent. For each image size x codec one sedan d
 physics-only run (no frame sink, nothing rendered) at the first size. Per row:
 
 - per-stage seconds and RTF (physics, render, encode) from ``DriveResult.timings``;
-  encode is the time inside the frame sink (RGB->BGR + VideoWriter.write);
+  encode is the time inside the frame sink (VideoWriter.write);
 - ``rtf_wall``: duration / wall time of the whole run, model build included;
 - ``rtf_per_core``: duration / process CPU time (``time.process_time``, which counts
   every thread of the process, llvmpipe's render threads too). Physics is
@@ -15,7 +15,7 @@ physics-only run (no frame sink, nothing rendered) at the first size. Per row:
 
 ``--threads`` sets LP_NUM_THREADS (Mesa llvmpipe render threads) before MuJoCo is
 imported; the default 1 makes the result per core. The target is rtf_per_core >= 3.0
-at 320x240 with ffv1. Run from the repository root:
+at 320x240 with the default codec (sim.video.DEFAULT_CODEC). Run from the repository root:
 
     python bench/bench_generate.py --duration 10
 """
@@ -41,7 +41,7 @@ def parse_args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--codecs", default="h264rgb,ffv1,mp4v")
+    p.add_argument("--codecs", default="h264,h264rgb,ffv1,mp4v")
     p.add_argument("--sizes", default="320x240,640x480")
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/generate.json")
     p.add_argument("--threads", default="1", help="LP_NUM_THREADS for llvmpipe")
@@ -87,14 +87,14 @@ def fmt(v, spec: str) -> str:
 
 
 def print_table(rows: list[dict]) -> None:
-    head = (f"{'size':>8} {'codec':>6} {'phys s':>7} {'rend s':>7} {'enc s':>6} "
+    head = (f"{'size':>8} {'codec':>7} {'phys s':>7} {'rend s':>7} {'enc s':>6} "
             f"{'RTF phys':>8} {'RTF rend':>8} {'RTF enc':>8} {'wall s':>7} {'RTF wall':>8} "
             f"{'RTF/core':>8} {'MB':>6} {'rend fps':>8}")
     print(head)
     print("-" * len(head))
     for r in rows:
         codec = r["codec"] if r["n_frames"] else "none"
-        print(f"{r['size']:>8} {codec:>6} {r['physics_s']:7.2f} {r['render_s']:7.2f} "
+        print(f"{r['size']:>8} {codec:>7} {r['physics_s']:7.2f} {r['render_s']:7.2f} "
               f"{r['encode_s']:6.2f} {fmt(r['rtf_physics'], '8.1f')} "
               f"{fmt(r['rtf_render'], '8.1f'):>8} {fmt(r['rtf_encode'], '8.1f'):>8} "
               f"{r['wall_s']:7.2f} {r['rtf_wall']:8.2f} {r['rtf_per_core']:8.2f} "
@@ -116,12 +116,14 @@ def main() -> None:
           f"LP_NUM_THREADS={args.threads}, nproc={os.cpu_count()}, MUJOCO_GL={sim.MUJOCO_GL}")
     print_table(rows)
 
-    ref = next((r for r in rows if r["size"] == "320x240" and r["codec"] == "ffv1"), None)
+    from sim.video import DEFAULT_CODEC
+
+    ref = next((r for r in rows if r["size"] == "320x240" and r["codec"] == DEFAULT_CODEC), None)
     if ref is None:
-        print("target: no 320x240 ffv1 row measured")
+        print(f"target: no 320x240 {DEFAULT_CODEC} row measured")
     else:
         ok = ref["rtf_per_core"] >= TARGET_RTF
-        print(f"target: rtf_per_core at 320x240 ffv1 = {ref['rtf_per_core']:.2f}x "
+        print(f"target: rtf_per_core at 320x240 {DEFAULT_CODEC} = {ref['rtf_per_core']:.2f}x "
               f"{'>=' if ok else '<'} {TARGET_RTF:.1f}x -> {'MET' if ok else 'NOT MET'}")
 
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),

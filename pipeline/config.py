@@ -21,7 +21,7 @@ from sim.drive import SimConfig
 from sim.road import RoadConfig
 from sim.scene import SceneConfig
 from sim.vehicle import VEHICLES, Camera
-from sim.video import CODECS
+from sim.video import CODECS, DEFAULT_CODEC
 
 
 class ConfigError(ValueError):
@@ -40,7 +40,7 @@ class DriveConfig:
 
 @dataclasses.dataclass(frozen=True)
 class VideoConfig:
-    codec: str = dataclasses.field(default="h264rgb", metadata={"choices": tuple(CODECS)})
+    codec: str = dataclasses.field(default=DEFAULT_CODEC, metadata={"choices": tuple(CODECS)})
 
 
 @dataclasses.dataclass(frozen=True)

@@ -130,6 +130,11 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
     return row
 
 
+def _one_render_thread() -> None:
+    """Workers share the cores: one Mesa llvmpipe thread each instead of one per core."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
 def _check_existing(root: Path, identity: str) -> None:
     info = root / layout.INFO_PATH
     if info.exists():
@@ -162,7 +167,8 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, workers: int = 
             run_drive_task(p, str(root), cfg, identity)
             bar.update()
     else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
+                                 initializer=_one_render_thread) as pool:
             futures = [pool.submit(run_drive_task, p, str(root), cfg, identity) for p in todo]
             for f in as_completed(futures):
                 f.result()

@@ -1,0 +1,176 @@
+"""Optical flow between two grayscale frames, four methods behind one contract.
+
+``method(prev, nxt, points) -> (N, 2)`` returns the flow (dx, dy) in px at ``points``
+(an (N, 2) array of x, y pixel coordinates) moving from ``prev`` to ``nxt``. Frames are
+2-D arrays of the same shape, uint8 or float32 (0-255). Dense methods (farneback, hs,
+dis) also expose ``dense(prev, nxt) -> (H, W, 2)``; ``lk`` tracks only the points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+
+def check_pair(prev: np.ndarray, nxt: np.ndarray) -> None:
+    """ValueError unless both frames are 2-D, equal in shape and uint8 or float32."""
+    for name, img in (("prev", prev), ("nxt", nxt)):
+        if not isinstance(img, np.ndarray) or img.ndim != 2:
+            raise ValueError(f"{name}: expected a 2-D grayscale array, got shape {np.shape(img)}")
+        if img.dtype not in (np.uint8, np.float32):
+            raise ValueError(f"{name}: expected uint8 or float32, got {img.dtype}")
+        if min(img.shape) < 16:
+            raise ValueError(f"{name}: frame of {img.shape} is too small for optical flow")
+    if prev.shape != nxt.shape:
+        raise ValueError(f"frames differ in shape: {prev.shape} and {nxt.shape}")
+    if prev.dtype != nxt.dtype:
+        raise ValueError(f"frames differ in dtype: {prev.dtype} and {nxt.dtype}")
+
+
+def as_uint8(img: np.ndarray) -> np.ndarray:
+    return img if img.dtype == np.uint8 else np.clip(img, 0, 255).astype(np.uint8)
+
+
+def sample(field_: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Bilinear sample of an (H, W, 2) flow field at (N, 2) points (x, y px)."""
+    pts = np.asarray(points, dtype=np.float32)
+    map_x = pts[:, 0].reshape(-1, 1)
+    map_y = pts[:, 1].reshape(-1, 1)
+    out = cv2.remap(field_.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, 2)
+
+
+class DenseFlow:
+    """Base for dense methods: ``dense`` gives the field; calling samples it."""
+
+    name = "dense"
+
+    def dense(self, prev: np.ndarray, nxt: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def __call__(self, prev: np.ndarray, nxt: np.ndarray, points: np.ndarray) -> np.ndarray:
+        return sample(self.dense(prev, nxt), points)
+
+
+@dataclass
+class Farneback(DenseFlow):
+    """OpenCV Farneback. Defaults are the paper's (0.5, 3, 15, 3, 5, 1.2)."""
+
+    pyr_scale: float = 0.5
+    levels: int = 3
+    winsize: int = 15
+    iterations: int = 3
+    poly_n: int = 5
+    poly_sigma: float = 1.2
+    name = "farneback"
+
+    def dense(self, prev, nxt):
+        check_pair(prev, nxt)
+        return cv2.calcOpticalFlowFarneback(as_uint8(prev), as_uint8(nxt), None, self.pyr_scale,
+                                            self.levels, self.winsize, self.iterations, self.poly_n,
+                                            self.poly_sigma, 0)
+
+
+@dataclass
+class DIS(DenseFlow):
+    """OpenCV Dense Inverse Search, preset ultrafast / fast / medium."""
+
+    preset: str = "fast"
+    name = "dis"
+    _dis: object = field(default=None, init=False, repr=False)
+
+    def dense(self, prev, nxt):
+        check_pair(prev, nxt)
+        if self._dis is None:
+            presets = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+                       "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+                       "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+            self._dis = cv2.DISOpticalFlow_create(presets[self.preset])
+        return self._dis.calc(as_uint8(prev), as_uint8(nxt), None)
+
+
+@dataclass
+class LucasKanade:
+    """Pyramidal Lucas-Kanade (OpenCV) at the given points. Lost tracks are NaN."""
+
+    winsize: int = 21
+    levels: int = 3
+    name = "lk"
+
+    def __call__(self, prev, nxt, points):
+        check_pair(prev, nxt)
+        p0 = np.asarray(points, dtype=np.float32).reshape(-1, 1, 2)
+        p1, status, _ = cv2.calcOpticalFlowPyrLK(
+            as_uint8(prev), as_uint8(nxt), p0, None, winSize=(self.winsize, self.winsize),
+            maxLevel=self.levels, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        flow = (p1 - p0).reshape(-1, 2).astype(np.float64)
+        flow[status.ravel() == 0] = np.nan
+        return flow
+
+
+@dataclass
+class HornSchunck(DenseFlow):
+    """Horn-Schunck on an image pyramid, vectorised with numpy/scipy.
+
+    alpha: smoothness weight (intensity units); iterations per level; levels: coarse to
+    fine, each warping the second frame by the flow so far (handles a few px of motion).
+    """
+
+    alpha: float = 8.0
+    iterations: int = 60
+    levels: int = 3
+    name = "hs"
+
+    _avg = np.array([[1, 2, 1], [2, 0, 2], [1, 2, 1]], dtype=np.float32) / 12
+
+    def _level(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, v: np.ndarray):
+        h, w = a.shape
+        gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        warped = cv2.remap(b, gx + u, gy + v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ix = (cv2.Sobel(a, cv2.CV_32F, 1, 0, ksize=3) + cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3)) / 16
+        iy = (cv2.Sobel(a, cv2.CV_32F, 0, 1, ksize=3) + cv2.Sobel(warped, cv2.CV_32F, 0, 1, ksize=3)) / 16
+        it = warped - a
+        du = np.zeros_like(a)
+        dv = np.zeros_like(a)
+        denom = self.alpha**2 + ix**2 + iy**2
+        for _ in range(self.iterations):
+            ub = ndimage.convolve(du, self._avg, mode="nearest")
+            vb = ndimage.convolve(dv, self._avg, mode="nearest")
+            common = (ix * ub + iy * vb + it) / denom
+            du = ub - ix * common
+            dv = vb - iy * common
+        return u + du, v + dv
+
+    def dense(self, prev, nxt):
+        check_pair(prev, nxt)
+        a0 = cv2.GaussianBlur(prev.astype(np.float32), (5, 5), 1.0)
+        b0 = cv2.GaussianBlur(nxt.astype(np.float32), (5, 5), 1.0)
+        pyr = [(a0, b0)]
+        for _ in range(self.levels - 1):
+            a, b = pyr[-1]
+            if min(a.shape) < 32:
+                break
+            pyr.append((cv2.pyrDown(a), cv2.pyrDown(b)))
+        u = v = None
+        for a, b in reversed(pyr):
+            if u is None:
+                u = np.zeros_like(a)
+                v = np.zeros_like(a)
+            else:
+                u = cv2.resize(u, a.shape[::-1]) * 2
+                v = cv2.resize(v, a.shape[::-1]) * 2
+            u, v = self._level(a, b, u, v)
+        return np.dstack([u, v])
+
+
+METHODS = {"farneback": Farneback, "dis": DIS, "lk": LucasKanade, "hs": HornSchunck}
+
+
+def make_flow(name: str, **params):
+    if name not in METHODS:
+        raise ValueError(f"unknown flow method {name!r}; allowed: {', '.join(METHODS)}")
+    return METHODS[name](**params)
