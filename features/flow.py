@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 
 def check_pair(prev: np.ndarray, nxt: np.ndarray) -> None:
@@ -79,7 +78,8 @@ class Farneback(DenseFlow):
 class DIS(DenseFlow):
     """OpenCV Dense Inverse Search, preset ultrafast / fast / medium."""
 
-    preset: str = "fast"
+    preset: str = "medium"
+    finest_scale: int | None = None  # pyramid level of the output: 0 = full resolution
     name = "dis"
     _dis: object = field(default=None, init=False, repr=False)
 
@@ -90,6 +90,8 @@ class DIS(DenseFlow):
                        "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
                        "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
             self._dis = cv2.DISOpticalFlow_create(presets[self.preset])
+            if self.finest_scale is not None:
+                self._dis.setFinestScale(self.finest_scale)
         return self._dis.calc(as_uint8(prev), as_uint8(nxt), None)
 
 
@@ -114,7 +116,7 @@ class LucasKanade:
 
 @dataclass
 class HornSchunck(DenseFlow):
-    """Horn-Schunck on an image pyramid, vectorised with numpy/scipy.
+    """Horn-Schunck on an image pyramid, vectorised (numpy, OpenCV filters).
 
     alpha: smoothness weight (intensity units); iterations per level; levels: coarse to
     fine, each warping the second frame by the flow so far (handles a few px of motion).
@@ -138,8 +140,8 @@ class HornSchunck(DenseFlow):
         dv = np.zeros_like(a)
         denom = self.alpha**2 + ix**2 + iy**2
         for _ in range(self.iterations):
-            ub = ndimage.convolve(du, self._avg, mode="nearest")
-            vb = ndimage.convolve(dv, self._avg, mode="nearest")
+            ub = cv2.filter2D(du, -1, self._avg, borderType=cv2.BORDER_REPLICATE)
+            vb = cv2.filter2D(dv, -1, self._avg, borderType=cv2.BORDER_REPLICATE)
             common = (ix * ub + iy * vb + it) / denom
             du = ub - ix * common
             dv = vb - iy * common

@@ -10,7 +10,8 @@ import argparse
 import sys
 
 import sim  # noqa: F401  (MUJOCO_GL is read once, before mujoco is imported)
-from pipeline import generate, inspect_drive
+from features.video import VideoError
+from pipeline import features, generate, inspect_drive
 from pipeline.config import ConfigError
 from pipeline.io import InputError
 
@@ -18,7 +19,7 @@ from pipeline.io import InputError
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True)
-    for module in (generate, inspect_drive):
+    for module in (generate, features, inspect_drive):
         module.add_parser(sub)
     return parser
 
@@ -27,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ConfigError, InputError) as exc:
+    except (ConfigError, InputError, VideoError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -178,14 +178,21 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, workers: int = 
 
 
 def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed: int) -> pd.DataFrame:
+    from sim.vehicle import get_vehicle
+
     rows, videos = [], set()
     for p in plans:
         meta = json.loads((layout.drive_dir(root, p.drive_id) / layout.DRIVE_META).read_text())
         videos.add(meta["video"])
+        v = get_vehicle(p.vehicle)
         rows.append({"drive_id": p.drive_id, "split": p.split, "seed": p.seed,
                      "vehicle": p.vehicle, "speed_mps": p.speed_mps,
                      "duration_s": p.duration_s, "n_frames": meta["n_frames"],
-                     "n_events": meta["n_events"]})
+                     "n_events": meta["n_events"],
+                     # The camera mount, for turning image motion into metres.
+                     "cam_height_m": v.origin_height_m + v.camera_pos[2],
+                     "cam_tilt_deg": v.camera_pitch_deg,
+                     "cam_lever_m": v.camera_pos[0] - v.sprung_com()[0]})
     drives = pd.DataFrame(rows)
     write_parquet(drives, root / layout.DRIVES_PATH, layout.SCHEMAS["drives"])
     cam = cfg.camera

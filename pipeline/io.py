@@ -36,11 +36,14 @@ def atomic_write_text(path: Path, text: str) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def write_parquet(df: pd.DataFrame, path: Path, schema: str) -> None:
-    """Write ``df`` atomically with ``schema`` (e.g. "imu/1") in the file metadata."""
+def write_parquet(df: pd.DataFrame, path: Path, schema: str, extra: dict[str, str] | None = None) -> None:
+    """Write ``df`` atomically with ``schema`` (e.g. "imu/1") and any ``extra`` key/value
+    strings in the file metadata."""
     path = Path(path)
     table = pa.Table.from_pandas(df, preserve_index=False)
-    table = table.replace_schema_metadata({**(table.schema.metadata or {}), SCHEMA_KEY: schema.encode()})
+    meta = {**(table.schema.metadata or {}), SCHEMA_KEY: schema.encode()}
+    meta.update({k.encode(): v.encode() for k, v in (extra or {}).items()})
+    table = table.replace_schema_metadata(meta)
     tmp = _tmp_near(path)
     try:
         pq.write_table(table, tmp)
@@ -63,3 +66,12 @@ def read_parquet(path: Path, schema: str | None = None, columns: list[str] | Non
         if found != schema:
             raise InputError(f"{path}: schema {found or 'unknown'!s}, expected {schema}")
     return table.to_pandas()
+
+
+def parquet_metadata(path: Path) -> dict[str, str]:
+    """The key/value metadata of a Parquet file, or {} if it cannot be read."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (FileNotFoundError, pa.ArrowException, OSError):
+        return {}
+    return {k.decode(errors="replace"): v.decode(errors="replace") for k, v in meta.items()}

@@ -1,3 +1,28 @@
 import os
 
+import pytest
+
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+TINY = """
+[drive]
+duration_s = 6.0
+[camera]
+width = 160
+height = 120
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """Three 6 s drives at 160x120 (train, val, test), made once per test session.
+    Tests must not modify it; copy it first."""
+    from pipeline.cli import main
+
+    root = tmp_path_factory.mktemp("gen")
+    cfg = root / "tiny.toml"
+    cfg.write_text(TINY)
+    out = root / "data"
+    assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "7",
+                 "--config", str(cfg), "--workers", "2"]) == 0
+    return out, cfg

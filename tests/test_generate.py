@@ -14,24 +14,10 @@ from pipeline import layout
 from pipeline.cli import main
 from pipeline.generate import split_pattern
 
-TINY = """
-[drive]
-duration_s = 4.0
-[camera]
-width = 160
-height = 120
-"""
-
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("gen")
-    cfg = root / "tiny.toml"
-    cfg.write_text(TINY)
-    out = root / "data"
-    assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "7",
-                 "--config", str(cfg), "--workers", "2"]) == 0
-    return out, cfg
+def dataset(tiny_dataset):
+    return tiny_dataset
 
 
 def test_layout_and_manifest(dataset):
@@ -45,7 +31,7 @@ def test_layout_and_manifest(dataset):
     assert list(drives.columns[:7]) == ["drive_id", "split", "seed", "vehicle", "speed_mps",
                                         "duration_s", "n_frames"]
     assert sorted(drives.split) == ["test", "train", "val"]
-    assert (drives.n_frames == 120).all()
+    assert (drives.n_frames == 180).all()
     for did in drives.drive_id:
         d = layout.drive_dir(out, did)
         imu = pd.read_parquet(d / "imu.parquet")
@@ -63,10 +49,10 @@ def test_layout_and_manifest(dataset):
         n = 0
         while cap.read()[0]:
             n += 1
-        assert n == 120
+        assert n == 180
     # Every output is plain Parquet: DuckDB reads the whole dataset with one glob.
     rows = duckdb.sql(f"select count(*) from '{out}/drives/*/imu.parquet'").fetchall()[0][0]
-    assert rows == 3 * 4 * 200
+    assert rows == 3 * 6 * 200
 
 
 def test_rerun_with_same_arguments_skips_complete_drives(dataset, capsys):

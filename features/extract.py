@@ -1,0 +1,83 @@
+"""The reusable core: one video in, its camera motion out.
+
+``video_motion`` streams any video OpenCV can read (fps from the container unless
+given; intrinsics from the dataset or from a stated default field of view) through one
+named estimator. ``pipeline features`` runs it on generated drives and ``pipeline score``
+on real ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import pandas as pd
+
+from features.flow import Farneback, make_flow
+from features.motion import Intrinsics, MotionConfig, Mount, estimate_motion
+from features.video import VideoError, VideoInfo, gray_frames, probe
+
+DEFAULT_FOVY_DEG = 60.0
+
+
+@dataclass(frozen=True)
+class Method:
+    """A named estimator: the flow behind the rigid-motion fit (None for the paper's
+    grid mean alone) and whether the paper's full-frame Farneback grid mean is computed."""
+
+    name: str
+    flow: str | None
+    flow_params: dict = field(default_factory=dict)
+    paper: bool = False
+
+    @property
+    def units(self) -> str:
+        return "px/s^2" if self.flow is None else "m/s^2"
+
+    def make(self) -> tuple[Callable | None, Callable | None]:
+        fit = make_flow(self.flow, **self.flow_params) if self.flow else None
+        return fit, (Farneback() if self.paper else None)
+
+
+METHODS = {
+    "paper": Method("paper", None, paper=True),
+    "dis": Method("dis", "dis", {"preset": "medium"}),
+    "farneback": Method("farneback", "farneback", {"levels": 4, "winsize": 21}),
+    "lk": Method("lk", "lk"),
+    "hs": Method("hs", "hs"),
+}
+DEFAULT_METHOD = "dis"
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; allowed: {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: float = DEFAULT_FOVY_DEG) -> Intrinsics:
+    """The intrinsics to use for a video: the given ones, rescaled if the video is a
+    uniformly resized version of their frame size, else a pinhole of ``fovy_deg``."""
+    if intrinsics is None:
+        return Intrinsics.from_fov(info.width, info.height, fovy_deg)
+    if (intrinsics.width, intrinsics.height) == (info.width, info.height):
+        return intrinsics
+    s = info.width / intrinsics.width
+    if abs(info.height - intrinsics.height * s) > 1:
+        raise VideoError(f"{info.path}: {info.width}x{info.height} px does not match the "
+                         f"intrinsics' {intrinsics.width}x{intrinsics.height} px")
+    return intrinsics.scaled(s)
+
+
+def video_motion(path, method: Method, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
+                 fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
+                 progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
+    """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``)."""
+    info = probe(path, fps)
+    k = intrinsics_for(info, intrinsics)
+    fit, paper = method.make()
+    motion = estimate_motion(gray_frames(path), info.fps, k, mount, cfg, flow=fit, paper_flow=paper,
+                             progress=progress)
+    if len(motion) + 1 < min_frames:
+        raise VideoError(f"{path}: {len(motion) + 1} frames; at least {min_frames} are needed")
+    return motion, info, k

@@ -1,0 +1,342 @@
+"""From optical flow to camera motion and vertical acceleration.
+
+Two motion models:
+
+- ``paper``: Algorithm 1 of the paper as written. D_k is the mean vertical flow (px) over
+  a regular grid on the whole frame between frames k and k+1; v = diff(D)/dt and
+  a = diff(v)/dt, in px/s^2. (D_k is already a displacement per frame, i.e. a velocity, so
+  this "acceleration" is a third derivative of image position.)
+- ``ours``: a rigid-motion fit per frame pair. Road points below the horizon are on a
+  plane at the camera height h, so their depth follows from their image row; their flow
+  (both components) is the sum of
+
+    pitch, yaw, roll (rad): rotation flow, the same at every depth;
+    heave dh (m):           translation flow, proportional to 1/depth;
+    forward dX (m):         translation flow that grows towards the bottom of the image,
+
+  solved by robust (Huber) Gauss-Newton on the exact projection of the plane (a
+  linearised model misreads a 0.4 m forward step at 4 m as 3 mm of heave). Pitch rate and heave velocity are then
+  differentiated in the frequency domain within a band, giving the camera mount's
+  vertical acceleration in m/s^2 and the pitch rate in rad/s.
+
+Image coordinates are x right, y down (px) about the principal point; the camera is tilted
+down by ``tilt_deg``. Angles are right-handed about the car's axes: pitch > 0 is nose down.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from features.signal import band_derivative
+
+#: Bump when the motion model changes, so cached motion from an older model is redone.
+MOTION_MODEL_VERSION = "2"
+MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
+                  "n_used"]
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in px for frames of width x height px."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @classmethod
+    def from_fov(cls, width: int, height: int, fovy_deg: float = 60.0) -> Intrinsics:
+        """Square pixels about the image centre from a vertical field of view (deg)."""
+        fy = (height / 2) / math.tan(math.radians(fovy_deg) / 2)
+        return cls(fx=fy, fy=fy, cx=width / 2, cy=height / 2, width=width, height=height)
+
+    def scaled(self, s: float) -> Intrinsics:
+        return Intrinsics(self.fx * s, self.fy * s, self.cx * s, self.cy * s,
+                          int(round(self.width * s)), int(round(self.height * s)))
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Where the camera sits: height above the road (m), downward tilt (deg), and how far
+    ahead of the pitch centre it is (m; used by the pitch-only acceleration term)."""
+
+    height_m: float = 1.5
+    tilt_deg: float = 8.0
+    lever_m: float = 2.4
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Grid spacing (px); the road band used by the fit, as the range of s = h / depth
+    (0 at the horizon; 0.35 is about 3 h ahead); Huber threshold (px); IRLS passes; and
+    the rows (px) kept above and below the band when the flow is computed on a crop."""
+
+    grid_step_px: int = field(default=8, metadata={"range": (2, 64)})
+    s_min: float = field(default=0.06, metadata={"range": (0.0, 1.0)})
+    s_max: float = field(default=0.35, metadata={"range": (0.05, 2.0)})
+    huber_px: float = field(default=0.3, metadata={"range": (0.01, 10.0)})
+    irls_passes: int = field(default=5, metadata={"range": (1, 20)})
+    margin_px: int = field(default=16, metadata={"range": (0, 256)})
+
+
+def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:
+    """(N, 2) grid of (x, y) px with spacing ``step``, half a step in from the borders."""
+    y_to = height if y_to is None else y_to
+    xs = np.arange(step / 2, width, step)
+    ys = np.arange(step / 2, height, step)
+    ys = ys[(ys >= y_from) & (ys < y_to)]
+    gx, gy = np.meshgrid(xs, ys)
+    return np.column_stack([gx.ravel(), gy.ravel()]).astype(np.float32)
+
+
+def road_rows(k: Intrinsics, mount: Mount, cfg: MotionConfig) -> tuple[float, float]:
+    """Image rows (px) bounding the road band s_min <= s <= s_max."""
+    b = math.radians(mount.tilt_deg)
+    # s = u cos b + sin b with u = (y - cy) / fy
+    def row(s):
+        return k.cy + k.fy * (s - math.sin(b)) / math.cos(b)
+    return max(0.0, row(cfg.s_min)), min(float(k.height), row(cfg.s_max))
+
+
+def _rot(axis: int, a: float) -> np.ndarray:
+    """Right-handed rotation by ``a`` rad about axis 0 (x), 1 (y) or 2 (z)."""
+    c, s = math.cos(a), math.sin(a)
+    if axis == 0:
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    if axis == 1:
+        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+#: World (car) axes x forward, y left, z up, to camera axes x right, y down, z forward.
+_WORLD_TO_LEVEL_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+PARAMS = ("pitch", "yaw", "roll", "heave", "forward", "lateral")
+#: Finite-difference steps for the Jacobian: rad for rotations, m for translations.
+_STEPS = np.array([1e-5, 1e-5, 1e-5, 1e-4, 1e-3, 1e-4])
+
+
+class RoadPlane:
+    """Grid points on the road band, back-projected onto the road plane, and the exact
+    image motion a finite rigid motion of the camera gives them."""
+
+    def __init__(self, points: np.ndarray, k: Intrinsics, mount: Mount):
+        self.points, self.k, self.mount = np.asarray(points, dtype=float), k, mount
+        self.r_cw = _rot(0, -math.radians(mount.tilt_deg)).T @ _WORLD_TO_LEVEL_CAMERA
+        rays_c = np.column_stack([(self.points[:, 0] - k.cx) / k.fx, (self.points[:, 1] - k.cy) / k.fy,
+                                  np.ones(len(self.points))])
+        rays_w = rays_c @ self.r_cw  # rows: R_cw^T r
+        depth = mount.height_m / -rays_w[:, 2]
+        self.ground = np.array([0.0, 0.0, mount.height_m]) + rays_w * depth[:, None]
+        self._jac: np.ndarray | None = None
+        self._jac_forward = 0.0
+
+    def flow(self, p: np.ndarray) -> np.ndarray:
+        """(vx; vy) in px, stacked to length 2N, for parameters p = PARAMS: the car pitches
+        (nose down > 0), yaws (left > 0) and rolls (right side down > 0) by p[0:3] rad and the
+        camera moves up, forward and left by p[3:6] m."""
+        pitch, yaw, roll, heave, forward, lateral = p
+        body = _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+        r = self.r_cw @ body.T
+        centre = np.array([forward, lateral, self.mount.height_m + heave])
+        pc = (self.ground - centre) @ r.T
+        k = self.k
+        u = k.fx * pc[:, 0] / pc[:, 2] + k.cx - self.points[:, 0]
+        v = k.fy * pc[:, 1] / pc[:, 2] + k.cy - self.points[:, 1]
+        return np.concatenate([u, v])
+
+    def jacobian(self, p: np.ndarray) -> np.ndarray:
+        base = self.flow(p)
+        cols = []
+        for i, h in enumerate(_STEPS):
+            q = p.copy()
+            q[i] += h
+            cols.append((self.flow(q) - base) / h)
+        return np.column_stack(cols)
+
+    @property
+    def reference_forward(self) -> float:
+        """Forward step (m) at which the cached Jacobian was taken."""
+        return self._jac_forward
+
+    def jacobian_near(self, p: np.ndarray, forward_tol_m: float = 0.05) -> np.ndarray:
+        """The Jacobian at the forward step of ``p``, reused while the forward step stays
+        within ``forward_tol_m`` (it is what makes the model nonlinear; the small
+        rotations and heave barely change the Jacobian)."""
+        f = float(p[4]) if np.isfinite(p[4]) else 0.0
+        if self._jac is None or abs(f - self._jac_forward) > forward_tol_m:
+            q = np.zeros(len(PARAMS))
+            q[4] = f
+            self._jac, self._jac_forward = self.jacobian(q), f
+        return self._jac
+
+
+def norm_cols(a: np.ndarray) -> np.ndarray:
+    n = np.sqrt(np.einsum("ij,ij->j", a, a))
+    return np.where(n > 0, n, 1.0)
+
+
+def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[np.ndarray, float, int]:
+    """Robust fit of PARAMS (rad, rad, rad, m, m, m) to the measured flow at the plane's
+    points: Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
+
+    Returns the parameters, the robust residual scale (px) and the number of points used.
+    NaN flow (lost tracks) is ignored."""
+    b = np.concatenate([flow[:, 0], flow[:, 1]])
+    ok = np.isfinite(b)
+    n_used = int(ok.reshape(2, -1).all(axis=0).sum())
+    if ok.sum() < 12:
+        return np.full(len(PARAMS), np.nan), np.nan, n_used
+    b = b[ok]
+    p = np.zeros(len(PARAMS))
+    p[4] = plane.reference_forward  # start from the last forward step: the car keeps its speed
+    w = np.ones_like(b)
+    r = b - plane.flow(p)[ok]
+    for it in range(cfg.irls_passes):
+        j = plane.jacobian_near(p)[ok]
+        # Weighted normal equations, columns scaled to unit norm (rotations are ~f px/rad,
+        # translations ~10-100 px/m): 6 x 6, well conditioned.
+        scale_cols = norm_cols(j)
+        jn = j / scale_cols
+        jw = jn * w[:, None]
+        p = p + np.linalg.solve(jw.T @ jn + 1e-9 * np.eye(len(PARAMS)), jw.T @ r) / scale_cols
+        r = b - plane.flow(p)[ok]
+        scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
+        if it < 2:  # Huber first, from the least-squares start...
+            w = np.minimum(1.0, scale / np.maximum(np.abs(r), 1e-9))
+        else:  # ...then Tukey's biweight, which gives a far outlier no weight at all
+            w = np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
+    return p, 1.4826 * float(np.median(np.abs(r))), n_used
+
+
+def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
+                    cfg: MotionConfig, flow: Callable | None = None, paper_flow: Callable | None = None,
+                    progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+    """Stream frames once and return one row per frame pair (MOTION_COLUMNS).
+
+    t (s) is the midpoint (k + 0.5) / fps of the pair. With ``flow``, pitch, yaw, roll
+    (rad) and heave, forward, lateral (m) are the rigid-motion increments of the pair,
+    fitted on the road band (the flow is computed on that band only). With
+    ``paper_flow``, d_paper is the paper's grid-mean vertical flow (px) over the whole
+    frame. Columns without their flow are NaN. Only the previous frame is kept."""
+    y0, y1 = road_rows(k, mount, cfg)
+    road_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
+    full_pts = grid(k.width, k.height, cfg.grid_step_px)
+    if flow is not None and road_pts.shape[0] < 8:
+        raise ValueError(f"the road band (rows {y0:.0f}-{y1:.0f} px) holds too few grid points; "
+                         "check the camera tilt and the frame size")
+    # Flow is computed on the road band only (plus a margin for the flow's support).
+    top = int(max(0, np.floor(y0) - cfg.margin_px))
+    bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
+    crop_pts = road_pts - np.array([0, top], dtype=np.float32)
+    plane = RoadPlane(road_pts, k, mount)
+    n_params = len(PARAMS)
+    rows, prev = [], None
+    for i, frame in enumerate(frames):
+        if frame.shape != (k.height, k.width):
+            raise ValueError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
+                             f"are for {k.width}x{k.height}")
+        if prev is not None:
+            if flow is not None:
+                vec = flow(prev[top:bottom], frame[top:bottom], crop_pts)
+                p, resid, n = fit_motion(plane, vec, cfg)
+            else:
+                p, resid, n = np.full(n_params, np.nan), np.nan, 0
+            d = float(np.nanmean(paper_flow(prev, frame, full_pts)[:, 1])) if paper_flow else np.nan
+            rows.append(((i - 0.5) / fps, d, *p, resid, n))
+            if progress:
+                progress(1)
+        prev = frame
+    return pd.DataFrame(rows, columns=MOTION_COLUMNS)
+
+
+def paper_acceleration(d: np.ndarray, fps: float) -> np.ndarray:
+    """Algorithm 1, steps 4-5: v_i = (d_{i+1} - d_i) fps, a_i = (v_{i+1} - v_i) fps (px/s^2).
+    a_i belongs to time (i + 1.5) / fps, since d_i spans frames i and i + 1."""
+    return np.diff(np.diff(d) * fps) * fps
+
+
+#: Calibration bands (Hz). Below ~1.5 Hz the translation flow resolves body bounce; above
+#: it the pitch (rotation) flow carries the camera-mount acceleration far more cleanly.
+BANDS = ((0.5, 1.5), (1.5, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 14.0))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """a_z = sum over bands b of gain_pitch[b] * P_b + gain_heave[b] * H_b (m/s^2), where
+    P_b = -lever * pitch acceleration and H_b = translation (heave) acceleration, both
+    restricted to band b. The default, for videos without an IMU to fit against, takes the
+    translation estimate in the lowest band and the pitch estimate above it."""
+
+    bands: tuple[tuple[float, float], ...] = BANDS
+    gain_pitch: tuple[float, ...] = (0.0, 1.0, 1.0, 1.0, 1.0)
+    gain_heave: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 0.0)
+    fitted_on: tuple[str, ...] = ()
+
+    def coefficients(self) -> np.ndarray:
+        return np.ravel(np.column_stack([self.gain_pitch, self.gain_heave]))
+
+    def to_dict(self) -> dict:
+        return {"bands": [list(b) for b in self.bands], "gain_pitch": list(self.gain_pitch),
+                "gain_heave": list(self.gain_heave), "fitted_on": list(self.fitted_on)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Calibration:
+        return cls(bands=tuple(tuple(b) for b in d["bands"]), gain_pitch=tuple(d["gain_pitch"]),
+                   gain_heave=tuple(d["gain_heave"]), fitted_on=tuple(d.get("fitted_on", ())))
+
+
+def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
+                    bands: tuple[tuple[float, float], ...] = BANDS) -> np.ndarray:
+    """(n, 2 * len(bands)) columns P_b, H_b (m/s^2) for each band, interleaved."""
+    pitch_rate = motion.pitch.to_numpy() * fps
+    heave_rate = motion.heave.to_numpy() * fps
+    cols = []
+    for lo, hi in bands:
+        hi = min(hi, 0.45 * fps)
+        cols.append(-mount.lever_m * band_derivative(pitch_rate, fps, lo, hi))
+        cols.append(band_derivative(heave_rate, fps, lo, hi))
+    return np.column_stack(cols)
+
+
+def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], names: list[str],
+                    bands: tuple[tuple[float, float], ...] = BANDS, ridge: float = 1e-5) -> Calibration:
+    """Least-squares band gains mapping each drive's components to its IMU target
+    (camera-mount acc_z, band-passed, at the pair times). Ridge keeps an empty band tame."""
+    x = np.vstack(components)
+    y = np.concatenate(targets)
+    ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if y.size < 4 * x.shape[1]:
+        raise ValueError(f"{y.size} samples are too few to calibrate {x.shape[1]} gains")
+    norm = np.sqrt(np.mean(x**2, axis=0)) + 1e-12
+    xn = x / norm
+    c = np.linalg.solve(xn.T @ xn + ridge * y.size * np.eye(x.shape[1]), xn.T @ y) / norm
+    return Calibration(bands=bands, gain_pitch=tuple(float(v) for v in c[0::2]),
+                       gain_heave=tuple(float(v) for v in c[1::2]), fitted_on=tuple(names))
+
+
+def acceleration(motion: pd.DataFrame, fps: float, mount: Mount,
+                 calibration: Calibration = Calibration()) -> pd.DataFrame:
+    """Per frame pair: t (s), pitch_rate (rad/s), a_z (m/s^2, camera mount, within the
+    calibration bands) and a_z_px (the paper's px/s^2, time-aligned, NaN at the ends).
+    Columns are NaN where the motion lacks the estimate."""
+    out = pd.DataFrame({"t": motion.t.to_numpy(), "pitch_rate": motion.pitch.to_numpy() * fps})
+    if np.isfinite(motion.pitch.to_numpy()).any():
+        out["a_z"] = band_components(motion, fps, mount, calibration.bands) @ calibration.coefficients()
+    else:
+        out["a_z"] = np.nan
+    d = motion.d_paper.to_numpy()
+    a_px = np.full(len(d), np.nan)
+    if np.isfinite(d).sum() >= 3:
+        # a_i sits at (i + 1.5) / fps and pair k at (k + 0.5) / fps: a_i lands on k = i + 1.
+        a = paper_acceleration(d, fps)
+        a_px[1:1 + a.size] = a
+    out["a_z_px"] = a_px
+    return out

@@ -1,0 +1,60 @@
+"""Signal helpers: smooth band weights, band-limited differentiation, band-pass,
+resampling. Frequencies in Hz, sample rates in Hz."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+
+def band_weights(freqs: np.ndarray, lo: float, hi: float, octave: float = 0.5) -> np.ndarray:
+    """Smooth band-pass gain: 1 in [lo, hi], raised-cosine roll-off over ``octave``."""
+    w = np.ones_like(freqs)
+    with np.errstate(divide="ignore"):
+        lo_oct = np.log2(np.maximum(freqs, 1e-12) / lo)
+        hi_oct = np.log2(np.maximum(freqs, 1e-12) / hi)
+    w = np.where(lo_oct < 0, 0.5 * (1 + np.cos(np.pi * np.clip(-lo_oct / octave, 0, 1))), w)
+    w = np.where(hi_oct > 0, 0.5 * (1 + np.cos(np.pi * np.clip(hi_oct / octave, 0, 1))), w)
+    return w
+
+
+def band_derivative(x: np.ndarray, fs: float, lo: float, hi: float, order: int = 1) -> np.ndarray:
+    """Band-limited ``order``-th time derivative of x sampled at fs (Hz), done in the
+    frequency domain (exact i*omega gain, zero phase); NaNs are interpolated first and
+    the ends are mirrored to keep edge ringing out of the data."""
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    if n < 4:
+        raise ValueError(f"need at least 4 samples to differentiate, got {n}")
+    bad = ~np.isfinite(x)
+    if bad.all():
+        return np.full(n, np.nan)
+    if bad.any():
+        idx = np.arange(n)
+        x = np.interp(idx, idx[~bad], x[~bad])
+    pad = min(n - 1, max(8, n // 4))
+    y = np.concatenate([x[pad:0:-1], x, x[-2:-pad - 2:-1]])
+    y = y - np.linspace(y[0], y[-1], y.size)
+    spec = np.fft.rfft(y)
+    f = np.fft.rfftfreq(y.size, 1 / fs)
+    spec *= band_weights(f, lo, hi) * (2j * np.pi * f) ** order
+    return np.fft.irfft(spec, y.size)[pad:pad + n]
+
+
+def bandpass(x: np.ndarray, fs: float, lo: float, hi: float, order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth band-pass (filtfilt); ``hi`` is clipped below Nyquist."""
+    hi = min(hi, 0.45 * fs)
+    sos = signal.butter(order, [lo, hi], btype="band", fs=fs, output="sos")
+    return signal.sosfiltfilt(sos, np.asarray(x, dtype=float))
+
+
+def resample_to(t_new: np.ndarray, t: np.ndarray, x: np.ndarray, fs_new: float) -> np.ndarray:
+    """x(t) at times t_new: low-passed to 0.45 fs_new first when x is faster, so the
+    result does not alias."""
+    t = np.asarray(t, dtype=float)
+    fs = 1.0 / np.median(np.diff(t))
+    x = np.asarray(x, dtype=float)
+    if fs > fs_new * 1.05:
+        sos = signal.butter(6, 0.45 * fs_new, btype="low", fs=fs, output="sos")
+        x = signal.sosfiltfilt(sos, x)
+    return np.interp(t_new, t, x)

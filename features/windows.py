@@ -1,0 +1,113 @@
+"""Fixed windows over a drive: features of the camera trace, the IMU reference, labels.
+
+A window is labeled ``pothole`` or ``bump`` when an axle crosses such a defect inside
+it (the crossing nearest the window's centre wins if there are two); otherwise
+``rough`` when more than half of it is spent on a rough segment; otherwise ``smooth``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from features.signal import bandpass
+from features.spectral import spectral_features, time_features
+
+FEATURE_SCHEMA_VERSION = "windows/1"
+CLASSES = ("smooth", "rough", "bump", "pothole")
+G = 9.81
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """Window length and hop (s), samples in the resampled trace, the band (Hz) the IMU
+    reference is filtered to, and the least share of finite camera samples a window
+    needs."""
+
+    length_s: float = field(default=2.0, metadata={"range": (0.5, 30.0)})
+    hop_s: float = field(default=0.5, metadata={"range": (0.05, 30.0)})
+    trace_len: int = field(default=64, metadata={"range": (8, 1024)})
+    band_hz: tuple[float, float] = field(default=(0.5, 14.0), metadata={"range": (0.05, 100.0)})
+    min_valid: float = field(default=0.8, metadata={"range": (0.0, 1.0)})
+
+
+def trace_columns(n: int, prefix: str = "") -> list[str]:
+    return [f"{prefix}trace_{i:02d}" for i in range(n)]
+
+
+def window_starts(duration_s: float, cfg: WindowConfig) -> np.ndarray:
+    """Start times (s) of every whole window inside [0, duration_s]."""
+    n = int(np.floor((duration_s - cfg.length_s) / cfg.hop_s + 1e-9)) + 1
+    return np.arange(max(n, 0)) * cfg.hop_s
+
+
+def window_labels(starts: np.ndarray, length_s: float, events: pd.DataFrame, duration_s: float) -> list[str]:
+    """The label of each window from the drive's events (see module docstring)."""
+    labels = []
+    defects = events[events.label.isin(["bump", "pothole"])]
+    crossings = [(t, lab) for lab, tf, tr in zip(defects.label, defects.t_front, defects.t_rear, strict=True)
+                 for t in (tf, tr) if np.isfinite(t)]
+    rough = events[events.label == "rough"]
+    spans = [(tf, te if np.isfinite(te) else duration_s)
+             for tf, te in zip(rough.t_front, rough.t_rear_end, strict=True)]
+    for t0 in starts:
+        t1, mid = t0 + length_s, t0 + length_s / 2
+        inside = [(abs(t - mid), lab) for t, lab in crossings if t0 <= t < t1]
+        if inside:
+            labels.append(min(inside)[1])
+            continue
+        on_rough = sum(max(0.0, min(t1, b) - max(t0, a)) for a, b in spans)
+        labels.append("rough" if on_rough > length_s / 2 else "smooth")
+    return labels
+
+
+def signal_windows(t: np.ndarray, x: np.ndarray, fs: float, starts: np.ndarray, cfg: WindowConfig,
+                   rate: np.ndarray | None = None, prefix: str = "") -> pd.DataFrame:
+    """Features of x (one row per window start): time and spectral features, pitch-rate
+    RMS and peak (rad/s) when ``rate`` is given, and the trace resampled to trace_len
+    points. Rows whose window holds too few finite samples are NaN."""
+    rows = []
+    for t0 in starts:
+        sel = (t >= t0) & (t < t0 + cfg.length_s)
+        w = x[sel]
+        finite = np.isfinite(w)
+        expected = cfg.length_s * fs
+        if finite.sum() < max(8, cfg.min_valid * expected):
+            rows.append({})
+            continue
+        tw = t[sel][finite]
+        w = w[finite]
+        row = {**time_features(w), **spectral_features(w, fs)}
+        if rate is not None:
+            r = rate[sel]
+            r = r[np.isfinite(r)]
+            r = r - r.mean() if r.size else np.full(1, np.nan)
+            row["pitch_rate_rms"] = float(np.sqrt(np.mean(r**2)))
+            row["pitch_rate_peak"] = float(np.max(np.abs(r)))
+        grid = t0 + (np.arange(cfg.trace_len) + 0.5) * cfg.length_s / cfg.trace_len
+        row.update(zip(trace_columns(cfg.trace_len), np.interp(grid, tw, w), strict=True))
+        rows.append(row)
+    out = pd.DataFrame(rows, index=range(len(starts)))
+    return out.add_prefix(prefix)
+
+
+def drive_windows(camera: pd.DataFrame, fps: float, imu: pd.DataFrame, events: pd.DataFrame,
+                  drive_id: str, split: str, duration_s: float, cfg: WindowConfig) -> pd.DataFrame:
+    """All windows of one drive: ids, times, label, camera features and ``imu_`` features.
+
+    camera: t (s), a_z (m/s^2 or px/s^2), pitch_rate (rad/s) per frame pair.
+    imu: t, cam_acc_z (m/s^2 proper, camera mount), gyro_y (rad/s)."""
+    starts = window_starts(duration_s, cfg)
+    head = pd.DataFrame({"drive_id": drive_id, "split": split, "t_start": starts,
+                         "t_end": starts + cfg.length_s,
+                         "label": window_labels(starts, cfg.length_s, events, duration_s)})
+    cam = signal_windows(camera.t.to_numpy(), camera.a_z.to_numpy(), fps, starts, cfg,
+                         rate=camera.pitch_rate.to_numpy())
+    t_imu = imu.t.to_numpy()
+    fs_imu = 1.0 / np.median(np.diff(t_imu))
+    acc = bandpass(imu.cam_acc_z.to_numpy() - G, fs_imu, *cfg.band_hz)
+    ref = signal_windows(t_imu, acc, fs_imu, starts, cfg, rate=imu.gyro_y.to_numpy(), prefix="imu_")
+    out = pd.concat([head, cam, ref], axis=1)
+    return out[out[cam.columns[0]].notna() & out[ref.columns[0]].notna()].reset_index(drop=True)

@@ -1,0 +1,261 @@
+"""`pipeline features`: camera acceleration, per-window features and fidelity.
+
+For each method and drive: the video's camera motion (the expensive, resumable part)
+goes to ``features/<method>/motion/<drive_id>.parquet``. Then, cheaply and every time:
+a calibration fitted on the train drives against the camera-mount IMU, the acceleration
+traces, ``windows.parquet`` (written last) and, on the test drives, ``fidelity.json``
+with the paper's Fig. 3 and Fig. 4 remade as PNGs (``--report``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from features.extract import DEFAULT_METHOD, METHODS, Method, get_method, video_motion
+from features.fidelity import fidelity
+from features.motion import (
+    MOTION_MODEL_VERSION,
+    Calibration,
+    Intrinsics,
+    MotionConfig,
+    Mount,
+    acceleration,
+    band_components,
+    fit_calibration,
+)
+from features.signal import bandpass, resample_to
+from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
+from pipeline import layout
+from pipeline.config import ConfigError, check_int, from_dict, to_dict
+from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, write_parquet
+
+G = 9.81
+FIDELITY_BAND = (0.5, 8.0)
+MAX_LAG_S = 0.2
+
+
+@dataclasses.dataclass(frozen=True)
+class FeaturesConfig:
+    motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
+    windows: WindowConfig = dataclasses.field(default_factory=WindowConfig)
+    calibrate: bool = True
+
+
+def features_dir(root: Path, method: str) -> Path:
+    return Path(root) / "features" / method
+
+
+def motion_identity(method: Method, cfg: MotionConfig) -> str:
+    text = json.dumps({"method": dataclasses.asdict(method), "motion": dataclasses.asdict(cfg),
+                       "version": layout.CODEBASE_VERSION, "model": MOTION_MODEL_VERSION}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_dataset(root: Path) -> tuple[layout.InfoJson, pd.DataFrame]:
+    info = layout.InfoJson.load(root)
+    drives = read_parquet(Path(root) / layout.DRIVES_PATH, layout.SCHEMAS["drives"])
+    return info, drives
+
+
+def intrinsics_of(info: layout.InfoJson) -> Intrinsics:
+    return Intrinsics(info.fx, info.fy, info.cx, info.cy, info.width, info.height)
+
+
+def mount_of(row) -> Mount:
+    return Mount(height_m=float(row.cam_height_m), tilt_deg=float(row.cam_tilt_deg), lever_m=float(row.cam_lever_m))
+
+
+def motion_task(root: str, drive: dict, method_name: str, cfg: MotionConfig, k: Intrinsics,
+                video: str, identity: str) -> str:
+    """Compute and atomically write one drive's motion (runs in a worker)."""
+    method = METHODS[method_name]
+    row = pd.Series(drive)
+    path = layout.drive_dir(Path(root), row.drive_id) / video
+    motion, info, _ = video_motion(path, method, intrinsics=k, mount=mount_of(row), cfg=cfg)
+    out = features_dir(Path(root), method_name) / "motion" / f"{row.drive_id}.parquet"
+    write_parquet(motion, out, "motion/1", {"identity": identity, "fps": repr(info.fps)})
+    return row.drive_id
+
+
+def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method,
+                   cfg: MotionConfig, workers: int, progress: bool) -> None:
+    identity = motion_identity(method, cfg)
+    mdir = features_dir(root, method.name) / "motion"
+    todo = [d for d in drives.to_dict("records")
+            if parquet_metadata(mdir / f"{d['drive_id']}.parquet").get("identity") != identity]
+    bar = tqdm(total=len(drives), initial=len(drives) - len(todo), unit="drive",
+               desc=f"features {method.name}", disable=not progress)
+    args = [(str(root), d, method.name, cfg, intrinsics_of(info), info.video, identity) for d in todo]
+    if workers <= 1:
+        for a in args:
+            motion_task(*a)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            for f in as_completed([pool.submit(motion_task, *a) for a in args]):
+                f.result()
+                bar.update()
+    bar.close()
+
+
+def imu_target(imu: pd.DataFrame, t: np.ndarray, fps: float, band: tuple[float, float]) -> np.ndarray:
+    """Camera-mount IMU acc_z (dynamic part, m/s^2) band-passed and sampled at times t."""
+    fs = 1.0 / np.median(np.diff(imu.t.to_numpy()))
+    acc = bandpass(imu.cam_acc_z.to_numpy() - G, fs, *band)
+    return resample_to(t, imu.t.to_numpy(), acc, fps)
+
+
+def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method, cfg: FeaturesConfig,
+               report: bool) -> dict:
+    """Calibration, acceleration, windows and fidelity for one method (motion computed)."""
+    fdir = features_dir(root, method.name)
+    fps = float(info.fps)
+    motions, imus, events = {}, {}, {}
+    for d in drives.itertuples():
+        motions[d.drive_id] = read_parquet(fdir / "motion" / f"{d.drive_id}.parquet", "motion/1")
+        ddir = layout.drive_dir(root, d.drive_id)
+        imus[d.drive_id] = read_parquet(ddir / "imu.parquet", layout.SCHEMAS["imu"])
+        events[d.drive_id] = read_parquet(ddir / "events.parquet", layout.SCHEMAS["events"])
+    mounts = {d.drive_id: mount_of(d) for d in drives.itertuples()}
+
+    calibration = Calibration()
+    train = drives[drives.split == "train"].drive_id.tolist()
+    if method.flow is not None and cfg.calibrate and train:
+        span = (calibration.bands[0][0], min(calibration.bands[-1][1], 0.45 * fps))
+        comps = [band_components(motions[d], fps, mounts[d], calibration.bands) for d in train]
+        targets = [imu_target(imus[d], motions[d].t.to_numpy(), fps, span) for d in train]
+        calibration = fit_calibration(comps, targets, train, calibration.bands)
+    atomic_write_text(fdir / "calibration.json", json.dumps(calibration.to_dict(), indent=2))
+
+    windows, accels = [], {}
+    for d in drives.itertuples():
+        acc = acceleration(motions[d.drive_id], fps, mounts[d.drive_id], calibration)
+        if method.flow is None:
+            # The paper's trace, in px/s^2; its grid-mean flow D (px per frame) is, read
+            # as a rotation, a pitch rate of -D fps / fy.
+            acc["a_z"] = acc["a_z_px"]
+            acc["pitch_rate"] = -motions[d.drive_id].d_paper.to_numpy() * fps / info.fy
+        accels[d.drive_id] = acc
+        write_parquet(acc, fdir / "accel" / f"{d.drive_id}.parquet", "accel/1", {"units": method.units})
+        windows.append(drive_windows(acc, fps, imus[d.drive_id], events[d.drive_id], d.drive_id, d.split,
+                                     float(d.duration_s), cfg.windows))
+    table = pd.concat(windows, ignore_index=True)
+    write_parquet(table, fdir / "windows.parquet", FEATURE_SCHEMA_VERSION,
+                  {"feature_schema": FEATURE_SCHEMA_VERSION, "method": method.name, "units": method.units,
+                   "window": json.dumps(to_dict(cfg.windows))})
+
+    test = drives[drives.split == "test"].drive_id.tolist()
+    per_drive = {}
+    for did in test:
+        acc, imu = accels[did], imus[did]
+        t, a = acc.t.to_numpy(), acc.a_z.to_numpy()
+        cam = fidelity(t, a, fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
+        cg = fidelity(t, a, fps, imu.t.to_numpy(), imu.acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
+        per_drive[did] = {"camera_mount": cam, "cg": cg}
+    summary = summarize(per_drive, method)
+    result = {"method": method.name, "units": method.units, "band_hz": list(FIDELITY_BAND),
+              "max_lag_s": MAX_LAG_S, "test_drives": test, "summary": summary, "per_drive": per_drive,
+              "calibration": calibration.to_dict(), "n_windows": int(len(table)),
+              "labels": table.label.value_counts().to_dict()}
+    atomic_write_text(fdir / "fidelity.json", json.dumps(result, indent=2))
+    if report and test:
+        from pipeline.report import fidelity_figures
+
+        fidelity_figures(fdir, method, accels[test[0]], imus[test[0]], events[test[0]], test[0], fps,
+                         per_drive[test[0]], FIDELITY_BAND)
+    return result
+
+
+def summarize(per_drive: dict, method: Method) -> dict:
+    """Means over test drives of the fidelity figures."""
+    if not per_drive:
+        return {}
+    out = {}
+    for ref in ("camera_mount", "cg"):
+        rows = [v[ref] for v in per_drive.values()]
+        out[ref] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    if method.flow is None:  # px/s^2 has no amplitude to compare
+        for ref in out.values():
+            for k in ("amplitude_err_pct", "rms_err_pct", "rms_cam"):
+                ref[k] = None
+    return out
+
+
+def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfig(), workers: int = 1,
+             report: bool = False, progress: bool = True) -> dict[str, dict]:
+    root = Path(root)
+    info, drives = load_dataset(root)
+    results = {}
+    for name in methods:
+        method = get_method(name)
+        t0 = time.perf_counter()
+        compute_motion(root, info, drives, method, cfg.motion, workers, progress)
+        wall = time.perf_counter() - t0
+        results[name] = run_method(root, info, drives, method, cfg, report)
+        results[name]["motion_wall_s"] = wall
+    return results
+
+
+def print_table(results: dict[str, dict]) -> None:
+    print(f"{'method':>10} {'units':>7} {'r cam':>6} {'lag s':>6} {'r CG':>6} {'f cam':>6} {'f IMU':>6} "
+          f"{'f err':>6} {'amp err %':>9}")
+    for name, res in results.items():
+        s = res["summary"].get("camera_mount")
+        if not s:
+            print(f"{name:>10}  (no test drives)")
+            continue
+        cg = res["summary"]["cg"]
+        amp = "-" if s["amplitude_err_pct"] is None else f"{s['amplitude_err_pct']:+.0f}"
+        print(f"{name:>10} {res['units']:>7} {s['r']:6.3f} {s['lag_s']:+6.3f} {cg['r']:6.3f} {s['f_cam_hz']:6.2f} "
+              f"{s['f_imu_hz']:6.2f} {s['f_err_hz']:6.3f} {amp:>9}")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("features", help="camera acceleration, window features and fidelity")
+    p.add_argument("--data", required=True, type=Path, help="dataset folder from `pipeline generate`")
+    p.add_argument("--method", default=DEFAULT_METHOD,
+                   help=f"{', '.join(METHODS)} or all (default {DEFAULT_METHOD})")
+    p.add_argument("--config", type=Path, help="TOML with [motion], [windows] and calibrate")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--report", action="store_true", help="also draw fig3/fig4 PNGs")
+    p.set_defaults(run=run)
+
+
+def load_features_config(path: Path | None) -> FeaturesConfig:
+    if path is None:
+        return FeaturesConfig()
+    import tomllib
+
+    try:
+        return from_dict(FeaturesConfig, tomllib.loads(Path(path).read_text()))
+    except FileNotFoundError:
+        raise ConfigError(f"--config: no such file {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"--config: {path} is not valid TOML ({exc})") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    workers = check_int("--workers", args.workers, 1, 256)
+    methods = list(METHODS) if args.method == "all" else [args.method]
+    for m in methods:
+        if m not in METHODS:
+            raise ConfigError(f"--method: unknown method {m!r}; allowed: {', '.join(METHODS)}, all")
+    cfg = load_features_config(args.config)
+    if not (Path(args.data) / layout.INFO_PATH).exists():
+        raise InputError(f"{args.data}: no dataset here (run `pipeline generate` first)")
+    results = features(args.data, methods, cfg, workers, args.report)
+    print_table(results)
+    for name in results:
+        print(f"{name}: {features_dir(args.data, name)}")
+    return 0

@@ -1,0 +1,77 @@
+"""Pictures of the camera-against-IMU comparison: the paper's Fig. 3 and Fig. 4 remade."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from features.extract import Method  # noqa: E402
+from features.signal import bandpass, resample_to  # noqa: E402
+
+G = 9.81
+COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
+
+
+def _spectrum(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hann-windowed FFT magnitude of the whole trace, zero-padded to 0.01 Hz."""
+    n = max(x.size, int(fs / 0.01))
+    return np.fft.rfftfreq(n, 1 / fs), np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size), n)) / x.size
+
+
+def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd.DataFrame,
+                     events: pd.DataFrame, drive_id: str, fps: float, fid: dict,
+                     band: tuple[float, float]) -> list[Path]:
+    """fig3_timeline.png (camera a_z against IMU a_z) and fig4_spectrum.png (FFT peaks)."""
+    t = accel.t.to_numpy()
+    a = accel.a_z.to_numpy()
+    good = np.isfinite(a)
+    cam = bandpass(np.interp(t, t[good], a[good]), fps, *band)
+    fs_imu = 1.0 / np.median(np.diff(imu.t))
+    mount = resample_to(t, imu.t.to_numpy(), bandpass(imu.cam_acc_z.to_numpy() - G, fs_imu, *band), fps)
+    cg = resample_to(t, imu.t.to_numpy(), bandpass(imu.acc_z.to_numpy() - G, fs_imu, *band), fps)
+    cm, fc = fid["camera_mount"], fid["cg"]
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(12, 4.5), constrained_layout=True)
+    ax.plot(t, mount, lw=0.9, color="tab:blue", label="IMU at camera mount")
+    ax.plot(t, cg, lw=0.7, color="tab:gray", alpha=0.7, label="IMU at CG")
+    unit = method.units
+    if unit == "m/s^2":
+        ax.plot(t, cam, lw=0.9, color="tab:red", label=f"camera ({method.name})")
+        ax.set_ylabel("a_z (m/s²), band-passed")
+    else:
+        ax2 = ax.twinx()
+        ax2.plot(t, cam, lw=0.9, color="tab:red", label=f"camera ({method.name}, px/s²)")
+        ax2.set_ylabel("camera a_z (px/s²)", color="tab:red")
+        ax.set_ylabel("IMU a_z (m/s²), band-passed")
+    for e in events[events.label != "rough"].itertuples():
+        ax.axvline(e.t_front, color=COLOURS[e.label], ls="--", lw=1)
+    ax.set_xlabel("t (s)")
+    ax.set_title(f"{drive_id}: camera vs IMU, {band[0]}-{band[1]} Hz — r = {cm['r']:.2f} "
+                 f"(camera mount, lag {cm['lag_s'] * 1000:+.0f} ms), r = {fc['r']:.2f} (CG); "
+                 "dashed: front axle on a bump/pothole")
+    ax.legend(loc="upper right", fontsize=8)
+    paths.append(Path(out_dir) / "fig3_timeline.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
+    for ax, (name, x, f_peak) in zip(axes, [(f"camera ({method.name})", cam, cm["f_peak_cam_hz"]),
+                                           ("IMU at camera mount", mount, cm["f_peak_imu_hz"])], strict=True):
+        f, mag = _spectrum(x[np.isfinite(x)], fps)
+        inside = (f >= band[0] * 0.5) & (f <= band[1] * 1.2)
+        ax.plot(f[inside], mag[inside], lw=1)
+        ax.axvline(f_peak, color="red", ls="--")
+        ax.set(xlabel="frequency (Hz)", ylabel="|FFT|", title=f"{name}: peak {f_peak:.2f} Hz")
+    fig.suptitle(f"{drive_id}: mean of 4 s FFT peaks, camera {cm['f_cam_hz']:.2f} Hz vs IMU {cm['f_imu_hz']:.2f} Hz "
+                 f"(paper: 0.80 vs 0.87 Hz); red: whole-drive peak")
+    paths.append(Path(out_dir) / "fig4_spectrum.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,86 @@
+"""`pipeline features` end to end on the tiny generated dataset."""
+
+import json
+import shutil
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from features.windows import FEATURE_SCHEMA_VERSION
+from pipeline.cli import main
+
+
+@pytest.fixture(scope="module")
+def featured(tiny_dataset, tmp_path_factory):
+    src, _ = tiny_dataset
+    root = tmp_path_factory.mktemp("feat") / "data"
+    shutil.copytree(src, root)
+    assert main(["features", "--data", str(root), "--method", "dis", "--report"]) == 0
+    return root
+
+
+def test_windows_table_is_readable_everywhere(featured):
+    path = featured / "features" / "dis" / "windows.parquet"
+    meta = pq.read_schema(path).metadata
+    assert meta[b"feature_schema"] == FEATURE_SCHEMA_VERSION.encode()
+    w = pd.read_parquet(path)
+    for col in ("drive_id", "split", "t_start", "t_end", "label", "rms", "peak", "crest", "kurtosis",
+                "skewness", "dom_freq", "centroid", "band_low", "band_mid", "band_high", "wk_rms",
+                "pitch_rate_rms", "trace_00", "imu_rms", "imu_wk_rms", "imu_trace_63"):
+        assert col in w, col
+    assert set(w.label) <= {"smooth", "rough", "bump", "pothole"}
+    assert set(w.split) == {"train", "val", "test"}
+    assert np.isfinite(w.select_dtypes("number").to_numpy()).all()
+    assert duckdb.sql(f"select count(*) from '{path}'").fetchall()[0][0] == len(w)
+    # 6 s drives, 2 s windows every 0.5 s: 9 windows each
+    assert len(w) == 3 * 9
+
+
+def test_fidelity_and_figures_are_written(featured):
+    fdir = featured / "features" / "dis"
+    fid = json.loads((fdir / "fidelity.json").read_text())
+    s = fid["summary"]["camera_mount"]
+    assert -1 <= s["r"] <= 1 and abs(s["lag_s"]) <= 0.2
+    assert fid["test_drives"] == ["drive_00002"]
+    assert (fdir / "fig3_timeline.png").stat().st_size > 10_000
+    assert (fdir / "fig4_spectrum.png").stat().st_size > 10_000
+    cal = json.loads((fdir / "calibration.json").read_text())
+    assert cal["fitted_on"] == ["drive_00000"]
+
+
+def test_camera_pitch_rate_tracks_the_gyro_even_on_tiny_drives(featured):
+    """At 160x120 and 6 s the calibrated a_z is weak, but the rotation flow is not."""
+    from features.signal import bandpass, resample_to
+
+    for did in ("drive_00000", "drive_00001", "drive_00002"):
+        acc = pd.read_parquet(featured / "features" / "dis" / "accel" / f"{did}.parquet")
+        imu = pd.read_parquet(featured / "drives" / did / "imu.parquet")
+        t = acc.t.to_numpy()
+        est = bandpass(acc.pitch_rate.to_numpy(), 30, 0.5, 8)
+        gyro = resample_to(t, imu.t.to_numpy(), bandpass(imu.gyro_y.to_numpy(), 200, 0.5, 8), 30)
+        keep = (t > 1) & (t < t[-1] - 1)
+        assert np.corrcoef(est[keep], gyro[keep])[0, 1] > 0.7, did
+
+
+def test_rerun_reuses_the_motion(featured):
+    m = featured / "features" / "dis" / "motion" / "drive_00000.parquet"
+    before = m.stat().st_mtime_ns
+    assert main(["features", "--data", str(featured), "--method", "dis"]) == 0
+    assert m.stat().st_mtime_ns == before
+
+
+def test_paper_method_runs_in_pixels(featured):
+    assert main(["features", "--data", str(featured), "--method", "paper"]) == 0
+    fid = json.loads((featured / "features" / "paper" / "fidelity.json").read_text())
+    assert fid["units"] == "px/s^2"
+    assert fid["summary"]["camera_mount"]["amplitude_err_pct"] is None
+
+
+def test_missing_dataset_and_unknown_method_are_clear_errors(tmp_path, capsys):
+    assert main(["features", "--data", str(tmp_path)]) == 2
+    assert "no dataset here" in capsys.readouterr().err
+    assert main(["features", "--data", str(tmp_path), "--method", "magic"]) == 2
+    assert "unknown method" in capsys.readouterr().err
