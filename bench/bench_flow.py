@@ -139,7 +139,6 @@ def main() -> None:
         ("dis fast", Method("dis", "dis", {"preset": "fast"}), MotionConfig()),
         ("farneback L3 w15 (paper params)", Method("fb", "farneback", {}), MotionConfig()),
         ("farneback L5 w21", Method("fb", "farneback", {"levels": 5, "winsize": 21}), MotionConfig()),
-        ("farneback L4 w31", Method("fb", "farneback", {"levels": 4, "winsize": 31}), MotionConfig()),
         ("dis, ROI s<=0.25", METHODS["dis"], MotionConfig(s_max=0.25)),
         ("dis, ROI s<=0.5", METHODS["dis"], MotionConfig(s_max=0.5)),
         ("dis, grid 4 px", METHODS["dis"], MotionConfig(grid_step_px=4)),

@@ -324,10 +324,12 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
 
 def acceleration(motion: pd.DataFrame, fps: float, mount: Mount,
                  calibration: Calibration = Calibration()) -> pd.DataFrame:
-    """Per frame pair: t (s), pitch_rate (rad/s), a_z (m/s^2, camera mount, within the
-    calibration bands) and a_z_px (the paper's px/s^2, time-aligned, NaN at the ends).
+    """Per frame pair: t (s), pitch_rate and roll_rate (rad/s), speed (m/s, from the forward
+    step), a_z (m/s^2, camera mount, within the calibration bands) and a_z_px (the paper's
+    px/s^2, time-aligned, NaN at the ends).
     Columns are NaN where the motion lacks the estimate."""
-    out = pd.DataFrame({"t": motion.t.to_numpy(), "pitch_rate": motion.pitch.to_numpy() * fps})
+    out = pd.DataFrame({"t": motion.t.to_numpy(), "pitch_rate": motion.pitch.to_numpy() * fps,
+                        "roll_rate": motion.roll.to_numpy() * fps, "speed": motion.forward.to_numpy() * fps})
     if np.isfinite(motion.pitch.to_numpy()).any():
         out["a_z"] = band_components(motion, fps, mount, calibration.bands) @ calibration.coefficients()
     else:

@@ -15,7 +15,7 @@ import pandas as pd
 from features.signal import bandpass
 from features.spectral import spectral_features, time_features
 
-FEATURE_SCHEMA_VERSION = "windows/1"
+FEATURE_SCHEMA_VERSION = "windows/3"
 CLASSES = ("smooth", "rough", "bump", "pothole")
 G = 9.81
 
@@ -63,12 +63,23 @@ def window_labels(starts: np.ndarray, length_s: float, events: pd.DataFrame, dur
     return labels
 
 
+def _rate_stats(r: np.ndarray, name: str) -> dict[str, float]:
+    r = r[np.isfinite(r)]
+    r = r - r.mean() if r.size else np.full(1, np.nan)
+    return {f"{name}_rms": float(np.sqrt(np.mean(r**2))), f"{name}_peak": float(np.max(np.abs(r)))}
+
+
 def signal_windows(t: np.ndarray, x: np.ndarray, fs: float, starts: np.ndarray, cfg: WindowConfig,
-                   rate: np.ndarray | None = None, prefix: str = "") -> pd.DataFrame:
-    """Features of x (one row per window start): time and spectral features, pitch-rate
-    RMS and peak (rad/s) when ``rate`` is given, and the trace resampled to trace_len
-    points. Rows whose window holds too few finite samples are NaN."""
+                   rates: dict[str, np.ndarray] | None = None, prefix: str = "",
+                   speed: tuple[np.ndarray, np.ndarray] | None = None) -> pd.DataFrame:
+    """Features of x (one row per window start): time and spectral features; for each
+    named angular rate (rad/s, same samples as x) its RMS, peak and resampled trace
+    (``<name>_trace_NN``); x itself resampled to trace_len points (``trace_NN``); and,
+    given ``speed`` = (times, m/s), the window's median ``speed``: the same road shakes a
+    car harder the faster it goes. Rows whose window holds too few finite samples are
+    empty (NaN)."""
     rows = []
+    rates = rates or {}
     for t0 in starts:
         sel = (t >= t0) & (t < t0 + cfg.length_s)
         w = x[sel]
@@ -80,34 +91,49 @@ def signal_windows(t: np.ndarray, x: np.ndarray, fs: float, starts: np.ndarray, 
         tw = t[sel][finite]
         w = w[finite]
         row = {**time_features(w), **spectral_features(w, fs)}
-        if rate is not None:
-            r = rate[sel]
-            r = r[np.isfinite(r)]
-            r = r - r.mean() if r.size else np.full(1, np.nan)
-            row["pitch_rate_rms"] = float(np.sqrt(np.mean(r**2)))
-            row["pitch_rate_peak"] = float(np.max(np.abs(r)))
         grid = t0 + (np.arange(cfg.trace_len) + 0.5) * cfg.length_s / cfg.trace_len
+        for name, rate in rates.items():
+            r = rate[sel]
+            row.update(_rate_stats(r, name))
+            ok = np.isfinite(r)
+            trace = np.interp(grid, t[sel][ok], r[ok]) if ok.sum() > 1 else np.zeros(cfg.trace_len)
+            row.update(zip(trace_columns(cfg.trace_len, f"{name}_"), trace, strict=True))
         row.update(zip(trace_columns(cfg.trace_len), np.interp(grid, tw, w), strict=True))
+        if speed is not None:
+            ts, vs = speed
+            inside = (ts >= t0) & (ts < t0 + cfg.length_s) & np.isfinite(vs)
+            row["speed"] = float(np.median(vs[inside])) if inside.any() else np.nan
         rows.append(row)
     out = pd.DataFrame(rows, index=range(len(starts)))
     return out.add_prefix(prefix)
 
 
 def drive_windows(camera: pd.DataFrame, fps: float, imu: pd.DataFrame, events: pd.DataFrame,
-                  drive_id: str, split: str, duration_s: float, cfg: WindowConfig) -> pd.DataFrame:
+                  drive_id: str, split: str, duration_s: float, cfg: WindowConfig,
+                  odometry: pd.DataFrame | None = None) -> pd.DataFrame:
     """All windows of one drive: ids, times, label, camera features and ``imu_`` features.
 
-    camera: t (s), a_z (m/s^2 or px/s^2), pitch_rate (rad/s) per frame pair.
-    imu: t, cam_acc_z (m/s^2 proper, camera mount), gyro_y (rad/s)."""
+    camera: t (s), a_z (m/s^2 or px/s^2), pitch_rate and roll_rate (rad/s), speed (m/s)
+    per frame pair. imu: t, cam_acc_z (m/s^2 proper, camera mount), gyro_x, gyro_y
+    (rad/s). odometry: t, speed (m/s), the car's own speed for the IMU reference (as a
+    vehicle bus would give it)."""
     starts = window_starts(duration_s, cfg)
     head = pd.DataFrame({"drive_id": drive_id, "split": split, "t_start": starts,
                          "t_end": starts + cfg.length_s,
                          "label": window_labels(starts, cfg.length_s, events, duration_s)})
-    cam = signal_windows(camera.t.to_numpy(), camera.a_z.to_numpy(), fps, starts, cfg,
-                         rate=camera.pitch_rate.to_numpy())
+    cam = camera_windows(camera, fps, starts, cfg)
     t_imu = imu.t.to_numpy()
     fs_imu = 1.0 / np.median(np.diff(t_imu))
     acc = bandpass(imu.cam_acc_z.to_numpy() - G, fs_imu, *cfg.band_hz)
-    ref = signal_windows(t_imu, acc, fs_imu, starts, cfg, rate=imu.gyro_y.to_numpy(), prefix="imu_")
+    odo = None if odometry is None else (odometry.t.to_numpy(), odometry.speed.to_numpy())
+    ref = signal_windows(t_imu, acc, fs_imu, starts, cfg, prefix="imu_", speed=odo,
+                         rates={"pitch_rate": imu.gyro_y.to_numpy(), "roll_rate": imu.gyro_x.to_numpy()})
     out = pd.concat([head, cam, ref], axis=1)
     return out[out[cam.columns[0]].notna() & out[ref.columns[0]].notna()].reset_index(drop=True)
+
+
+def camera_windows(camera: pd.DataFrame, fps: float, starts: np.ndarray, cfg: WindowConfig) -> pd.DataFrame:
+    """Camera features only: what ``pipeline score`` computes for a video."""
+    rates = {name: camera[name].to_numpy() for name in ("pitch_rate", "roll_rate") if name in camera}
+    speed = (camera.t.to_numpy(), camera.speed.to_numpy()) if "speed" in camera else None
+    return signal_windows(camera.t.to_numpy(), camera.a_z.to_numpy(), fps, starts, cfg, rates=rates, speed=speed)

@@ -148,8 +148,10 @@ def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: 
             acc["pitch_rate"] = -motions[d.drive_id].d_paper.to_numpy() * fps / info.fy
         accels[d.drive_id] = acc
         write_parquet(acc, fdir / "accel" / f"{d.drive_id}.parquet", "accel/1", {"units": method.units})
+        truth = read_parquet(layout.drive_dir(root, d.drive_id) / "truth.parquet", layout.SCHEMAS["truth"],
+                             columns=["t", "speed"])
         windows.append(drive_windows(acc, fps, imus[d.drive_id], events[d.drive_id], d.drive_id, d.split,
-                                     float(d.duration_s), cfg.windows))
+                                     float(d.duration_s), cfg.windows, odometry=truth))
     table = pd.concat(windows, ignore_index=True)
     write_parquet(table, fdir / "windows.parquet", FEATURE_SCHEMA_VERSION,
                   {"feature_schema": FEATURE_SCHEMA_VERSION, "method": method.name, "units": method.units,

@@ -222,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     workers = check_int("--workers", args.workers, 1, 256)
     cfg = load_generate_config(args.config)
     if args.duration is not None:
-        cfg = _override(cfg, "drive", "duration_s", args.duration)
+        cfg = override(cfg, "drive", "duration_s", args.duration)
     t0 = time.perf_counter()
     drives = generate(cfg, args.out, n, seed, workers)
     wall = time.perf_counter() - t0
@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _override(cfg: GenerateConfig, section: str, name: str, value: object) -> GenerateConfig:
+def override(cfg: GenerateConfig, section: str, name: str, value: object) -> GenerateConfig:
     from pipeline.config import from_dict
 
     data = to_dict(cfg)

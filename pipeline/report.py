@@ -75,3 +75,41 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
     return paths
+
+
+LABEL_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple"}
+
+
+def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: pd.DataFrame,
+                 events: pd.DataFrame, units: str) -> Path:
+    """The a_z timeline with coloured rough stretches and defect events, and its spectrum
+    with the dominant peak."""
+    from features.fidelity import peak_frequency
+
+    t = acc.t.to_numpy()
+    a = acc.a_z.to_numpy()
+    good = np.isfinite(a)
+    fig, (ax, ax_f) = plt.subplots(2, 1, figsize=(12, 7), constrained_layout=True,
+                                   gridspec_kw={"height_ratios": [1.6, 1]})
+    rough = windows[windows.label == "rough"]
+    for w in rough.itertuples():
+        ax.axvspan(w.t_start, w.t_end, color=LABEL_COLOURS["rough"], alpha=0.08, lw=0)
+    for e in events.itertuples():
+        ax.axvspan(e.start_s, e.end_s, color=LABEL_COLOURS[e.label], alpha=0.35, lw=0)
+        ax.annotate(f"{e.label} {e.confidence:.2f}", (e.start_s, 1.0), xycoords=("data", "axes fraction"),
+                    fontsize=7, va="top")
+    ax.plot(t, a, lw=0.7, color="k")
+    ax.set(xlabel="t (s)", ylabel=f"camera a_z ({units.replace('^2', '²')})",
+           title=f"{name}: orange bump, purple pothole, olive rough (windows)")
+    if good.sum() > 8:
+        x = a[good]
+        n = max(x.size, int(fps / 0.01))
+        f = np.fft.rfftfreq(n, 1 / fps)
+        mag = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size), n))
+        peak = peak_frequency(x, fps, (0.5, min(15.0, 0.45 * fps)))
+        ax_f.plot(f, mag, lw=0.8)
+        ax_f.axvline(peak, color="red", ls="--")
+        ax_f.set(xlim=(0, fps / 2), xlabel="frequency (Hz)", ylabel="|FFT|", title=f"spectrum: peak {peak:.2f} Hz")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)

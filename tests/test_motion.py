@@ -144,7 +144,7 @@ def test_calibration_recovers_band_gains():
     rng = np.random.default_rng(2)
     n, fps = 900, 30.0
     motion = pd.DataFrame({"t": (np.arange(n) + 0.5) / fps, "pitch": rng.normal(0, 1e-3, n),
-                           "heave": rng.normal(0, 2e-3, n), "d_paper": np.nan})
+                           "heave": rng.normal(0, 2e-3, n), "d_paper": np.nan, "roll": 0.0, "forward": 0.4})
     from features.motion import band_components
 
     comps = band_components(motion, fps, MOUNT)

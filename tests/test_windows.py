@@ -101,12 +101,16 @@ def test_nearest_crossing_to_the_centre_wins():
 
 def test_drive_windows_give_both_camera_and_imu_columns():
     t_cam = (np.arange(300) + 0.5) / FS
-    cam = pd.DataFrame({"t": t_cam, "a_z": np.sin(2 * np.pi * 2 * t_cam), "pitch_rate": 0.01 * np.ones(300)})
+    cam = pd.DataFrame({"t": t_cam, "a_z": np.sin(2 * np.pi * 2 * t_cam), "pitch_rate": 0.01 * np.ones(300),
+                        "roll_rate": np.zeros(300), "speed": 12.0})
     t_imu = np.arange(2000) / 200.0
-    imu = pd.DataFrame({"t": t_imu, "cam_acc_z": 9.81 + np.sin(2 * np.pi * 2 * t_imu), "gyro_y": 0.0 * t_imu})
+    imu = pd.DataFrame({"t": t_imu, "cam_acc_z": 9.81 + np.sin(2 * np.pi * 2 * t_imu), "gyro_x": 0.0, "gyro_y": 0.0})
     ev = events([["bump", 5.1, 5.4, np.nan]]).assign(x_start=0.0)
-    w = drive_windows(cam, FS, imu, ev, "d0", "test", 10.0, WindowConfig())
-    assert {"rms", "imu_rms", "trace_00", "trace_63", "imu_trace_63", "pitch_rate_rms", "wk_rms"} <= set(w)
+    odo = pd.DataFrame({"t": t_cam, "speed": 11.0})
+    w = drive_windows(cam, FS, imu, ev, "d0", "test", 10.0, WindowConfig(), odometry=odo)
+    assert {"rms", "imu_rms", "trace_00", "trace_63", "imu_trace_63", "pitch_rate_rms", "wk_rms",
+            "pitch_rate_trace_00", "roll_rate_trace_63", "imu_roll_rate_rms"} <= set(w)
+    assert (w.speed == 12.0).all() and (w.imu_speed == 11.0).all()
     assert (w.drive_id == "d0").all() and (w.split == "test").all()
     assert w.rms.iloc[5] == pytest.approx(1 / np.sqrt(2), rel=0.05)
     assert w.imu_rms.iloc[5] == pytest.approx(1 / np.sqrt(2), rel=0.05)

@@ -1,0 +1,101 @@
+"""A short, readable training loop: class-balanced sampling, AdamW, early stopping on
+the validation macro-F1, seeded."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+
+from models.data import CLASSES, Normaliser, encode_labels
+from models.metrics import window_metrics
+from models.network import RoadNet
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = field(default=80, metadata={"range": (1, 10000)})
+    batch_size: int = field(default=64, metadata={"range": (4, 8192)})
+    lr: float = field(default=3e-3, metadata={"range": (1e-6, 1.0)})
+    weight_decay: float = field(default=1e-3, metadata={"range": (0.0, 1.0)})
+    patience: int = field(default=12, metadata={"range": (1, 1000)})
+    width: int = field(default=32, metadata={"range": (4, 512)})
+    dropout: float = field(default=0.2, metadata={"range": (0.0, 0.9)})
+    seed: int = field(default=0, metadata={"range": (0, 2**31 - 1)})
+
+
+@dataclass
+class Trained:
+    model: RoadNet
+    normaliser: Normaliser
+    config: TrainConfig
+    history: list[dict]
+    best_epoch: int
+
+    def predict_proba(self, df: pd.DataFrame) -> np.ndarray:
+        return predict_proba(self.model, self.normaliser, df)
+
+
+def predict_proba(model: RoadNet, norm: Normaliser, df: pd.DataFrame) -> np.ndarray:
+    model.eval()
+    x, tr = norm.transform(df)
+    with torch.no_grad():
+        return torch.softmax(model(x, tr), dim=1).numpy()
+
+
+def _labels(p: np.ndarray) -> list[str]:
+    return [CLASSES[i] for i in p.argmax(axis=1)]
+
+
+def train(train_df: pd.DataFrame, val_df: pd.DataFrame, prefix: str = "", cfg: TrainConfig = TrainConfig()) -> Trained:
+    """Train on ``train_df``'s windows (camera columns, or ``imu_`` ones with that prefix),
+    keeping the epoch with the best validation macro-F1."""
+    if len(train_df) == 0:
+        raise ValueError("no training windows")
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    norm = Normaliser.fit(train_df, prefix)
+    x, tr = norm.transform(train_df)
+    y = encode_labels(train_df.label)
+    counts = torch.bincount(y, minlength=len(CLASSES)).float()
+    # Balanced sampling: each class is drawn equally often whatever its share of windows.
+    weights = (1.0 / counts.clamp(min=1))[y]
+    model = RoadNet(x.shape[1], norm.n_channels, len(CLASSES), cfg.width, cfg.dropout)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs)
+    loss_fn = nn.CrossEntropyLoss()
+    val = val_df if len(val_df) else train_df
+    best, best_state, best_epoch, history, stale = -1.0, None, 0, [], 0
+    for epoch in range(cfg.epochs):
+        model.train()
+        idx = torch.multinomial(weights, len(y), replacement=True, generator=gen)
+        total = 0.0
+        for i in range(0, len(idx), cfg.batch_size):
+            b = idx[i:i + cfg.batch_size]
+            if len(b) < 2:
+                continue
+            loss = loss_fn(model(x[b], tr[b]), y[b])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(b)
+        sched.step()
+        f1 = window_metrics(list(val.label), _labels(predict_proba(model, norm, val)), CLASSES)["macro_f1"]
+        history.append({"epoch": epoch, "loss": total / len(idx), "val_macro_f1": f1})
+        if f1 > best:
+            best, best_state, best_epoch, stale = f1, copy.deepcopy(model.state_dict()), epoch, 0
+        else:
+            stale += 1
+            if stale >= cfg.patience:
+                break
+    model.load_state_dict(best_state)
+    model.eval()
+    return Trained(model, norm, cfg, history, best_epoch)
+
+
+def config_dict(cfg: TrainConfig) -> dict:
+    return asdict(cfg)
