@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 
 from models.data import CLASSES, Normaliser
-from models.network import RoadNet
+from models.network import Ensemble, RoadNet
 from models.train import TrainConfig
 
 CHECKPOINT_VERSION = 1
@@ -20,7 +20,7 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable or made for another feature schema."""
 
 
-def save(path: Path, model: RoadNet, norm: Normaliser, cfg: TrainConfig, feature_schema: str,
+def save(path: Path, model: RoadNet | Ensemble, norm: Normaliser, cfg: TrainConfig, feature_schema: str,
          extra: dict | None = None) -> None:
     """Write atomically. ``extra`` holds plain data (str, numbers, lists, dicts) only."""
     path = Path(path)
@@ -32,6 +32,7 @@ def save(path: Path, model: RoadNet, norm: Normaliser, cfg: TrainConfig, feature
         "normaliser": norm.to_dict(),
         "train_config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
         "n_scalars": len(norm.scalars),
+        "n_members": len(model.members) if isinstance(model, Ensemble) else 0,  # 0: a single RoadNet
         "extra": extra or {},
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -45,7 +46,7 @@ def save(path: Path, model: RoadNet, norm: Normaliser, cfg: TrainConfig, feature
         Path(tmp).unlink(missing_ok=True)
 
 
-def load(path: Path, feature_schema: str | None = None) -> tuple[RoadNet, Normaliser, dict]:
+def load(path: Path, feature_schema: str | None = None) -> tuple[RoadNet | Ensemble, Normaliser, dict]:
     """Model, normaliser and the whole metadata dict; refuses another feature schema."""
     path = Path(path)
     try:
@@ -64,7 +65,11 @@ def load(path: Path, feature_schema: str | None = None) -> tuple[RoadNet, Normal
         raise CheckpointError(f"{path}: classes {payload['classes']} differ from {list(CLASSES)}")
     cfg = payload["train_config"]
     norm = Normaliser(**payload["normaliser"])
-    model = RoadNet(payload["n_scalars"], norm.n_channels, len(CLASSES), cfg["width"], cfg["dropout"])
+    def member():
+        return RoadNet(payload["n_scalars"], norm.n_channels, len(CLASSES), cfg["width"], cfg["dropout"])
+
+    n = payload.get("n_members", 0)
+    model = Ensemble([member() for _ in range(n)]) if n else member()
     model.load_state_dict(payload["state_dict"])
     model.eval()
     return model, norm, payload

@@ -25,3 +25,16 @@ class RoadNet(nn.Module):
         h = self.cnn(trace)
         pooled = torch.cat([h.mean(dim=2), h.amax(dim=2)], dim=1)
         return self.head(torch.cat([pooled, self.mlp(scalars)], dim=1))
+
+
+class Ensemble(nn.Module):
+    """Members trained from different seeds; returns the log of their mean class
+    probabilities, so a softmax of the output is that mean."""
+
+    def __init__(self, members: list[nn.Module]):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, scalars: torch.Tensor, trace: torch.Tensor) -> torch.Tensor:
+        probs = torch.stack([torch.softmax(m(scalars, trace), dim=1) for m in self.members]).mean(dim=0)
+        return torch.log(probs.clamp_min(1e-12))

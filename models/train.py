@@ -13,7 +13,7 @@ from torch import nn
 
 from models.data import CLASSES, Normaliser, encode_labels
 from models.metrics import window_metrics
-from models.network import RoadNet
+from models.network import Ensemble, RoadNet
 
 
 @dataclass(frozen=True)
@@ -26,11 +26,12 @@ class TrainConfig:
     width: int = field(default=32, metadata={"range": (4, 512)})
     dropout: float = field(default=0.2, metadata={"range": (0.0, 0.9)})
     seed: int = field(default=0, metadata={"range": (0, 2**31 - 1)})
+    ensemble: int = field(default=5, metadata={"range": (1, 50)})  # members, seeds seed..seed+n-1
 
 
 @dataclass
 class Trained:
-    model: RoadNet
+    model: RoadNet | Ensemble
     normaliser: Normaliser
     config: TrainConfig
     history: list[dict]
@@ -40,7 +41,7 @@ class Trained:
         return predict_proba(self.model, self.normaliser, df)
 
 
-def predict_proba(model: RoadNet, norm: Normaliser, df: pd.DataFrame) -> np.ndarray:
+def predict_proba(model: RoadNet | Ensemble, norm: Normaliser, df: pd.DataFrame) -> np.ndarray:
     model.eval()
     x, tr = norm.transform(df)
     with torch.no_grad():
@@ -52,13 +53,23 @@ def _labels(p: np.ndarray) -> list[str]:
 
 
 def train(train_df: pd.DataFrame, val_df: pd.DataFrame, prefix: str = "", cfg: TrainConfig = TrainConfig()) -> Trained:
-    """Train on ``train_df``'s windows (camera columns, or ``imu_`` ones with that prefix),
-    keeping the epoch with the best validation macro-F1."""
+    """Train ``cfg.ensemble`` members on ``train_df``'s windows (camera columns, or
+    ``imu_`` ones with that prefix), each keeping its epoch with the best validation
+    macro-F1, and average them."""
     if len(train_df) == 0:
         raise ValueError("no training windows")
-    torch.manual_seed(cfg.seed)
-    gen = torch.Generator().manual_seed(cfg.seed)
     norm = Normaliser.fit(train_df, prefix)
+    members = [_train_one(train_df, val_df, norm, cfg, cfg.seed + k) for k in range(cfg.ensemble)]
+    model = Ensemble([m for m, _, _ in members])
+    model.eval()
+    history = [h | {"member": k} for k, (_, hist, _) in enumerate(members) for h in hist]
+    return Trained(model, norm, cfg, history, int(np.median([b for _, _, b in members])))
+
+
+def _train_one(train_df: pd.DataFrame, val_df: pd.DataFrame, norm: Normaliser, cfg: TrainConfig,
+               seed: int) -> tuple[RoadNet, list[dict], int]:
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
     x, tr = norm.transform(train_df)
     y = encode_labels(train_df.label)
     counts = torch.bincount(y, minlength=len(CLASSES)).float()
@@ -94,7 +105,7 @@ def train(train_df: pd.DataFrame, val_df: pd.DataFrame, prefix: str = "", cfg: T
                 break
     model.load_state_dict(best_state)
     model.eval()
-    return Trained(model, norm, cfg, history, best_epoch)
+    return model, history, best_epoch
 
 
 def config_dict(cfg: TrainConfig) -> dict:

@@ -34,7 +34,7 @@ def synthetic_windows(n_per_class=60, seed=0, prefix=""):
     return pd.DataFrame(rows).sample(frac=1, random_state=seed).reset_index(drop=True)
 
 
-CFG = TrainConfig(epochs=40, patience=10, seed=3)
+CFG = TrainConfig(epochs=40, patience=10, seed=3, ensemble=2)
 
 
 def test_separable_classes_are_learned():
@@ -55,14 +55,14 @@ def test_the_imu_columns_train_the_same_way():
 
 
 def test_training_is_seeded():
-    a = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3, seed=5))
-    b = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3, seed=5))
+    a = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3, seed=5, ensemble=2))
+    b = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3, seed=5, ensemble=2))
     test = synthetic_windows(10, seed=2)
     np.testing.assert_array_equal(a.predict_proba(test), b.predict_proba(test))
 
 
 def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
-    tr = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3))
+    tr = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3, ensemble=2))
     path = tmp_path / "model.pt"
     checkpoint.save(path, tr.model, tr.normaliser, tr.config, "windows/2", {"method": "dis"})
     payload = torch.load(path, weights_only=True)
@@ -77,7 +77,7 @@ def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
 
 
 def test_checkpoint_of_another_schema_or_garbage_is_refused(tmp_path):
-    tr = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=1))
+    tr = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=1, ensemble=1))
     path = tmp_path / "model.pt"
     checkpoint.save(path, tr.model, tr.normaliser, tr.config, "windows/1")
     with pytest.raises(checkpoint.CheckpointError, match="retrain"):
