@@ -25,7 +25,6 @@ import datetime
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -41,7 +40,7 @@ from features.flow import make_flow  # noqa: E402
 from features.motion import (  # noqa: E402
     Calibration, Intrinsics, MotionConfig, Mount, acceleration, band_components, fit_calibration, road_rows)
 from pipeline.features import imu_target, intrinsics_of, load_dataset, mount_of  # noqa: E402
-from pipeline.io import read_parquet  # noqa: E402
+from pipeline.io import atomic_write_text, read_parquet  # noqa: E402
 
 TARGET_RTF = {"320x240": 4.0, "640x480": 1.0}
 
@@ -155,11 +154,8 @@ def main() -> None:
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
             "cpu_count": os.cpu_count(), "data": str(args.data), "drives": int(len(drives)),
             "targets_rtf": TARGET_RTF}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({"meta": meta, "flow_fps": fps_rows, "fidelity_vs_speed": fid_rows}, f, indent=2)
-    os.replace(tmp, args.out)
+    result = {"meta": meta, "flow_fps": fps_rows, "fidelity_vs_speed": fid_rows}
+    atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
 
 

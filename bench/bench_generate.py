@@ -131,15 +131,9 @@ def main() -> None:
             "cpu_count": os.cpu_count(), "lp_num_threads": args.threads,
             "mujoco_gl": sim.MUJOCO_GL, "duration_s": args.duration, "seed": args.seed,
             "fps": 30, "target_rtf_per_core": TARGET_RTF}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, prefix=args.out.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
-        os.replace(tmp, args.out)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    from pipeline.io import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps({"meta": meta, "rows": rows}, indent=2))
     print(f"wrote {args.out}")
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
@@ -29,7 +28,7 @@ from features.windows import window_labels  # noqa: E402
 from models.data import CLASSES  # noqa: E402
 from models.metrics import window_metrics  # noqa: E402
 from pipeline.features import load_dataset  # noqa: E402
-from pipeline.io import read_parquet  # noqa: E402
+from pipeline.io import atomic_write_text, read_parquet  # noqa: E402
 from pipeline.score import score_video  # noqa: E402
 
 PERTURBATIONS = {  # uint8 BGR frame in, uint8 out
@@ -89,11 +88,7 @@ def main() -> None:
     print(f"largest loss {worst:.3f} (target <= 0.05): {'MET' if worst <= 0.05 else 'NOT MET'}")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "data": str(args.data),
             "model": str(args.model), "test_drives": list(test.drive_id)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({"meta": meta, "macro_f1": results, "largest_loss": worst}, f, indent=2)
-    os.replace(tmp, args.out)
+    atomic_write_text(args.out, json.dumps({"meta": meta, "macro_f1": results, "largest_loss": worst}, indent=2))
 
 
 if __name__ == "__main__":

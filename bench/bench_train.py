@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
+from pipeline.io import atomic_write_text  # noqa: E402
 from pipeline.features import load_dataset  # noqa: E402
 from pipeline.score import score_video  # noqa: E402
 from pipeline.train import train_stage  # noqa: E402
@@ -51,11 +52,8 @@ def main() -> None:
               f"= {r['rtf']:.1f}x real time")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "cpu_count": os.cpu_count(),
             "data": str(args.data), "method": args.method}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({"meta": meta, "train_wall_s": train_s, "train_windows": n_train, "score": rows}, f, indent=2)
-    os.replace(tmp, args.out)
+    result = {"meta": meta, "train_wall_s": train_s, "train_windows": n_train, "score": rows}
+    atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
 
 

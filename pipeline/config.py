@@ -160,18 +160,22 @@ def config_hash(cfg: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def load_generate_config(path: str | Path | None) -> GenerateConfig:
-    """The scenario config from a TOML file (missing fields keep their defaults)."""
-    if path is None:
-        return GenerateConfig().check()
+def read_toml(path: str | Path) -> dict:
+    """The tables of a TOML file, or a ConfigError naming --config."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"--config: no such file {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"--config: {path} is not valid TOML ({exc})") from None
-    return from_dict(GenerateConfig, data).check()
+
+
+def load_generate_config(path: str | Path | None) -> GenerateConfig:
+    """The scenario config from a TOML file (missing fields keep their defaults)."""
+    if path is None:
+        return GenerateConfig().check()
+    return from_dict(GenerateConfig, read_toml(path)).check()
 
 
 def check_int(name: str, value: int, lo: int, hi: int) -> int:

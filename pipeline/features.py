@@ -37,7 +37,7 @@ from features.motion import (
 from features.signal import bandpass, resample_to
 from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
 from pipeline import layout
-from pipeline.config import ConfigError, check_int, from_dict, to_dict
+from pipeline.config import ConfigError, check_int, from_dict, read_toml, to_dict
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, write_parquet
 
 G = 9.81
@@ -235,16 +235,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def load_features_config(path: Path | None) -> FeaturesConfig:
-    if path is None:
-        return FeaturesConfig()
-    import tomllib
-
-    try:
-        return from_dict(FeaturesConfig, tomllib.loads(Path(path).read_text()))
-    except FileNotFoundError:
-        raise ConfigError(f"--config: no such file {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"--config: {path} is not valid TOML ({exc})") from None
+    return FeaturesConfig() if path is None else from_dict(FeaturesConfig, read_toml(path))
 
 
 def run(args: argparse.Namespace) -> int:

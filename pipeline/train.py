@@ -24,7 +24,7 @@ from models.data import CLASSES
 from models.metrics import event_metrics, merge_events, window_metrics
 from models.train import TrainConfig, train
 from pipeline import layout
-from pipeline.config import ConfigError, from_dict
+from pipeline.config import from_dict, read_toml
 from pipeline.features import features_dir, load_dataset
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet
 
@@ -163,12 +163,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig()
     if args.config:
-        import tomllib
-
-        try:
-            cfg = from_dict(TrainConfig, tomllib.loads(Path(args.config).read_text()).get("train", {}), "train")
-        except (FileNotFoundError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"--config: {args.config} cannot be read ({exc})") from None
+        cfg = from_dict(TrainConfig, read_toml(args.config).get("train", {}), "train")
     metrics = train_stage(args.data, args.out, args.method, cfg)
     print_metrics(metrics)
     print(f"model, metrics.json and confusion.png in {args.out}")
