@@ -55,15 +55,19 @@ def get_method(name: str) -> Method:
     return METHODS[name]
 
 
-def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: float = DEFAULT_FOVY_DEG) -> Intrinsics:
+def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: float = DEFAULT_FOVY_DEG,
+                   strict: bool = True) -> Intrinsics:
     """The intrinsics to use for a video: the given ones, rescaled if the video is a
-    uniformly resized version of their frame size, else a pinhole of ``fovy_deg``."""
+    uniformly resized version of their frame size; a pinhole of ``fovy_deg`` if none are
+    given, or (``strict=False``) if the video comes from another camera shape."""
     if intrinsics is None:
         return Intrinsics.from_fov(info.width, info.height, fovy_deg)
     if (intrinsics.width, intrinsics.height) == (info.width, info.height):
         return intrinsics
     s = info.width / intrinsics.width
     if abs(info.height - intrinsics.height * s) > 1:
+        if not strict:
+            return Intrinsics.from_fov(info.width, info.height, fovy_deg)
         raise VideoError(f"{info.path}: {info.width}x{info.height} px does not match the "
                          f"intrinsics' {intrinsics.width}x{intrinsics.height} px")
     return intrinsics.scaled(s)
@@ -71,10 +75,11 @@ def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: flo
 
 def video_motion(path, method: Method, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
+                 strict_intrinsics: bool = True,
                  progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
     """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``)."""
     info = probe(path, fps)
-    k = intrinsics_for(info, intrinsics)
+    k = intrinsics_for(info, intrinsics, strict=strict_intrinsics)
     fit, paper = method.make()
     motion = estimate_motion(gray_frames(path), info.fps, k, mount, cfg, flow=fit, paper_flow=paper,
                              progress=progress)

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from features.signal import band_derivative
+from features.video import VideoError
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
 MOTION_MODEL_VERSION = "2"
@@ -136,6 +137,7 @@ class RoadPlane:
         self.ground = np.array([0.0, 0.0, mount.height_m]) + rays_w * depth[:, None]
         self._jac: np.ndarray | None = None
         self._jac_forward = 0.0
+        self.last_forward = 0.0  # m, the latest fit's forward step: the next fit starts there
 
     def flow(self, p: np.ndarray) -> np.ndarray:
         """(vx; vy) in px, stacked to length 2N, for parameters p = PARAMS: the car pitches
@@ -159,11 +161,6 @@ class RoadPlane:
             q[i] += h
             cols.append((self.flow(q) - base) / h)
         return np.column_stack(cols)
-
-    @property
-    def reference_forward(self) -> float:
-        """Forward step (m) at which the cached Jacobian was taken."""
-        return self._jac_forward
 
     def jacobian_near(self, p: np.ndarray, forward_tol_m: float = 0.05) -> np.ndarray:
         """The Jacobian at the forward step of ``p``, reused while the forward step stays
@@ -195,7 +192,7 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[n
         return np.full(len(PARAMS), np.nan), np.nan, n_used
     b = b[ok]
     p = np.zeros(len(PARAMS))
-    p[4] = plane.reference_forward  # start from the last forward step: the car keeps its speed
+    p[4] = plane.last_forward  # start from the last pair's forward step: the car keeps its speed
     w = np.ones_like(b)
     r = b - plane.flow(p)[ok]
     for it in range(cfg.irls_passes):
@@ -212,6 +209,7 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[n
             w = np.minimum(1.0, scale / np.maximum(np.abs(r), 1e-9))
         else:  # ...then Tukey's biweight, which gives a far outlier no weight at all
             w = np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
+    plane.last_forward = float(p[4])
     return p, 1.4826 * float(np.median(np.abs(r))), n_used
 
 
@@ -229,7 +227,7 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     road_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
     full_pts = grid(k.width, k.height, cfg.grid_step_px)
     if flow is not None and road_pts.shape[0] < 8:
-        raise ValueError(f"the road band (rows {y0:.0f}-{y1:.0f} px) holds too few grid points; "
+        raise VideoError(f"the road band (rows {y0:.0f}-{y1:.0f} px) holds too few grid points; "
                          "check the camera tilt and the frame size")
     # Flow is computed on the road band only (plus a margin for the flow's support).
     top = int(max(0, np.floor(y0) - cfg.margin_px))
@@ -240,7 +238,7 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     rows, prev = [], None
     for i, frame in enumerate(frames):
         if frame.shape != (k.height, k.width):
-            raise ValueError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
+            raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
                              f"are for {k.width}x{k.height}")
         if prev is not None:
             if flow is not None:
@@ -323,11 +321,13 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
 
 
 def acceleration(motion: pd.DataFrame, fps: float, mount: Mount,
-                 calibration: Calibration = Calibration()) -> pd.DataFrame:
+                 calibration: Calibration = Calibration(), fy: float | None = None) -> pd.DataFrame:
     """Per frame pair: t (s), pitch_rate and roll_rate (rad/s), speed (m/s, from the forward
     step), a_z (m/s^2, camera mount, within the calibration bands) and a_z_px (the paper's
     px/s^2, time-aligned, NaN at the ends).
-    Columns are NaN where the motion lacks the estimate."""
+    Columns are NaN where the motion lacks the estimate. For the paper's motion alone
+    (no rigid fit), a_z is its px/s^2 trace and, given the focal length ``fy`` (px), the
+    grid-mean flow D (px per frame) read as a rotation gives the pitch rate -D fps / fy."""
     out = pd.DataFrame({"t": motion.t.to_numpy(), "pitch_rate": motion.pitch.to_numpy() * fps,
                         "roll_rate": motion.roll.to_numpy() * fps, "speed": motion.forward.to_numpy() * fps})
     if np.isfinite(motion.pitch.to_numpy()).any():
@@ -341,4 +341,8 @@ def acceleration(motion: pd.DataFrame, fps: float, mount: Mount,
         a = paper_acceleration(d, fps)
         a_px[1:1 + a.size] = a
     out["a_z_px"] = a_px
+    if not np.isfinite(motion.pitch.to_numpy()).any():
+        out["a_z"] = a_px
+        if fy is not None:
+            out["pitch_rate"] = -d * fps / fy
     return out

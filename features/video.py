@@ -65,8 +65,8 @@ def to_gray(frame: np.ndarray) -> np.ndarray:
     return gray
 
 
-def gray_frames(path: str | Path, scale: float = 1.0) -> Iterator[np.ndarray]:
-    """Yield uint8 grayscale frames, optionally resized by ``scale``."""
+def gray_frames(path: str | Path) -> Iterator[np.ndarray]:
+    """Yield uint8 grayscale frames."""
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise VideoError(f"{path}: not a video OpenCV can read")
@@ -75,9 +75,6 @@ def gray_frames(path: str | Path, scale: float = 1.0) -> Iterator[np.ndarray]:
             ok, frame = cap.read()
             if not ok:
                 return
-            gray = to_gray(frame)
-            if scale != 1.0:
-                gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            yield gray
+            yield to_gray(frame)
     finally:
         cap.release()

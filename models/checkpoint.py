@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -30,7 +31,7 @@ def save(path: Path, model: RoadNet | Ensemble, norm: Normaliser, cfg: TrainConf
         "classes": list(CLASSES),
         "feature_schema": feature_schema,
         "normaliser": norm.to_dict(),
-        "train_config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+        "train_config": asdict(cfg),
         "n_scalars": len(norm.scalars),
         "n_members": len(model.members) if isinstance(model, Ensemble) else 0,  # 0: a single RoadNet
         "extra": extra or {},

@@ -4,7 +4,7 @@ the validation macro-F1, seeded."""
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -107,6 +107,3 @@ def _train_one(train_df: pd.DataFrame, val_df: pd.DataFrame, norm: Normaliser, c
     model.eval()
     return model, history, best_epoch
 
-
-def config_dict(cfg: TrainConfig) -> dict:
-    return asdict(cfg)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-import sim  # noqa: F401  (MUJOCO_GL is read once, before mujoco is imported)
+import sim  # (MUJOCO_GL is read once, before mujoco is imported)
 from features.video import VideoError
 from pipeline import demo, features, generate, inspect_drive, score, train
 from pipeline.config import ConfigError
@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ConfigError, InputError, VideoError) as exc:
+    except (ConfigError, InputError, VideoError, sim.OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -32,7 +32,8 @@ class ConfigError(ValueError):
 class DriveConfig:
     """Each drive draws a vehicle and a speed (m/s) uniformly from these."""
 
-    duration_s: float = dataclasses.field(default=30.0, metadata={"range": (4.0, 3600.0)})
+    # At least 6 s: the fidelity comparison needs 4 s after trimming the filter edges.
+    duration_s: float = dataclasses.field(default=30.0, metadata={"range": (6.0, 3600.0)})
     speed_mps: tuple[float, float] = dataclasses.field(default=(8.0, 20.0), metadata={"range": (5.0, 25.0)})
     vehicles: tuple[str, ...] = dataclasses.field(
         default=("sedan", "suv", "compact"), metadata={"choices": tuple(sorted(VEHICLES))})

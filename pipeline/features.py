@@ -140,12 +140,7 @@ def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: 
 
     windows, accels = [], {}
     for d in drives.itertuples():
-        acc = acceleration(motions[d.drive_id], fps, mounts[d.drive_id], calibration)
-        if method.flow is None:
-            # The paper's trace, in px/s^2; its grid-mean flow D (px per frame) is, read
-            # as a rotation, a pitch rate of -D fps / fy.
-            acc["a_z"] = acc["a_z_px"]
-            acc["pitch_rate"] = -motions[d.drive_id].d_paper.to_numpy() * fps / info.fy
+        acc = acceleration(motions[d.drive_id], fps, mounts[d.drive_id], calibration, fy=info.fy)
         accels[d.drive_id] = acc
         write_parquet(acc, fdir / "accel" / f"{d.drive_id}.parquet", "accel/1", {"units": method.units})
         truth = read_parquet(layout.drive_dir(root, d.drive_id) / "truth.parquet", layout.SCHEMAS["truth"],

@@ -36,10 +36,6 @@ def drive_dir(root: Path, did: str) -> Path:
     return Path(root) / DRIVE_DIR.format(drive_id=did)
 
 
-def table_path(root: Path, did: str, table: str) -> Path:
-    return drive_dir(root, did) / f"{table}.parquet"
-
-
 @dataclasses.dataclass(frozen=True)
 class InfoJson:
     """What a dataset is. A reader refuses another major ``codebase_version``."""

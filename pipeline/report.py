@@ -103,9 +103,7 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
            title=f"{name}: orange bump, purple pothole, olive rough (windows)")
     if good.sum() > 8:
         x = a[good]
-        n = max(x.size, int(fps / 0.01))
-        f = np.fft.rfftfreq(n, 1 / fps)
-        mag = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size), n))
+        f, mag = _spectrum(x, fps)
         peak = peak_frequency(x, fps, (0.5, min(15.0, 0.45 * fps)))
         ax_f.plot(f, mag, lw=0.8)
         ax_f.axvline(peak, color="red", ls="--")

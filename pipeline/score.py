@@ -38,8 +38,6 @@ def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = Non
                          f"{wcfg.length_s:g} s window")
     method = get_method(extra["method"])
     k = Intrinsics(**extra["intrinsics"])
-    if (k.width / k.height) != (info.width / info.height):
-        k = None  # another camera: a pinhole of the default field of view
     mount = Mount(**extra["mount"])
     t0 = time.perf_counter()
     bar = None
@@ -47,17 +45,17 @@ def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = Non
         from tqdm import tqdm
 
         bar = tqdm(total=max(info.n_frames - 1, 0) or None, unit="frame", desc="score")
-    motion, info, _ = video_motion(video, method, intrinsics=k, mount=mount, fps=fps, cfg=MotionConfig(),
-                                   progress=bar.update if bar else None)
+    # A video of another frame shape comes from another camera: a pinhole of the default
+    # field of view then stands in for the training camera's intrinsics.
+    motion, info, k_used = video_motion(video, method, intrinsics=k, mount=mount, fps=fps, cfg=MotionConfig(),
+                                        strict_intrinsics=False, progress=bar.update if bar else None)
     if bar:
         bar.close()
     duration = (len(motion) + 1) / info.fps
     starts = window_starts(duration, wcfg)
     if len(starts) == 0:
         raise VideoError(f"{video}: {duration:.2f} s is shorter than one {wcfg.length_s:g} s window")
-    acc = acceleration(motion, info.fps, mount, Calibration.from_dict(extra["calibration"]))
-    if method.flow is None:
-        acc["a_z"] = acc["a_z_px"]
+    acc = acceleration(motion, info.fps, mount, Calibration.from_dict(extra["calibration"]), fy=k_used.fy)
     feats = camera_windows(acc, info.fps, starts, wcfg)
     ok = feats[feats.columns[0]].notna().to_numpy()
     probs = np.full((len(starts), len(CLASSES)), np.nan)

@@ -42,7 +42,7 @@ def load_windows(root: Path, method: str) -> tuple[pd.DataFrame, dict]:
     return read_parquet(path, FEATURE_SCHEMA_VERSION), meta
 
 
-def true_events(root: Path, drives: pd.DataFrame, windows: pd.DataFrame) -> pd.DataFrame:
+def true_events(root: Path, windows: pd.DataFrame) -> pd.DataFrame:
     """Bump and pothole events of the windowed drives whose front axle crosses inside the
     span the windows cover."""
     rows = []
@@ -69,10 +69,9 @@ def choose_min_windows(model, val: pd.DataFrame, truth: pd.DataFrame, choices=(1
     by mean event F1 over bump and pothole (ties: the smaller)."""
     if val.empty:
         return 1
-    scores = []
-    for k in choices:
-        ev = evaluate(model, val, truth, k)[0]["event"]
-        scores.append(np.mean([ev[c]["f1"] for c in ("bump", "pothole")]))
+    _, scored = evaluate(model, val, truth)
+    scores = [np.mean([event_metrics(merge_events(scored, "pred", "confidence", k), truth,
+                                     EVENT_TOLERANCE_S)[c]["f1"] for c in ("bump", "pothole")]) for k in choices]
     return int(choices[int(np.argmax(scores))])
 
 
@@ -108,7 +107,8 @@ def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainC
     if splits["train"].empty:
         raise InputError(f"{root}: no train windows; generate more drives")
     evaluated = splits["test"] if len(splits["test"]) else splits["val"]
-    truth = true_events(root, drives, evaluated)
+    truth = true_events(root, evaluated)
+    val_truth = true_events(root, splits["val"])
     calibration = json.loads((features_dir(root, method) / "calibration.json").read_text())
     mounts = drives[["cam_height_m", "cam_tilt_deg", "cam_lever_m"]].median()
     extra = {"method": method, "units": meta.get("units", ""), "window": json.loads(meta["window"]),
@@ -122,7 +122,7 @@ def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainC
         t0 = time.perf_counter()
         trained = train(splits["train"], splits["val"], prefix, cfg)
         timings[name] = time.perf_counter() - t0
-        min_windows = choose_min_windows(trained, splits["val"], true_events(root, drives, splits["val"]))
+        min_windows = choose_min_windows(trained, splits["val"], val_truth)
         res, _ = evaluate(trained, evaluated, truth, min_windows)
         res |= {"best_epoch": trained.best_epoch, "epochs_run": len(trained.history), "train_s": timings[name],
                 "min_event_windows": min_windows}

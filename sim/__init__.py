@@ -8,3 +8,7 @@ backend cannot create a context.
 import os
 
 MUJOCO_GL = os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+class OutputError(RuntimeError):
+    """Frames cannot be rendered or a video cannot be written (backend or codec missing)."""

@@ -122,8 +122,9 @@ class _Car:
         self.spin_v = np.array([model.joint(f"spin_{c}").dofadr[0] for c in CORNERS])
         self.track = np.array([0 if c[1] == "l" else 1 for c in CORNERS])
         self.sens = {n: slice(model.sensor(n).adr[0], model.sensor(n).adr[0] + 3)
-                     for n in ("acc", "gyro", "cam_acc", "cam_gyro")}
-        self.hubvel = np.array([model.sensor(f"hubvel_{c}").adr[0] for c in CORNERS])
+                     for n in ("acc", "gyro", "cam_acc")}
+        hubvel = np.array([model.sensor(f"hubvel_{c}").adr[0] for c in CORNERS])
+        self.hubvel = hubvel[:, None] + np.arange(3)  # (4, 3) sensordata indices
         self.road_x = road.x
         self.dx = road.dx
         self.env = np.stack([ring_envelope(road.z[t], road.dx, v.wheel_radius_m) for t in (0, 1)])
@@ -141,7 +142,7 @@ class _Car:
     def apply_forces(self, data: mujoco.MjData, target_speed: float, dt: float) -> None:
         v = self.v
         pos = data.xpos[self.wheels]
-        vel = data.sensordata[self.hubvel[:, None] + np.arange(3)]
+        vel = data.sensordata[self.hubvel]
         z_road, slope = self.surface(pos[:, 0])
         deflection = z_road + v.wheel_radius_m - pos[:, 2]
         rate = slope * vel[:, 0] - vel[:, 2]
@@ -205,7 +206,7 @@ def run_drive(
     if frame_sink is not None:
         from sim.render import CulledView, make_renderer
 
-        renderer = make_renderer(model, camera.height, camera.width)
+        renderer = make_renderer(model, camera.height, camera.width, fog=scene.fog)
         view = CulledView(model, renderer, "front", ahead_m=scene.draw_distance_m)
     timings = {"physics": 0.0, "render": 0.0, "encode": 0.0}
     clock = time.perf_counter

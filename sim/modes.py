@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import curve_fit
 
-from sim.drive import DriveSpec, SimConfig, _Car, build_model
+from sim.drive import DriveSpec, SimConfig, _Car, _euler, build_model
 from sim.road import Road, events_frame
 from sim.scene import SceneConfig
 from sim.vehicle import CORNERS, Camera, VehicleParams
@@ -56,9 +56,7 @@ def free_decay(v: VehicleParams, *, body_m: float = 0.0, wheel_m: float = 0.0,
     for i in range(n):
         mujoco.mj_step1(model, data)
         car.apply_forces(data, 0.0, model.opt.timestep)
-        quat = data.qpos[3:7]
-        pitch = np.arcsin(np.clip(2 * (quat[0] * quat[2] - quat[3] * quat[1]), -1, 1))
-        out[i] = (data.time, data.qpos[2] - z0, pitch, data.xpos[fl, 2] - wz0)
+        out[i] = (data.time, data.qpos[2] - z0, _euler(data.qpos[3:7])[1], data.xpos[fl, 2] - wz0)
         mujoco.mj_step2(model, data)
     return pd.DataFrame(out, columns=["t", "heave", "pitch", "wheel_z"])
 

@@ -6,18 +6,18 @@ import cv2
 import mujoco
 import numpy as np
 
-from sim import MUJOCO_GL
+from sim import MUJOCO_GL, OutputError
 
 HIDDEN_GROUP = 5  # geoms moved here are not drawn
 CAR_GROUP = 1  # the car's own body and wheels: never in the front camera's view
 
 
-class RenderError(RuntimeError):
+class RenderError(OutputError):
     """No OpenGL backend could render."""
 
 
-def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
-    """A renderer for ``model`` with fog on and shadows, reflections and the skybox off
+def make_renderer(model: mujoco.MjModel, height: int, width: int, fog: bool = True) -> mujoco.Renderer:
+    """A renderer for ``model`` with fog on (unless ``fog`` is False) and shadows, reflections and the skybox off
     (each costs software rendering 10-40% of a frame and adds nothing the flow needs)."""
     try:
         renderer = mujoco.Renderer(model, height, width)
@@ -29,7 +29,7 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Rend
     flags = renderer.scene.flags
     flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
     flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-    flags[mujoco.mjtRndFlag.mjRND_FOG] = 1
+    flags[mujoco.mjtRndFlag.mjRND_FOG] = int(fog)
     flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
     return renderer
 
@@ -44,15 +44,14 @@ class CulledView:
     """
 
     def __init__(self, model: mujoco.MjModel, renderer: mujoco.Renderer, camera: str,
-                 ahead_m: float, behind_m: float = 10.0, sky_rgb: tuple[float, ...] | None = None):
+                 ahead_m: float, behind_m: float = 10.0):
         self.model, self.renderer, self.camera = model, renderer, camera
         static = (model.geom_bodyid == 0) & (model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE)
         self.ids = np.flatnonzero(static)
         self.x = model.geom_pos[self.ids, 0]
         self.reach = np.max(model.geom_size[self.ids], axis=1) if self.ids.size else np.zeros(0)
         self.ahead, self.behind = ahead_m, behind_m
-        sky = model.vis.rgba.fog[:3] if sky_rgb is None else np.asarray(sky_rgb)
-        self.sky = np.round(np.asarray(sky) * 255).astype(np.uint8)
+        self.sky = np.round(np.asarray(model.vis.rgba.fog[:3]) * 255).astype(np.uint8)
         self._sky_img: np.ndarray | None = None
         self.option = mujoco.MjvOption()
         self.option.geomgroup[HIDDEN_GROUP] = 0

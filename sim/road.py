@@ -69,10 +69,6 @@ class Road:
     def dx(self) -> float:
         return float(self.x[1] - self.x[0])
 
-    def height(self, track: int, x: np.ndarray | float) -> np.ndarray:
-        """Height (m) of track 0 (left) or 1 (right) at positions x (m)."""
-        return np.interp(x, self.x, self.z[track])
-
 
 def iso8608_profile(n_samples: int, dx: float, gd_n0: float, rng: np.random.Generator) -> np.ndarray:
     """Random profile (m) whose displacement PSD is Gd(n) = gd_n0 * (n/n0)^-2.

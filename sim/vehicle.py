@@ -196,7 +196,6 @@ def vehicle_mjcf(v: VehicleParams, camera: Camera, x0: float = 0.0) -> tuple[str
         el("accelerometer", name="acc", site="imu"),
         el("gyro", name="gyro", site="imu"),
         el("accelerometer", name="cam_acc", site="cam_mount"),
-        el("gyro", name="cam_gyro", site="cam_mount"),
         *(el("framelinvel", name=f"hubvel_{c}", objtype="site", objname=f"hub_{c}") for c in CORNERS),
     ])
     actuators = "".join(el("velocity", name=f"spin_{c}", joint=f"spin_{c}", kv=20) for c in CORNERS)

@@ -17,6 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sim import OutputError
+
 #: codec name -> (file extension, backend)
 CODECS = {"h264": (".mp4", "av"), "h264rgb": (".mp4", "av"), "ffv1": (".mkv", "cv2"),
           "mp4v": (".mp4", "cv2")}
@@ -49,7 +51,7 @@ class VideoWriter:
             fourcc = {"ffv1": "FFV1", "mp4v": "mp4v"}[codec]
             self._cv = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*fourcc), fps, self.size)
             if not self._cv.isOpened():
-                raise RuntimeError(f"OpenCV cannot write {codec} video to {self.path}")
+                raise OutputError(f"OpenCV cannot write {codec} video to {self.path}")
 
     def write(self, rgb: np.ndarray) -> None:
         if rgb.shape[1::-1] != self.size:
