@@ -11,7 +11,7 @@ import sys
 
 import sim  # (MUJOCO_GL is read once, before mujoco is imported)
 from features.video import VideoError
-from pipeline import demo, features, generate, inspect_drive, score, train
+from pipeline import demo, features, generate, inspect_drive, score, train, validate
 from pipeline.config import ConfigError
 from pipeline.io import InputError
 
@@ -19,7 +19,7 @@ from pipeline.io import InputError
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True)
-    for module in (demo, generate, features, train, score, inspect_drive):
+    for module in (demo, generate, features, train, score, inspect_drive, validate):
         module.add_parser(sub)
     return parser
 

@@ -112,3 +112,23 @@ def test_split_pattern_covers_every_split_early_and_matches_fractions():
     assert p[:3] == ["train", "val", "test"]
     assert p.count("val") == 3 and p.count("test") == 3 and p.count("train") == 14
     assert "test" not in split_pattern(0.2, 0.0)
+
+
+def test_validate_passes_a_whole_dataset_and_names_each_problem(dataset, tmp_path, capsys):
+    out, _ = dataset
+    assert main(["validate", str(out)]) == 0
+    assert "valid, 3 drives" in capsys.readouterr().out
+    copy = tmp_path / "broken"
+    os.system(f"cp -r {out} {copy}")
+    imu = layout.drive_dir(copy, "drive_00000") / "imu.parquet"
+    imu.write_bytes(imu.read_bytes()[:100])  # truncated
+    (layout.drive_dir(copy, "drive_00001") / "video.mp4").unlink()
+    (copy / "drives" / "drive_00099").mkdir()
+    (copy / "drives" / ".tmp-drive_00002-1").mkdir()
+    assert main(["validate", str(copy)]) == 1
+    report = capsys.readouterr().out
+    assert f"{imu}: not a readable Parquet file" in report
+    assert "drive_00001/video.mp4: missing" in report
+    assert "drive_00099: a drive folder the manifest does not list" in report
+    assert ".tmp-drive_00002-1: a half-written drive" in report
+    assert "4 problem(s)" in report
