@@ -130,6 +130,24 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
     return row
 
 
+def remove_dead_temp_dirs(drives_dir: Path) -> list[Path]:
+    """Delete the half-written ``.tmp-<drive>-<pid>`` folders of processes that no longer
+    run (a killed run's leftovers); a live process's folder is left alone."""
+    removed = []
+    for p in drives_dir.glob(".tmp-*"):
+        try:
+            pid = int(p.name.rsplit("-", 1)[1])
+            os.kill(pid, 0)
+            continue  # still running
+        except (ValueError, IndexError, ProcessLookupError):
+            pass
+        except PermissionError:
+            continue  # alive, another user's
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
 def _one_render_thread() -> None:
     """Workers share the cores: one Mesa llvmpipe thread each instead of one per core."""
     os.environ.setdefault("LP_NUM_THREADS", "1")
@@ -159,6 +177,7 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, workers: int = 
     _check_existing(root, identity)
     plans = plan_drives(cfg, n, seed)
     (root / "drives").mkdir(parents=True, exist_ok=True)
+    remove_dead_temp_dirs(root / "drives")
     todo = [p for p in plans if not drive_is_complete(root, p, identity)]
     bar = tqdm(total=len(plans), initial=len(plans) - len(todo), unit="drive",
                desc="generate", disable=not progress)

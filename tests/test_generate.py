@@ -132,3 +132,30 @@ def test_validate_passes_a_whole_dataset_and_names_each_problem(dataset, tmp_pat
     assert "drive_00099: a drive folder the manifest does not list" in report
     assert ".tmp-drive_00002-1: a half-written drive" in report
     assert "4 problem(s)" in report
+
+
+def test_sigkill_mid_run_then_rerun_gives_the_same_dataset(dataset, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out, cfg = dataset
+    target = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "pipeline", "generate", "--out", str(target), "--drives", "3", "--seed", "7",
+           "--config", str(cfg)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not layout.drive_dir(target, "drive_00000").exists():
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # mid-run: the first drive is done, the second is being written
+    proc.wait()
+    assert not (target / layout.INFO_PATH).exists(), "the manifest is written last"
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert main(["validate", str(target)]) == 0
+    for did in ("drive_00000", "drive_00001", "drive_00002"):
+        for table in ("imu", "truth", "events"):
+            pd.testing.assert_frame_equal(pd.read_parquet(layout.drive_dir(out, did) / f"{table}.parquet"),
+                                          pd.read_parquet(layout.drive_dir(target, did) / f"{table}.parquet"))
+    assert sorted(p.name for p in (target / "drives").iterdir() if not p.name.startswith(".stale")) == \
+        ["drive_00000", "drive_00001", "drive_00002"]
