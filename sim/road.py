@@ -252,7 +252,8 @@ def generate_road(
     # is blended over blend_m so that class changes do not introduce steps.
     n_gen = max(n, int(np.ceil(2.2 / ISO8608_N_RANGE[0] / dx)))
     unit = np.stack([iso8608_profile(n_gen, dx, 1.0, rng)[:n] for _ in TRACKS])
-    scale = np.empty(n)
+    # The grid may run a fraction of dx past length_m: it keeps the last segment's class.
+    scale = np.full(n, np.sqrt(ISO8608_GD_N0[segs[-1][3]]))
     for x0, x1, _, cls in segs:
         scale[(x >= x0) & (x <= x1)] = np.sqrt(ISO8608_GD_N0[cls])
     width = int(round(cfg.blend_m / dx))

@@ -123,3 +123,13 @@ def test_road_is_deterministic_labeled_and_calm_in_its_lead_in():
     # Rough classes are rougher: the ISO profile's IRI grows with the class.
     by_class = seg.groupby("iso_class").iri_profile.mean()
     assert list(by_class.sort_index()) == sorted(by_class)
+
+
+def test_every_road_sample_is_defined_and_bounded():
+    """The sample grid may overrun the road length; no sample is left unset."""
+    for seed, length in ((1, 105.818), (2, 333.333), (3, 99.99)):
+        road = generate_road(RoadConfig(), length, np.random.default_rng(seed), lead_in_m=20)
+        assert np.isfinite(road.z).all()
+        assert np.abs(road.z).max() < 0.5  # class E plus a 10 cm defect stays within decimetres
+        again = generate_road(RoadConfig(), length, np.random.default_rng(seed), lead_in_m=20)
+        np.testing.assert_array_equal(road.z, again.z)
