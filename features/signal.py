@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
+G = 9.81  # m/s^2, what an accelerometer at rest reads on its up axis
+
 
 def band_weights(freqs: np.ndarray, lo: float, hi: float, octave: float = 0.5) -> np.ndarray:
     """Smooth band-pass gain: 1 in [lo, hi], raised-cosine roll-off over ``octave``."""
@@ -58,3 +60,13 @@ def resample_to(t_new: np.ndarray, t: np.ndarray, x: np.ndarray, fs_new: float) 
         sos = signal.butter(6, 0.45 * fs_new, btype="low", fs=fs, output="sos")
         x = signal.sosfiltfilt(sos, x)
     return np.interp(t_new, t, x)
+
+
+def dynamic_acc(t: np.ndarray, proper_acc: np.ndarray, band: tuple[float, float],
+                t_out: np.ndarray | None = None, fs_out: float | None = None) -> np.ndarray:
+    """An accelerometer's dynamic vertical acceleration (m/s^2): proper acceleration
+    minus g, band-passed at its own rate; sampled at ``t_out`` (rate ``fs_out``) if given."""
+    t = np.asarray(t, dtype=float)
+    fs = 1.0 / np.median(np.diff(t))
+    acc = bandpass(np.asarray(proper_acc, dtype=float) - G, fs, *band)
+    return acc if t_out is None else resample_to(t_out, t, acc, fs_out)

@@ -12,12 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from features.signal import bandpass
+from features.signal import dynamic_acc
 from features.spectral import spectral_features, time_features
 
 FEATURE_SCHEMA_VERSION = "windows/3"
 CLASSES = ("smooth", "rough", "bump", "pothole")
-G = 9.81
 
 
 @dataclass(frozen=True)
@@ -124,7 +123,7 @@ def drive_windows(camera: pd.DataFrame, fps: float, imu: pd.DataFrame, events: p
     cam = camera_windows(camera, fps, starts, cfg)
     t_imu = imu.t.to_numpy()
     fs_imu = 1.0 / np.median(np.diff(t_imu))
-    acc = bandpass(imu.cam_acc_z.to_numpy() - G, fs_imu, *cfg.band_hz)
+    acc = dynamic_acc(t_imu, imu.cam_acc_z.to_numpy(), cfg.band_hz)
     odo = None if odometry is None else (odometry.t.to_numpy(), odometry.speed.to_numpy())
     ref = signal_windows(t_imu, acc, fs_imu, starts, cfg, prefix="imu_", speed=odo,
                          rates={"pitch_rate": imu.gyro_y.to_numpy(), "roll_rate": imu.gyro_x.to_numpy()})

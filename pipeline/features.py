@@ -34,13 +34,12 @@ from features.motion import (
     band_components,
     fit_calibration,
 )
-from features.signal import bandpass, resample_to
+from features.signal import dynamic_acc
 from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
 from pipeline import layout
 from pipeline.config import ConfigError, check_int, from_dict, read_toml, to_dict
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, write_parquet
 
-G = 9.81
 FIDELITY_BAND = (0.5, 8.0)
 MAX_LAG_S = 0.2
 
@@ -111,9 +110,7 @@ def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, meth
 
 def imu_target(imu: pd.DataFrame, t: np.ndarray, fps: float, band: tuple[float, float]) -> np.ndarray:
     """Camera-mount IMU acc_z (dynamic part, m/s^2) band-passed and sampled at times t."""
-    fs = 1.0 / np.median(np.diff(imu.t.to_numpy()))
-    acc = bandpass(imu.cam_acc_z.to_numpy() - G, fs, *band)
-    return resample_to(t, imu.t.to_numpy(), acc, fps)
+    return dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
 
 
 def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method, cfg: FeaturesConfig,

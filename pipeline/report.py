@@ -12,9 +12,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from features.extract import Method  # noqa: E402
-from features.signal import bandpass, resample_to  # noqa: E402
+from features.signal import bandpass, dynamic_acc  # noqa: E402
 
-G = 9.81
 COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
 
 
@@ -32,9 +31,8 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
     a = accel.a_z.to_numpy()
     good = np.isfinite(a)
     cam = bandpass(np.interp(t, t[good], a[good]), fps, *band)
-    fs_imu = 1.0 / np.median(np.diff(imu.t))
-    mount = resample_to(t, imu.t.to_numpy(), bandpass(imu.cam_acc_z.to_numpy() - G, fs_imu, *band), fps)
-    cg = resample_to(t, imu.t.to_numpy(), bandpass(imu.acc_z.to_numpy() - G, fs_imu, *band), fps)
+    mount = dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
+    cg = dynamic_acc(imu.t.to_numpy(), imu.acc_z.to_numpy(), band, t, fps)
     cm, fc = fid["camera_mount"], fid["cg"]
     paths = []
 
