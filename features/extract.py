@@ -75,10 +75,11 @@ def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: flo
 
 def video_motion(path, method: Method, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
-                 strict_intrinsics: bool = True,
+                 strict_intrinsics: bool = True, info: VideoInfo | None = None,
                  progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
-    """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``)."""
-    info = probe(path, fps)
+    """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``);
+    ``info`` is the video's ``probe`` result if the caller already has it."""
+    info = info or probe(path, fps)
     k = intrinsics_for(info, intrinsics, strict=strict_intrinsics)
     fit, paper = method.make()
     motion = estimate_motion(gray_frames(path), info.fps, k, mount, cfg, flow=fit, paper_flow=paper,

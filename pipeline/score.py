@@ -48,7 +48,7 @@ def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = Non
     # A video of another frame shape comes from another camera: a pinhole of the default
     # field of view then stands in for the training camera's intrinsics.
     motion, info, k_used = video_motion(video, method, intrinsics=k, mount=mount, fps=fps, cfg=MotionConfig(),
-                                        strict_intrinsics=False, progress=bar.update if bar else None)
+                                        strict_intrinsics=False, info=info, progress=bar.update if bar else None)
     if bar:
         bar.close()
     duration = (len(motion) + 1) / info.fps

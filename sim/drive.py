@@ -246,8 +246,7 @@ def run_drive(
 def crossing_times(x_query: np.ndarray, t: np.ndarray, x_trace: np.ndarray) -> np.ndarray:
     """Time (s) at which a point moving along x_trace(t) (m, increasing) reaches x_query;
     NaN if it never does within the drive."""
-    out = np.interp(x_query, x_trace, t, left=np.nan, right=np.nan)
-    return out
+    return np.interp(x_query, x_trace, t, left=np.nan, right=np.nan)
 
 
 def _package(spec: DriveSpec, road: Road, imu: np.ndarray, truth: np.ndarray,
