@@ -14,8 +14,6 @@ import dataclasses
 import hashlib
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -36,9 +34,17 @@ from features.motion import (
 )
 from features.signal import dynamic_acc
 from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
-from pipeline import layout
-from pipeline.config import ConfigError, check_int, from_dict, read_toml, to_dict
-from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, write_parquet
+from pipeline import executor, layout
+from pipeline.config import ConfigError, from_dict, read_toml, to_dict
+from pipeline.executor import Executor, run_tasks
+from pipeline.io import (
+    InputError,
+    atomic_write_text,
+    parquet_metadata,
+    read_parquet,
+    remove_dead_temps,
+    write_parquet,
+)
 
 FIDELITY_BAND = (0.5, 8.0)
 MAX_LAG_S = 0.2
@@ -88,23 +94,18 @@ def motion_task(root: str, drive: dict, method_name: str, cfg: MotionConfig, k: 
 
 
 def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method,
-                   cfg: MotionConfig, workers: int, progress: bool) -> None:
+                   cfg: MotionConfig, executor: Executor, progress: bool) -> None:
     identity = motion_identity(method, cfg)
-    mdir = features_dir(root, method.name) / "motion"
+    fdir = features_dir(root, method.name)
+    mdir = fdir / "motion"
+    for folder in (fdir, mdir, fdir / "accel"):
+        remove_dead_temps(folder)  # what a killed run left
     todo = [d for d in drives.to_dict("records")
             if parquet_metadata(mdir / f"{d['drive_id']}.parquet").get("identity") != identity]
     bar = tqdm(total=len(drives), initial=len(drives) - len(todo), unit="drive",
                desc=f"features {method.name}", disable=not progress)
-    args = [(str(root), d, method.name, cfg, intrinsics_of(info), info.video, identity) for d in todo]
-    if workers <= 1:
-        for a in args:
-            motion_task(*a)
-            bar.update()
-    else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            for f in as_completed([pool.submit(motion_task, *a) for a in args]):
-                f.result()
-                bar.update()
+    args = [(str(root.resolve()), d, method.name, cfg, intrinsics_of(info), info.video, identity) for d in todo]
+    run_tasks(motion_task, args, executor, root, on_done=lambda _: bar.update())
     bar.close()
 
 
@@ -186,15 +187,19 @@ def summarize(per_drive: dict, method: Method) -> dict:
     return out
 
 
-def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfig(), workers: int = 1,
-             report: bool = False, progress: bool = True) -> dict[str, dict]:
+def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfig(),
+             executor: Executor | int = 1, report: bool = False, progress: bool = True) -> dict[str, dict]:
+    """Motion (on ``executor``; an int: that many local processes), then calibration,
+    windows and fidelity for each method; returns each method's fidelity summary."""
     root = Path(root)
+    if isinstance(executor, int):
+        executor = Executor(workers=executor)
     info, drives = load_dataset(root)
     results = {}
     for name in methods:
         method = get_method(name)
         t0 = time.perf_counter()
-        compute_motion(root, info, drives, method, cfg.motion, workers, progress)
+        compute_motion(root, info, drives, method, cfg.motion, executor, progress)
         wall = time.perf_counter() - t0
         results[name] = run_method(root, info, drives, method, cfg, report)
         results[name]["motion_wall_s"] = wall
@@ -221,7 +226,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default=DEFAULT_METHOD,
                    help=f"{', '.join(METHODS)} or all (default {DEFAULT_METHOD})")
     p.add_argument("--config", type=Path, help="TOML with [motion], [windows] and calibrate")
-    p.add_argument("--workers", type=int, default=1)
+    executor.add_arguments(p)
     p.add_argument("--report", action="store_true", help="also draw fig3/fig4 PNGs")
     p.set_defaults(run=run)
 
@@ -231,7 +236,7 @@ def load_features_config(path: Path | None) -> FeaturesConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    workers = check_int("--workers", args.workers, 1, 256)
+    ex = executor.from_args(args)
     methods = list(METHODS) if args.method == "all" else [args.method]
     for m in methods:
         if m not in METHODS:
@@ -239,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_features_config(args.config)
     if not (Path(args.data) / layout.INFO_PATH).exists():
         raise InputError(f"{args.data}: no dataset here (run `pipeline generate` first)")
-    results = features(args.data, methods, cfg, workers, args.report)
+    results = features(args.data, methods, cfg, ex, args.report)
     print_table(results)
     for name in results:
         print(f"{name}: {features_dir(args.data, name)}")

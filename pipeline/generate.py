@@ -1,6 +1,6 @@
 """`pipeline generate`: simulated drives over labeled defects, resumable and atomic.
 
-Each drive is rendered into ``drives/.tmp-<id>-<pid>/`` and renamed into place only
+Each drive is rendered into a temporary folder ``drives/.<id>~<host>~<pid>~*.tmp`` and renamed into place only
 when every file is written, so a drive folder either is complete or does not exist.
 The manifest (``meta/drives.parquet``, then ``meta/info.json``) is written last. A rerun
 with the same arguments skips complete drives; other arguments on the same folder are
@@ -13,17 +13,14 @@ import argparse
 import dataclasses
 import json
 import os
-import shutil
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline import layout
+from pipeline import executor, layout
 from pipeline.config import (
     ConfigError,
     GenerateConfig,
@@ -32,7 +29,8 @@ from pipeline.config import (
     load_generate_config,
     to_dict,
 )
-from pipeline.io import InputError, read_parquet, write_parquet
+from pipeline.executor import Executor, run_tasks
+from pipeline.io import InputError, read_parquet, remove_dead_temps, temp_path, write_parquet
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,9 +102,8 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
 
     root = Path(root)
     final = layout.drive_dir(root, plan.drive_id)
-    tmp = final.parent / f".tmp-{plan.drive_id}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    tmp = temp_path(final)
+    tmp.mkdir()
     spec = DriveSpec(vehicle=get_vehicle(plan.vehicle), speed_mps=plan.speed_mps,
                      duration_s=plan.duration_s, seed=plan.seed)
     cam = cfg.camera
@@ -130,29 +127,6 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
     return row
 
 
-def remove_dead_temp_dirs(drives_dir: Path) -> list[Path]:
-    """Delete the half-written ``.tmp-<drive>-<pid>`` folders of processes that no longer
-    run (a killed run's leftovers); a live process's folder is left alone."""
-    removed = []
-    for p in drives_dir.glob(".tmp-*"):
-        try:
-            pid = int(p.name.rsplit("-", 1)[1])
-            os.kill(pid, 0)
-            continue  # still running
-        except (ValueError, IndexError, ProcessLookupError):
-            pass
-        except PermissionError:
-            continue  # alive, another user's
-        shutil.rmtree(p, ignore_errors=True)
-        removed.append(p)
-    return removed
-
-
-def _one_render_thread() -> None:
-    """Workers share the cores: one Mesa llvmpipe thread each instead of one per core."""
-    os.environ.setdefault("LP_NUM_THREADS", "1")
-
-
 def _check_existing(root: Path, identity: str) -> None:
     info = root / layout.INFO_PATH
     if info.exists():
@@ -169,29 +143,24 @@ def _check_existing(root: Path, identity: str) -> None:
         raise InputError(f"{root} exists and is not a roadvib dataset; choose another --out")
 
 
-def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, workers: int = 1,
+def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Executor | int = 1,
              progress: bool = True) -> pd.DataFrame:
-    """Make (or finish) the dataset at ``root``; returns the drives manifest."""
+    """Make (or finish) the dataset at ``root``; returns the drives manifest. ``executor``
+    is where the drives run (an int: that many local processes)."""
+    if isinstance(executor, int):
+        executor = Executor(workers=executor)
     root = Path(root)
     identity = dataset_identity(cfg, seed)
     _check_existing(root, identity)
     plans = plan_drives(cfg, n, seed)
     (root / "drives").mkdir(parents=True, exist_ok=True)
-    remove_dead_temp_dirs(root / "drives")
+    for folder in (root / "drives", root / "meta"):
+        remove_dead_temps(folder)
     todo = [p for p in plans if not drive_is_complete(root, p, identity)]
     bar = tqdm(total=len(plans), initial=len(plans) - len(todo), unit="drive",
                desc="generate", disable=not progress)
-    if workers <= 1:
-        for p in todo:
-            run_drive_task(p, str(root), cfg, identity)
-            bar.update()
-    else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                                 initializer=_one_render_thread) as pool:
-            futures = [pool.submit(run_drive_task, p, str(root), cfg, identity) for p in todo]
-            for f in as_completed(futures):
-                f.result()
-                bar.update()
+    args = [(p, str(root.resolve()), cfg, identity) for p in todo]
+    run_tasks(run_drive_task, args, executor, root, on_done=lambda _: bar.update())
     bar.close()
     return write_manifest(cfg, root, plans, seed)
 
@@ -230,7 +199,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drives", type=int, default=4, help="number of drives (default 4)")
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--config", type=Path, help="scenario TOML (see configs/)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    executor.add_arguments(p)
     p.add_argument("--duration", type=float, help="override drive.duration_s (s)")
     p.set_defaults(run=run)
 
@@ -238,12 +207,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     n = check_int("--drives", args.drives, 1, 100_000)
     seed = check_int("--seed", args.seed, 0, 2**63 - 1)
-    workers = check_int("--workers", args.workers, 1, 256)
+    ex = executor.from_args(args)
     cfg = load_generate_config(args.config)
     if args.duration is not None:
         cfg = override(cfg, "drive", "duration_s", args.duration)
     t0 = time.perf_counter()
-    drives = generate(cfg, args.out, n, seed, workers)
+    drives = generate(cfg, args.out, n, seed, ex)
     wall = time.perf_counter() - t0
     sim_s = float(drives.duration_s.sum())
     print(f"{len(drives)} drives, {sim_s:.0f} s simulated, in {args.out} "

@@ -1,10 +1,16 @@
 """Atomic writes and checked reads. Every artifact goes to a temporary name in the same
-folder and is ``os.replace``d into place, so a killed run never leaves a half file."""
+folder and is ``os.replace``d into place, so a killed run never leaves a half file.
+
+Temporary names say who writes them, ``.<name>~<host>~<pid>~<random>.tmp``, so a rerun
+can delete what a killed process left behind and leave a live writer's files alone.
+"""
 
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
+import shutil
+import socket
 from pathlib import Path
 
 import pandas as pd
@@ -18,12 +24,58 @@ class InputError(ValueError):
     """An input file is missing, unreadable, corrupt or of the wrong schema."""
 
 
-def _tmp_near(path: Path, suffix: str = "") -> Path:
+def _host() -> str:
+    return socket.gethostname().replace("~", "-") or "localhost"
+
+
+def temp_path(path: Path) -> Path:
+    """A fresh, unused temporary name beside ``path`` that names this host and process."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, 0o644)  # mkstemp makes 0600; artifacts are meant to be shared
-    return Path(tmp)
+    return path.parent / f".{path.name}~{_host()}~{os.getpid()}~{secrets.token_hex(4)}.tmp"
+
+
+def is_temp(path: Path) -> bool:
+    name = Path(path).name
+    return name.startswith(".") and name.endswith(".tmp") and name.count("~") >= 3
+
+
+def _owner_is_dead(path: Path) -> bool:
+    """True if ``path`` is a temporary of a process on this host that no longer runs."""
+    try:
+        _, host, pid, _ = Path(path).name.rsplit("~", 3)
+        pid = int(pid)
+    except ValueError:
+        return False
+    if host != _host():
+        return False  # another machine's writer: we cannot tell, so leave it
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False  # alive, another user's
+    return False
+
+
+def remove_dead_temps(folder: Path) -> list[Path]:
+    """Delete the temporary files and folders in ``folder`` whose writer was killed."""
+    folder = Path(folder)
+    removed = []
+    for p in sorted(folder.iterdir()) if folder.is_dir() else []:
+        if is_temp(p) and _owner_is_dead(p):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed
+
+
+def _tmp_near(path: Path) -> Path:
+    tmp = temp_path(path)
+    tmp.touch(mode=0o644)
+    return tmp
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -1,8 +1,11 @@
 """`pipeline validate DATA`: check that a dataset is whole and readable.
 
 Every file must open and carry its schema version; the manifest and the drive folders
-must agree; each video must hold the frames the manifest says. Each problem is printed
-with its path, and the exit status is 1 if there is any.
+must agree; each video must hold the frames the manifest says; each featured method
+(``features/<method>/``) must have its motion and acceleration for every drive and a
+windows table of the current feature schema; no temporary file of an interrupted run
+may be left. Each problem is printed with its path, and the exit status is 1 if there
+is any.
 """
 
 from __future__ import annotations
@@ -14,8 +17,9 @@ from pathlib import Path
 import cv2
 import pandas as pd
 
+from features.windows import FEATURE_SCHEMA_VERSION
 from pipeline import layout
-from pipeline.io import InputError, read_parquet
+from pipeline.io import InputError, is_temp, read_parquet
 
 
 def count_frames(video: Path) -> int:
@@ -68,10 +72,29 @@ def validate(root: Path) -> list[str]:
             problems.append(f"{video}: {n} frames, the manifest says {d.n_frames}")
     drives_dir = root / "drives"
     for p in sorted(drives_dir.iterdir()) if drives_dir.is_dir() else []:
-        if p.name.startswith(".tmp-"):
-            problems.append(f"{p}: a half-written drive left by an interrupted run (rerun generate)")
-        elif p.is_dir() and not p.name.startswith(".") and p.name not in listed:
+        if p.is_dir() and not p.name.startswith(".") and p.name not in listed:
             problems.append(f"{p}: a drive folder the manifest does not list")
+    for method_dir in sorted((root / "features").glob("*/")):
+        problems += validate_features(method_dir, list(drives.drive_id))
+    problems += [f"{p}: left half-written by an interrupted run (rerun the stage that writes it)"
+                 for p in sorted(root.rglob(".*.tmp")) if is_temp(p)]
+    return problems
+
+
+def validate_features(method_dir: Path, drive_ids: list[str]) -> list[str]:
+    """Problems in one method's ``features/<method>/`` folder."""
+    problems = []
+    for kind, schema in (("motion", "motion/1"), ("accel", "accel/1")):
+        for did in drive_ids:
+            try:
+                read_parquet(method_dir / kind / f"{did}.parquet", schema, columns=[])
+            except InputError as exc:
+                problems.append(str(exc))
+    windows = method_dir / "windows.parquet"
+    try:
+        read_parquet(windows, FEATURE_SCHEMA_VERSION, columns=[])
+    except InputError as exc:
+        problems.append(f"{exc} (rerun `pipeline features`)")
     return problems
 
 

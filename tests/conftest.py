@@ -26,3 +26,20 @@ def tiny_dataset(tmp_path_factory):
     assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "7",
                  "--config", str(cfg), "--workers", "2"]) == 0
     return out, cfg
+
+
+@pytest.fixture(scope="session")
+def dead_pid():
+    """The pid of a process that has exited: what a killed run leaves in temp names."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(proc.stdout)
+
+
+def temp_name(final: str, pid: int) -> str:
+    """A temporary name as pipeline.io writes it, owned by ``pid`` on this host."""
+    import socket
+
+    return f".{final}~{socket.gethostname()}~{pid}~0000.tmp"

@@ -84,3 +84,38 @@ def test_missing_dataset_and_unknown_method_are_clear_errors(tmp_path, capsys):
     assert "no dataset here" in capsys.readouterr().err
     assert main(["features", "--data", str(tmp_path), "--method", "magic"]) == 2
     assert "unknown method" in capsys.readouterr().err
+
+
+def test_sigkill_mid_run_then_rerun_gives_the_same_features(featured, tiny_dataset, tmp_path, dead_pid):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import temp_name
+
+    src, _ = tiny_dataset
+    target = tmp_path / "killed"
+    shutil.copytree(src, target)
+    motion = target / "features" / "dis" / "motion"
+    cmd = [sys.executable, "-m", "pipeline", "features", "--data", str(target), "--method", "dis"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (motion / "drive_00000.parquet").exists():
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the first drive's motion is written, the second is being made
+    proc.wait()
+    assert sorted(p.name for p in motion.iterdir() if not p.name.startswith(".")) == ["drive_00000.parquet"]
+    assert not (target / "features" / "dis" / "windows.parquet").exists(), "windows are written last"
+    assert main(["validate", str(target)]) == 1, "an interrupted features run is reported"
+    # What a kill inside a Parquet write leaves (the window is too short to hit reliably).
+    half = motion / temp_name("drive_00001.parquet", dead_pid)
+    half.write_bytes(b"PAR1 half a file")
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert not half.exists()
+    assert main(["validate", str(target)]) == 0
+    for name in ("motion/drive_00000.parquet", "motion/drive_00001.parquet", "motion/drive_00002.parquet",
+                 "accel/drive_00002.parquet", "windows.parquet"):
+        pd.testing.assert_frame_equal(pd.read_parquet(featured / "features" / "dis" / name),
+                                      pd.read_parquet(target / "features" / "dis" / name))

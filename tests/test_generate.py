@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from conftest import temp_name
 
 from pipeline import layout
 from pipeline.cli import main
@@ -63,21 +64,25 @@ def test_rerun_with_same_arguments_skips_complete_drives(dataset, capsys):
     assert video.stat().st_mtime_ns == before
 
 
-def test_killed_run_is_finished_by_a_rerun(tmp_path, dataset):
+def test_killed_run_is_finished_by_a_rerun(tmp_path, dataset, dead_pid):
     out, cfg = dataset
     copy = tmp_path / "copy"
     os.system(f"cp -r {out} {copy}")
     # What a kill leaves: a half-written temp folder, a drive folder without its
     # drive.json (impossible through the atomic rename, but a disk can lose it), and no
     # manifest. None of it may be taken for a complete drive.
-    (copy / "drives" / ".tmp-drive_00001-999").mkdir()
-    (copy / "drives" / ".tmp-drive_00001-999" / "imu.parquet").write_bytes(b"partial")
+    dead = copy / "drives" / temp_name("drive_00001", dead_pid)
+    dead.mkdir()
+    (dead / "imu.parquet").write_bytes(b"partial")
+    live = copy / "drives" / temp_name("drive_00001", os.getpid())  # another run, still going
+    live.mkdir()
     (layout.drive_dir(copy, "drive_00002") / layout.DRIVE_META).unlink()
     (copy / layout.INFO_PATH).unlink()
     (copy / layout.DRIVES_PATH).unlink()
     keep = (layout.drive_dir(copy, "drive_00000") / "video.mp4").stat().st_mtime_ns
     assert main(["generate", "--out", str(copy), "--drives", "3", "--seed", "7", "--config", str(cfg)]) == 0
     assert (layout.drive_dir(copy, "drive_00000") / "video.mp4").stat().st_mtime_ns == keep
+    assert not dead.exists() and live.exists(), "a killed run's temp goes, a live one's stays"
     assert (layout.drive_dir(copy, "drive_00002") / layout.DRIVE_META).is_file()
     stale = [p.name for p in (copy / "drives").iterdir() if p.name.startswith(".stale-drive_00002")]
     assert len(stale) == 1, "the damaged folder is kept aside, not deleted"
@@ -114,7 +119,7 @@ def test_split_pattern_covers_every_split_early_and_matches_fractions():
     assert "test" not in split_pattern(0.2, 0.0)
 
 
-def test_validate_passes_a_whole_dataset_and_names_each_problem(dataset, tmp_path, capsys):
+def test_validate_passes_a_whole_dataset_and_names_each_problem(dataset, tmp_path, capsys, dead_pid):
     out, _ = dataset
     assert main(["validate", str(out)]) == 0
     assert "valid, 3 drives" in capsys.readouterr().out
@@ -124,13 +129,13 @@ def test_validate_passes_a_whole_dataset_and_names_each_problem(dataset, tmp_pat
     imu.write_bytes(imu.read_bytes()[:100])  # truncated
     (layout.drive_dir(copy, "drive_00001") / "video.mp4").unlink()
     (copy / "drives" / "drive_00099").mkdir()
-    (copy / "drives" / ".tmp-drive_00002-1").mkdir()
+    (copy / "drives" / temp_name("drive_00002", dead_pid)).mkdir()
     assert main(["validate", str(copy)]) == 1
     report = capsys.readouterr().out
     assert f"{imu}: not a readable Parquet file" in report
     assert "drive_00001/video.mp4: missing" in report
     assert "drive_00099: a drive folder the manifest does not list" in report
-    assert ".tmp-drive_00002-1: a half-written drive" in report
+    assert f"{temp_name('drive_00002', dead_pid)}: left half-written by an interrupted run" in report
     assert "4 problem(s)" in report
 
 

@@ -1,0 +1,132 @@
+"""Where the per-drive tasks of `generate` and `features` run.
+
+Three places, one contract (each task writes its own files atomically and returns a small
+value; the caller writes the manifest once every task is done):
+
+- in this process (``--workers 1``, the default);
+- a local process pool (``--workers N``);
+- a Dask distributed cluster: ``--executor dask`` starts a LocalCluster of N one-thread
+  workers on this machine; ``--scheduler tcp://host:8786`` uses a running cluster. Its
+  workers must have roadvib installed and see the dataset folder at the same path.
+
+The first failing task cancels the ones not yet started and its error is raised here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+from pipeline.config import ConfigError, check_int
+
+KINDS = ("local", "dask")
+WORKER_WAIT_S = 60.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Executor:
+    kind: str = "local"  # "local" (process pool) or "dask"
+    workers: int = 1  # local processes, or LocalCluster workers
+    scheduler: str | None = None  # address of a running Dask scheduler
+
+    @property
+    def shares_cores(self) -> bool:
+        """True when tasks run side by side, so each should stay on one core."""
+        return self.kind == "dask" or self.workers > 1
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes here, local pool or LocalCluster (default 1)")
+    p.add_argument("--executor", default="local", choices=KINDS,
+                   help="local process pool (default) or dask (a LocalCluster of --workers)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (implies --executor dask)")
+
+
+def from_args(args: argparse.Namespace) -> Executor:
+    workers = check_int("--workers", args.workers, 1, 256)
+    kind = "dask" if args.scheduler else args.executor
+    if kind not in KINDS:
+        raise ConfigError(f"--executor: {kind!r} is not one of {', '.join(KINDS)}")
+    return Executor(kind=kind, workers=workers, scheduler=args.scheduler or None)
+
+
+def run_tasks(fn: Callable, arg_tuples: Sequence[tuple], executor: Executor, root: Path,
+              on_done: Callable[[object], None] = lambda _: None) -> list:
+    """Run ``fn(*args)`` for every tuple; ``on_done`` sees each result as it arrives.
+    ``root`` is the dataset folder, which Dask workers must be able to see."""
+    results = []
+    for r in _results(fn, list(arg_tuples), executor, Path(root)):
+        on_done(r)
+        results.append(r)
+    return results
+
+
+def _results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) -> Iterator:
+    if not arg_tuples:
+        return
+    if ex.kind == "dask":
+        yield from _dask_results(fn, arg_tuples, ex, root)
+    elif ex.workers <= 1:
+        for a in arg_tuples:
+            yield fn(*a)
+    else:
+        pool = ProcessPoolExecutor(ex.workers, mp_context=get_context("spawn"), initializer=_one_render_thread)
+        try:
+            for f in as_completed([pool.submit(fn, *a) for a in arg_tuples]):
+                yield f.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _one_render_thread() -> None:
+    """Workers share the cores: one Mesa llvmpipe thread each instead of one per core."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
+def _dask_results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) -> Iterator:
+    from distributed import Client, LocalCluster
+    from distributed import as_completed as dask_completed
+
+    cluster = None
+    try:
+        if ex.scheduler:
+            client = Client(ex.scheduler, timeout="10s")
+        else:
+            cluster = LocalCluster(n_workers=ex.workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
+            client = Client(cluster)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(f"--scheduler: cannot reach a Dask scheduler at {ex.scheduler} ({exc})") from None
+    try:
+        _check_workers(client, root, ex)
+        client.run(_one_render_thread)
+        futures = [client.submit(fn, *a, pure=False) for a in arg_tuples]
+        try:
+            for f in dask_completed(futures):
+                yield f.result()
+        finally:
+            client.cancel(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _check_workers(client, root: Path, ex: Executor) -> None:
+    try:
+        client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+    except TimeoutError:
+        raise ConfigError(f"--scheduler: no Dask worker joined {ex.scheduler} within {WORKER_WAIT_S:g} s") from None
+    seen = client.run(os.path.isdir, str(root.resolve()))
+    blind = sorted(w for w, ok in seen.items() if not ok)
+    if blind:
+        raise ConfigError(f"Dask workers {', '.join(blind)} cannot see {root.resolve()}; the dataset folder "
+                          "must be on a filesystem that every worker mounts at the same path")
