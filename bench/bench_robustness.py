@@ -74,7 +74,7 @@ def main() -> None:
             for d in test.itertuples():
                 video = Path(tmp) / f"{d.drive_id}.{'mp4' if name == 'mp4v re-encode' else 'mkv'}"
                 rewrite(args.data / "drives" / d.drive_id / info.video, video, name)
-                score_video(video, args.model, Path(tmp) / "out", progress=False)
+                score_video(video, args.model, Path(tmp) / "out", progress=False, force=True)
                 w = pd.read_parquet(Path(tmp) / "out" / "windows.parquet")
                 events = read_parquet(args.data / "drives" / d.drive_id / "events.parquet")
                 labels = window_labels(w.t_start.to_numpy(), float(w.t_end.iloc[0] - w.t_start.iloc[0]), events,

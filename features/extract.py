@@ -75,15 +75,21 @@ def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: flo
 
 def video_motion(path, method: Method, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
-                 strict_intrinsics: bool = True, info: VideoInfo | None = None,
+                 strict_intrinsics: bool = True, info: VideoInfo | None = None, complete: bool = True,
                  progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
     """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``);
-    ``info`` is the video's ``probe`` result if the caller already has it."""
+    ``info`` is the video's ``probe`` result if the caller already has it. With
+    ``complete``, a video that decodes fewer frames than its container lists (truncated)
+    is an error; otherwise the frames that decode are used."""
     info = info or probe(path, fps)
     k = intrinsics_for(info, intrinsics, strict=strict_intrinsics)
     fit, paper = method.make()
     motion = estimate_motion(gray_frames(path), info.fps, k, mount, cfg, flow=fit, paper_flow=paper,
                              progress=progress)
-    if len(motion) + 1 < min_frames:
-        raise VideoError(f"{path}: {len(motion) + 1} frames; at least {min_frames} are needed")
+    n_read = len(motion) + 1
+    if n_read < min_frames:
+        raise VideoError(f"{path}: {n_read} frames; at least {min_frames} are needed")
+    if complete and info.n_frames and n_read < info.n_frames:
+        raise VideoError(f"{path}: only {n_read} of the {info.n_frames} frames the container lists "
+                         "decode; the file is truncated or corrupt")
     return motion, info, k

@@ -70,3 +70,29 @@ def dynamic_acc(t: np.ndarray, proper_acc: np.ndarray, band: tuple[float, float]
     fs = 1.0 / np.median(np.diff(t))
     acc = bandpass(np.asarray(proper_acc, dtype=float) - G, fs, *band)
     return acc if t_out is None else resample_to(t_out, t, acc, fs_out)
+
+
+def fill_gaps(t: np.ndarray, x: np.ndarray, max_gap_s: float) -> tuple[np.ndarray, float, float]:
+    """``x`` with its NaN/inf samples linearly interpolated over ``t`` (s).
+
+    Returns (filled, longest gap in s, start of that gap in s). Gaps are measured from the
+    last good sample before to the first after, so a single lost sample at 200 Hz is a
+    0.01 s gap. Runs longer than ``max_gap_s`` are left NaN for the caller to refuse."""
+    x = np.asarray(x, dtype=float)
+    good = np.isfinite(x)
+    if good.all():
+        return x, 0.0, float("nan")
+    if not good.any():
+        return x, float(t[-1] - t[0]), float(t[0])
+    idx = np.flatnonzero(good)
+    # Gap of each bad run: time between the good samples around it (the ends count to the edge).
+    before = np.searchsorted(idx, np.arange(len(x)), side="right") - 1
+    lo = np.where(before >= 0, t[idx[np.clip(before, 0, None)]], t[0])
+    hi_i = np.clip(before + 1, 0, len(idx) - 1)
+    hi = np.where(before + 1 < len(idx), t[idx[hi_i]], t[-1])
+    gap = np.where(good, 0.0, hi - lo)
+    worst = int(np.argmax(gap))
+    out = x.copy()
+    fill = ~good & (gap <= max_gap_s)
+    out[fill] = np.interp(t[fill], t[idx], x[idx])
+    return out, float(gap[worst]), float(lo[worst])

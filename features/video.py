@@ -1,7 +1,10 @@
 """Streaming grayscale frames from any video OpenCV can read, with clear errors.
 
 Frames are yielded one at a time, so a video is never held in memory. The frame rate
-comes from the container unless one is given; a missing or absurd rate is an error.
+comes from the container unless one is given; a missing or absurd rate is an error, and
+so is a frame too small for optical flow. Raw elementary streams (``.h264``, ``.mjpeg``,
+image pipes) store no rate: FFmpeg reports 25 Hz for them, which is a guess, so they need
+``fps``. Colour (BGR, BGRA) and grayscale frames are all turned into uint8 gray.
 """
 
 from __future__ import annotations
@@ -14,6 +17,9 @@ import cv2
 import numpy as np
 
 FPS_RANGE = (1.0, 1000.0)
+MIN_SIZE = (64, 48)  # px, width x height: below this the flow pyramid has nothing to track
+# FFmpeg demuxers of streams without timestamps, for which the reported rate is a default.
+RATELESS_FORMATS = {"h264", "hevc", "mjpeg", "rawvideo", "image2", "image2pipe", "m4v", "mpegvideo"}
 
 
 class VideoError(ValueError):
@@ -42,14 +48,35 @@ def probe(path: str | Path, fps: float | None = None) -> VideoInfo:
         if not ok or frame is None:
             raise VideoError(f"{path}: the video has no readable frames")
         rate = float(fps) if fps is not None else float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        n = cap.get(cv2.CAP_PROP_FRAME_COUNT)
     finally:
         cap.release()
+    if fps is None and (fmt := _rateless_format(path)):
+        raise VideoError(f"{path}: a raw {fmt} stream stores no frame rate (FFmpeg guesses {rate:g} Hz); "
+                         "give the true rate with --fps")
     if not (FPS_RANGE[0] <= rate <= FPS_RANGE[1]) or rate != rate:
         where = "--fps" if fps is not None else "the container's frame rate"
         raise VideoError(f"{path}: {where} is {rate:g} Hz; give a rate in "
                          f"[{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] Hz with --fps")
-    return VideoInfo(path=path, fps=rate, width=frame.shape[1], height=frame.shape[0], n_frames=max(n, 0))
+    h, w = frame.shape[:2]
+    if w < MIN_SIZE[0] or h < MIN_SIZE[1]:
+        raise VideoError(f"{path}: {w}x{h} px is too small for optical flow; at least "
+                         f"{MIN_SIZE[0]}x{MIN_SIZE[1]} px are needed")
+    n = int(n) if 0 < n < 1e9 else 0  # raw streams report garbage counts
+    return VideoInfo(path=path, fps=rate, width=w, height=h, n_frames=n)
+
+
+def _rateless_format(path: Path) -> str | None:
+    """The demuxer name if ``path`` is a raw stream with no stored frame rate."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            names = set(c.format.name.split(","))
+    except (av.FFmpegError, OSError, ValueError):
+        return None
+    return next(iter(sorted(names & RATELESS_FORMATS)), None) or next(
+        (n for n in sorted(names) if n.endswith("_pipe")), None)
 
 
 def to_gray(frame: np.ndarray) -> np.ndarray:

@@ -135,6 +135,8 @@ def _coerce(tp: Any, value: Any, meta: dict, where: str) -> Any:
 
 def from_dict(cls: type, data: dict, where: str = "") -> Any:
     """Build dataclass ``cls`` from a plain dict, validating every field."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or '--config'}: expected a table of fields, got {_fmt(data)}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     prefix = f"{where}." if where else ""
@@ -165,10 +167,12 @@ def read_toml(path: str | Path) -> dict:
     """The tables of a TOML file, or a ConfigError naming --config."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"--config: no such file {path}") from None
-    except tomllib.TOMLDecodeError as exc:
+    except OSError as exc:
+        raise ConfigError(f"--config: cannot read {path} ({exc.strerror or exc})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"--config: {path} is not valid TOML ({exc})") from None
 
 

@@ -44,7 +44,7 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
 
     t0 = time.perf_counter()
     print("[3/4] train: camera model and IMU reference")
-    metrics = train_stage(data, model, METHOD)
+    metrics = train_stage(data, model, METHOD, force=True)  # the demo folder is its own: reruns redo these
     print_metrics(metrics)
     times["train"] = time.perf_counter() - t0
 
@@ -53,7 +53,7 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     info = layout.InfoJson.load(data)
     video = layout.drive_dir(data, test) / info.video
     print(f"[4/4] score a held-out drive: {video}")
-    res = score_video(video, model, scored)
+    res = score_video(video, model, scored, force=True)
     truth = read_parquet(layout.drive_dir(data, test) / "events.parquet", layout.SCHEMAS["events"])
     times["score"] = time.perf_counter() - t0
     ev = res["events"]

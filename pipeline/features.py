@@ -32,7 +32,7 @@ from features.motion import (
     band_components,
     fit_calibration,
 )
-from features.signal import dynamic_acc
+from features.signal import dynamic_acc, fill_gaps
 from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
 from pipeline import executor, layout
 from pipeline.config import ConfigError, from_dict, read_toml, to_dict
@@ -48,6 +48,7 @@ from pipeline.io import (
 
 FIDELITY_BAND = (0.5, 8.0)
 MAX_LAG_S = 0.2
+MAX_IMU_GAP_S = 0.05  # NaN runs up to this long in an IMU column are interpolated; longer ones refused
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +110,23 @@ def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, meth
     bar.close()
 
 
+def read_imu(path: Path) -> pd.DataFrame:
+    """The IMU table, checked: ``t`` finite and increasing; NaN or inf gaps in a channel of at
+    most MAX_IMU_GAP_S are linearly interpolated (a dropped sample or two), longer ones are
+    an InputError naming the column and time, since they would corrupt the calibration."""
+    imu = read_parquet(path, layout.SCHEMAS["imu"])
+    t = imu.t.to_numpy(dtype=float)
+    if len(t) < 2 or not np.isfinite(t).all() or (np.diff(t) <= 0).any():
+        raise InputError(f"{path}: column t must be finite and strictly increasing")
+    for col in imu.columns.drop("t"):
+        filled, gap, start = fill_gaps(t, imu[col].to_numpy(), MAX_IMU_GAP_S)
+        if gap > MAX_IMU_GAP_S:
+            raise InputError(f"{path}: column {col} has no finite value for {gap:.3f} s from t = {start:.2f} s "
+                             f"(gaps up to {MAX_IMU_GAP_S:g} s are interpolated)")
+        imu[col] = filled.astype(imu[col].dtype)
+    return imu
+
+
 def imu_target(imu: pd.DataFrame, t: np.ndarray, fps: float, band: tuple[float, float]) -> np.ndarray:
     """Camera-mount IMU acc_z (dynamic part, m/s^2) band-passed and sampled at times t."""
     return dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
@@ -123,7 +141,7 @@ def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: 
     for d in drives.itertuples():
         motions[d.drive_id] = read_parquet(fdir / "motion" / f"{d.drive_id}.parquet", "motion/1")
         ddir = layout.drive_dir(root, d.drive_id)
-        imus[d.drive_id] = read_parquet(ddir / "imu.parquet", layout.SCHEMAS["imu"])
+        imus[d.drive_id] = read_imu(ddir / "imu.parquet")
         events[d.drive_id] = read_parquet(ddir / "events.parquet", layout.SCHEMAS["events"])
     mounts = {d.drive_id: mount_of(d) for d in drives.itertuples()}
 
@@ -232,7 +250,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def load_features_config(path: Path | None) -> FeaturesConfig:
-    return FeaturesConfig() if path is None else from_dict(FeaturesConfig, read_toml(path))
+    return FeaturesConfig() if path is None else features_config(read_toml(path))
+
+
+def features_config(data: dict) -> FeaturesConfig:
+    """A FeaturesConfig from TOML tables, with the checks that span two fields."""
+    cfg = from_dict(FeaturesConfig, data)
+    if cfg.motion.s_min >= cfg.motion.s_max:
+        raise ConfigError(f"motion.s_min: {cfg.motion.s_min:g} must be below motion.s_max ({cfg.motion.s_max:g})")
+    lo, hi = cfg.windows.band_hz
+    if lo >= hi:
+        raise ConfigError(f"windows.band_hz: [{lo:g}, {hi:g}] must have low < high")
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:

@@ -127,3 +127,11 @@ def parquet_metadata(path: Path) -> dict[str, str]:
     except (FileNotFoundError, pa.ArrowException, OSError):
         return {}
     return {k.decode(errors="replace"): v.decode(errors="replace") for k, v in meta.items()}
+
+
+def refuse_overwrite(folder: Path, names: tuple[str, ...], force: bool) -> None:
+    """Raise InputError if ``folder`` already holds any of ``names`` and ``force`` is off."""
+    found = [n for n in names if (Path(folder) / n).exists()]
+    if found and not force:
+        raise InputError(f"{folder} already holds {', '.join(found)}; pass --force to replace them "
+                         "or choose another --out")

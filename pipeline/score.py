@@ -7,6 +7,7 @@ class probabilities, merged events and a PNG report are written to OUT.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -21,11 +22,16 @@ from models import checkpoint
 from models.data import CLASSES
 from models.metrics import merge_events
 from models.train import predict_proba
-from pipeline.io import InputError, atomic_write_text, write_parquet
+from pipeline.io import InputError, atomic_write_text, refuse_overwrite, write_parquet
+
+OUTPUTS = ("acceleration.parquet", "windows.parquet", "events.csv", "report.png")
 
 
-def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = None, progress: bool = True) -> dict:
+def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = None, progress: bool = True,
+                force: bool = False) -> dict:
+    """Score ``video``; a truncated video is scored as far as it decodes (``warnings`` says so)."""
     video, model_dir, out = Path(video), Path(model_dir), Path(out)
+    refuse_overwrite(out, OUTPUTS, force)
     try:
         model, norm, meta = checkpoint.load(model_dir / "model.pt", FEATURE_SCHEMA_VERSION)
     except checkpoint.CheckpointError as exc:
@@ -48,9 +54,14 @@ def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = Non
     # A video of another frame shape comes from another camera: a pinhole of the default
     # field of view then stands in for the training camera's intrinsics.
     motion, info, k_used = video_motion(video, method, intrinsics=k, mount=mount, fps=fps, cfg=MotionConfig(),
-                                        strict_intrinsics=False, info=info, progress=bar.update if bar else None)
-    if bar:
+                                        strict_intrinsics=False, info=info, complete=False,
+                                        progress=bar.update if bar is not None else None)
+    if bar is not None:
         bar.close()
+    warnings = []
+    if info.n_frames and len(motion) + 1 < info.n_frames:
+        warnings.append(f"{video}: only {len(motion) + 1} of the {info.n_frames} frames the container lists "
+                        "decode (truncated?); scored what decodes")
     duration = (len(motion) + 1) / info.fps
     starts = window_starts(duration, wcfg)
     if len(starts) == 0:
@@ -81,7 +92,7 @@ def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = Non
     score_report(out / "report.png", video.name, acc, info.fps, windows, events, method.units)
     return {"video": str(video), "fps": info.fps, "duration_s": duration, "n_windows": int(len(windows)),
             "events": events, "wall_s": wall, "rtf": duration / wall,
-            "label_share": windows.label.value_counts(normalize=True).to_dict()}
+            "label_share": windows.label.value_counts(normalize=True).to_dict(), "warnings": warnings}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -90,11 +101,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", required=True, type=Path, help="folder from `pipeline train`")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--fps", type=float, help="frame rate (Hz) if the container's is missing or wrong")
+    p.add_argument("--force", action="store_true", help="replace an earlier result in --out")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    res = score_video(args.video, args.model, args.out, args.fps)
+    res = score_video(args.video, args.model, args.out, args.fps, force=args.force)
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     ev = res["events"]
     print(f"{res['video']}: {res['duration_s']:.1f} s at {res['fps']:g} fps, {res['n_windows']} windows, "
           f"scored at {res['rtf']:.1f}x real time")

@@ -24,9 +24,9 @@ from models.data import CLASSES
 from models.metrics import event_metrics, merge_events, window_metrics
 from models.train import TrainConfig, train
 from pipeline import layout
-from pipeline.config import from_dict, read_toml
+from pipeline.config import ConfigError, from_dict, read_toml
 from pipeline.features import features_dir, load_dataset
-from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet
+from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, refuse_overwrite
 
 EVENT_TOLERANCE_S = 0.5
 
@@ -98,9 +98,14 @@ def confusion_figure(path: Path, results: dict[str, dict]) -> None:
     plt.close(fig)
 
 
+OUTPUTS = ("model.pt", "imu_model.pt", "metrics.json", "config.json", "confusion.png")
+
+
 def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainConfig = TrainConfig(),
-                with_imu: bool = True) -> dict:
+                with_imu: bool = True, force: bool = False) -> dict:
+    """Train the camera (and IMU reference) classifiers; ``force`` replaces an earlier model in ``out``."""
     root, out = Path(root), Path(out)
+    refuse_overwrite(out, OUTPUTS, force)
     info, drives = load_dataset(root)
     windows, meta = load_windows(root, method)
     splits = {s: windows[windows.split == s] for s in ("train", "val", "test")}
@@ -157,14 +162,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="model folder")
     p.add_argument("--method", default=DEFAULT_METHOD)
     p.add_argument("--config", type=Path, help="TOML with the [train] fields")
+    p.add_argument("--force", action="store_true", help="replace a model already in --out")
     p.set_defaults(run=run)
 
 
+def load_train_config(path: Path | None) -> TrainConfig:
+    """The [train] table of a TOML file (other tables are refused: they belong to other stages)."""
+    if path is None:
+        return TrainConfig()
+    data = read_toml(path)
+    for key in data:
+        if key != "train":
+            raise ConfigError(f"{key}: unknown table; allowed: train")
+    return from_dict(TrainConfig, data.get("train", {}), "train")
+
+
 def run(args: argparse.Namespace) -> int:
-    cfg = TrainConfig()
-    if args.config:
-        cfg = from_dict(TrainConfig, read_toml(args.config).get("train", {}), "train")
-    metrics = train_stage(args.data, args.out, args.method, cfg)
+    cfg = load_train_config(args.config)
+    metrics = train_stage(args.data, args.out, args.method, cfg, force=args.force)
     print_metrics(metrics)
     print(f"model, metrics.json and confusion.png in {args.out}")
     return 0

@@ -143,8 +143,8 @@ def get_vehicle(name: str) -> VehicleParams:
 class Camera:
     """Pinhole camera: image size (px), frame rate (Hz), vertical field of view (deg)."""
 
-    width: int = field(default=320, metadata={"range": (32, 3840)})
-    height: int = field(default=240, metadata={"range": (32, 2160)})
+    width: int = field(default=320, metadata={"range": (64, 3840)})  # features needs >= 64x48 px
+    height: int = field(default=240, metadata={"range": (48, 2160)})
     fps: int = field(default=30, metadata={"range": (5, 240)})
     fovy_deg: float = field(default=60.0, metadata={"range": (10.0, 150.0)})
 

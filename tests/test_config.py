@@ -1,5 +1,7 @@
 """Bad configuration gets one clear line naming the field, exit status 2, nothing written."""
 
+import json
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -75,3 +77,80 @@ def test_the_documented_scenario_is_the_default():
 
     path = Path(__file__).resolve().parents[1] / "configs" / "scenario.toml"
     assert load_generate_config(path) == GenerateConfig()
+
+
+def toml_value(v):
+    """A TOML literal for the scalar/list values the strategies below make."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if v != v else ("inf" if v > 0 else "-inf") if abs(v) == float("inf") else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    return str(v)
+
+
+toml_junk = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True), st.text(max_size=5),
+                      st.lists(st.integers(-5, 5), max_size=3), st.lists(st.floats(allow_nan=True), max_size=3))
+STAGE_FIELDS = {
+    "features": {"motion": ["grid_step_px", "s_min", "s_max", "huber_px", "irls_passes", "margin_px", "bogus"],
+                 "windows": ["length_s", "hop_s", "trace_len", "band_hz", "min_valid", "bogus"]},
+    "train": {"train": ["epochs", "batch_size", "lr", "weight_decay", "patience", "width", "dropout", "seed",
+                        "ensemble", "bogus"], "motion": ["s_min"]},
+}
+
+
+@settings(max_examples=60, deadline=None)
+@given(verb=st.sampled_from(["generate", "features", "train"]), data=st.data())
+def test_random_toml_files_give_one_error_line_through_every_verb(tmp_path_factory, verb, data):
+    tmp = tmp_path_factory.mktemp("cfg")
+    sections = STAGE_FIELDS.get(verb, {"drive": ["duration_s", "speed_mps", "vehicles"],
+                                       "camera": ["width", "height", "fps", "fovy_deg"],
+                                       "video": ["codec"], "split": ["val_fraction", "test_fraction"]})
+    section = data.draw(st.sampled_from(sorted(sections)))
+    key = data.draw(st.sampled_from(sections[section]))
+    text = f"[{section}]\n{key} = {toml_value(data.draw(toml_junk))}\n"
+    (tmp / "c.toml").write_text(text)
+    busy = tmp / "not-a-dataset"  # every verb must stop here, config valid or not
+    busy.mkdir()
+    (busy / "precious.txt").write_text("keep")
+    argv = {"generate": ["generate", "--out", str(busy)], "features": ["features", "--data", str(busy)],
+            "train": ["train", "--data", str(busy), "--out", str(tmp / "model")]}[verb]
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main([*argv, "--config", str(tmp / "c.toml")])
+    assert code == 2, text
+    lines = err.getvalue().strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), (text, err.getvalue())
+    assert sorted(p.name for p in busy.iterdir()) == ["precious.txt"] and not (tmp / "model").exists()
+
+
+@settings(max_examples=40, deadline=None)
+@given(blob=st.binary(max_size=64))
+def test_random_bytes_as_a_config_file_are_refused_cleanly(tmp_path_factory, blob):
+    from pipeline.features import load_features_config
+    from pipeline.train import load_train_config
+
+    path = tmp_path_factory.mktemp("blob") / "c.toml"
+    path.write_bytes(blob)
+    for load in (load_generate_config, load_features_config, load_train_config):
+        try:
+            load(path)
+        except ConfigError as exc:
+            assert str(exc).split(":")[0], exc
+
+
+def test_cross_field_feature_settings_are_checked():
+    from pipeline.features import features_config
+
+    with pytest.raises(ConfigError, match="motion.s_min: 0.3 must be below motion.s_max"):
+        features_config({"motion": {"s_min": 0.3, "s_max": 0.2}})
+    with pytest.raises(ConfigError, match="windows.band_hz"):
+        features_config({"windows": {"band_hz": [4.0, 4.0]}})
+    with pytest.raises(ConfigError, match="motion: expected a table"):
+        features_config({"motion": 3})

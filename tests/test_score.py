@@ -121,3 +121,115 @@ def test_a_model_of_another_feature_schema_is_refused(trained, tmp_path, capsys)
     write_video(video, 90)
     assert main(["score", str(video), "--model", str(other), "--out", str(tmp_path / "o")]) == 2
     assert "retrain" in capsys.readouterr().err
+
+
+def moving_texture(n_frames, size=(160, 120), seed=0):
+    """BGR frames of a blurred random texture sliding down by a few px per frame."""
+    w, h = size
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur((rng.random((h + 40, w)) * 255).astype(np.uint8), (0, 0), 1.5)
+    for i in range(n_frames):
+        y = int(round(20 + 8 * np.sin(2 * np.pi * 1.5 * i / 30)))
+        yield cv2.cvtColor(base[y:y + h], cv2.COLOR_GRAY2BGR)
+
+
+def write_ffv1(path, frames, size, fps=30.0, color=True):
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, size, color)
+    assert w.isOpened()
+    for f in frames:
+        w.write(f if color else cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))
+    w.release()
+
+
+def write_faststart_h264(path, frames, size, fps=30):
+    import av
+
+    with av.open(str(path), "w", options={"movflags": "faststart"}) as c:
+        s = c.add_stream("libx264", rate=fps)
+        s.width, s.height, s.pix_fmt = size[0], size[1], "yuv420p"
+        for f in frames:
+            for p in s.encode(av.VideoFrame.from_ndarray(f, format="bgr24")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+
+
+def score(video, model, out, *extra):
+    return main(["score", str(video), "--model", str(model), "--out", str(out), *extra])
+
+
+def test_grayscale_and_colour_videos_score_alike(trained, tmp_path):
+    _, model = trained
+    for color in (True, False):
+        write_ffv1(tmp_path / f"{color}.mkv", moving_texture(150), (160, 120), color=color)
+        assert score(tmp_path / f"{color}.mkv", model, tmp_path / f"out{color}") == 0
+    a = pd.read_parquet(tmp_path / "outTrue" / "acceleration.parquet")
+    b = pd.read_parquet(tmp_path / "outFalse" / "acceleration.parquet")
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_odd_resolution_is_scored_with_a_pinhole_of_its_own_shape(trained, tmp_path):
+    _, model = trained
+    write_ffv1(tmp_path / "odd.mkv", moving_texture(150, (161, 121)), (161, 121))
+    assert score(tmp_path / "odd.mkv", model, tmp_path / "out") == 0
+    acc = pd.read_parquet(tmp_path / "out" / "acceleration.parquet")
+    assert len(acc) == 149 and np.isfinite(acc.a_z).all()
+
+
+def test_truncated_video_is_scored_as_far_as_it_decodes_with_a_warning(trained, tmp_path, capsys):
+    _, model = trained
+    whole = tmp_path / "whole.mp4"
+    write_faststart_h264(whole, moving_texture(150), (160, 120))
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size * 2 // 3])  # index first: frames decode
+    assert score(cut, model, tmp_path / "out") == 0
+    err = capsys.readouterr().err
+    assert "of the 150 frames the container lists decode" in err
+    assert 60 < len(pd.read_parquet(tmp_path / "out" / "acceleration.parquet")) < 149
+
+
+@pytest.mark.parametrize("make, extra, message", [
+    # mp4v writes its index last: cut in half, nothing is left to read.
+    (lambda p: (write_video(p, 90), p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])), [],
+     "not a video OpenCV can read"),
+    # A wiped header: FFmpeg can only sniff a raw MPEG-4 stream in what is left.
+    (lambda p: (write_video(p, 90), p.write_bytes(b"\0" * 64 + p.read_bytes()[64:])), [],
+     "a raw m4v stream stores no frame rate"),
+    (lambda p: write_video(p, 1), [], "shorter than one 2 s window"),
+    (lambda p: write_video(p, 90, size=(48, 32)), [], "too small for optical flow"),
+    (lambda p: write_video(p, 90, fps=5000.0), [], "the container's frame rate is 5000 Hz"),
+    (lambda p: p.write_bytes(b"".join(cv2.imencode(".jpg", f)[1].tobytes() for f in moving_texture(90))), [],
+     "stores no frame rate"),
+])
+def test_more_bad_videos_get_a_clear_error(trained, tmp_path, capsys, make, extra, message):
+    _, model = trained
+    video = tmp_path / "in.mp4"
+    make(video)
+    out = tmp_path / "out"
+    assert score(video, model, out, *extra) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_raw_stream_is_scored_once_its_rate_is_given(trained, tmp_path):
+    _, model = trained
+    video = tmp_path / "cam.mjpeg"
+    video.write_bytes(b"".join(cv2.imencode(".jpg", f)[1].tobytes() for f in moving_texture(90)))
+    assert score(video, model, tmp_path / "out", "--fps", "30") == 0
+    assert len(pd.read_parquet(tmp_path / "out" / "acceleration.parquet")) == 89
+
+
+def test_an_earlier_result_is_kept_unless_forced(trained, tmp_path, capsys):
+    _, model = trained
+    video = tmp_path / "v.mkv"
+    write_ffv1(video, moving_texture(90), (160, 120))
+    out = tmp_path / "out"
+    assert score(video, model, out) == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    capsys.readouterr()
+    assert score(video, model, out) == 2
+    assert "pass --force" in capsys.readouterr().err
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+    assert score(video, model, out, "--force") == 0
+    assert all(p.stat().st_mtime_ns > before[p.name] for p in out.iterdir())

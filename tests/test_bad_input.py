@@ -1,0 +1,155 @@
+"""Damaged dataset files: each is a clear one-line error naming its path, or a documented
+handling, and no earlier result is overwritten."""
+
+import re
+import shutil
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from features.signal import fill_gaps
+from pipeline import layout
+from pipeline.cli import main
+
+
+@pytest.fixture(scope="module")
+def featured_copy(tiny_dataset, tmp_path_factory):
+    """The tiny dataset featured once (dis); tests copy it before damaging anything."""
+    src, _ = tiny_dataset
+    root = tmp_path_factory.mktemp("bad") / "data"
+    shutil.copytree(src, root)
+    assert main(["features", "--data", str(root)]) == 0
+    return root
+
+
+@pytest.fixture
+def data(featured_copy, tmp_path):
+    root = tmp_path / "data"
+    shutil.copytree(featured_copy, root)
+    return root
+
+
+def outputs(root):
+    return {p: p.stat().st_mtime_ns for p in sorted((root / "features" / "dis").rglob("*")) if p.is_file()}
+
+
+def fails_clearly(capsys, argv, *needles):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    errors = re.findall(r"error: [^\r\n]*", err)  # among the progress bar's lines
+    assert len(errors) == 1 and "Traceback" not in err, err
+    for n in needles:
+        assert n in err, err
+
+
+def truncate(path, keep=0.5):
+    path.write_bytes(path.read_bytes()[: int(path.stat().st_size * keep)])
+
+
+@pytest.mark.parametrize("damage, needle", [
+    (lambda r: truncate(layout.drive_dir(r, "drive_00001") / "imu.parquet"), "imu.parquet: not a readable Parquet"),
+    (lambda r: (layout.drive_dir(r, "drive_00002") / "events.parquet").write_bytes(b"PAR1garbagePAR1"),
+     "events.parquet: not a readable Parquet"),
+    (lambda r: truncate(r / layout.DRIVES_PATH), "drives.parquet: not a readable Parquet"),
+    (lambda r: pq.write_table(pa.table({"t": [0.0, 1.0]}), layout.drive_dir(r, "drive_00000") / "imu.parquet"),
+     "imu.parquet: schema unknown, expected imu/1"),
+    (lambda r: (r / layout.INFO_PATH).write_text("{ not json"), "info.json"),
+])
+def test_a_damaged_dataset_file_stops_features_and_keeps_the_old_outputs(data, capsys, damage, needle):
+    before = outputs(data)
+    damage(data)
+    fails_clearly(capsys, ["features", "--data", str(data)], needle)
+    assert outputs(data) == before
+
+
+def remux_index_first(src, dst):
+    """The same stream with the MP4 index at the front, so a cut file still decodes."""
+    import av
+
+    with av.open(str(src)) as i, av.open(str(dst), "w", format="mp4", options={"movflags": "faststart"}) as o:
+        out = o.add_stream_from_template(i.streams.video[0])
+        for pkt in i.demux(i.streams.video[0]):
+            if pkt.dts is not None:
+                pkt.stream = out
+                o.mux(pkt)
+
+
+@pytest.mark.parametrize("index_first, needle", [
+    (False, "drive_00001/video.mp4: not a video OpenCV can read"),
+    (True, "drive_00001/video.mp4: only"),  # "... of the 180 frames the container lists decode"
+])
+def test_a_truncated_dataset_video_is_refused_not_half_used(data, tmp_path, capsys, index_first, needle):
+    video = layout.drive_dir(data, "drive_00001") / "video.mp4"
+    if index_first:
+        remux_index_first(video, tmp_path / "v.mp4")
+        shutil.move(tmp_path / "v.mp4", video)
+    truncate(video, 0.6)
+    shutil.rmtree(data / "features")  # the cached motion would otherwise be reused
+    fails_clearly(capsys, ["features", "--data", str(data)], needle)
+
+
+def test_a_corrupt_motion_cache_is_recomputed(data):
+    cache = data / "features" / "dis" / "motion" / "drive_00000.parquet"
+    good = pd.read_parquet(cache)
+    truncate(cache)
+    assert main(["features", "--data", str(data)]) == 0
+    pd.testing.assert_frame_equal(pd.read_parquet(cache), good)
+
+
+def test_a_corrupt_windows_table_stops_training(data, tmp_path, capsys):
+    truncate(data / "features" / "dis" / "windows.parquet")
+    fails_clearly(capsys, ["train", "--data", str(data), "--out", str(tmp_path / "model")],
+                  "windows.parquet: missing or unreadable (run `pipeline features")
+    assert not (tmp_path / "model").exists()
+
+
+def set_imu(root, did, edit):
+    path = layout.drive_dir(root, did) / "imu.parquet"
+    table = pq.read_table(path)
+    df = edit(table.to_pandas())
+    pq.write_table(pa.Table.from_pandas(df, preserve_index=False).replace_schema_metadata(table.schema.metadata),
+                   path)
+
+
+def test_dropped_imu_samples_are_interpolated(data, featured_copy):
+    def drop(df):
+        df.loc[[100, 101, 500], "cam_acc_z"] = np.nan
+        df.loc[700, "gyro_y"] = np.inf
+        return df
+
+    set_imu(data, "drive_00000", drop)
+    assert main(["features", "--data", str(data)]) == 0
+    w = pd.read_parquet(data / "features" / "dis" / "windows.parquet")
+    ref = pd.read_parquet(featured_copy / "features" / "dis" / "windows.parquet")
+    assert np.isfinite(w.select_dtypes("number").to_numpy()).all()
+    # Three lost samples of 1200 barely move the IMU features of that drive.
+    np.testing.assert_allclose(w.imu_rms, ref.imu_rms, rtol=0.02)
+
+
+def test_a_long_imu_dropout_is_refused_with_its_time(data, capsys):
+    before = outputs(data)
+    set_imu(data, "drive_00002", lambda df: df.assign(cam_acc_z=df.cam_acc_z.where((df.t < 2) | (df.t > 2.5))))
+    fails_clearly(capsys, ["features", "--data", str(data)],
+                  "drive_00002/imu.parquet: column cam_acc_z has no finite value for 0.51", "t = 2.00 s")
+    assert outputs(data) == before
+
+
+def test_imu_time_must_increase(data, capsys):
+    set_imu(data, "drive_00001", lambda df: df.assign(t=df.t.where(df.index != 50, 0.0)))
+    fails_clearly(capsys, ["features", "--data", str(data)], "column t must be finite and strictly increasing")
+
+
+def test_fill_gaps_measures_each_gap_between_good_samples():
+    t = np.arange(40) / 200.0
+    x = np.sin(t * 20)
+    y = x.copy()
+    y[5] = np.nan  # a 0.01 s gap
+    y[20:26] = np.nan  # a 0.035 s gap
+    filled, gap, start = fill_gaps(t, y, 0.02)
+    assert abs(filled[5] - (x[4] + x[6]) / 2) < 1e-12
+    assert np.isnan(filled[20:26]).all() and np.isfinite(np.delete(filled, range(20, 26))).all()
+    assert gap == pytest.approx(0.035) and start == pytest.approx(t[19])
+    assert fill_gaps(t, x, 0.02)[1] == 0.0
