@@ -32,6 +32,9 @@ class WindowConfig:
     min_valid: float = field(default=0.8, metadata={"range": (0.0, 1.0)})
 
 
+CHUNK_WINDOWS = 256
+
+
 def trace_columns(n: int, prefix: str = "") -> list[str]:
     return [f"{prefix}trace_{i:02d}" for i in range(n)]
 
@@ -77,9 +80,12 @@ def signal_windows(t: np.ndarray, x: np.ndarray, fs: float, starts: np.ndarray, 
     given ``speed`` = (times, m/s), the window's median ``speed``: the same road shakes a
     car harder the faster it goes. Rows whose window holds too few finite samples are
     empty (NaN)."""
-    rows = []
+    rows, chunks = [], []
     rates = rates or {}
-    for t0 in starts:
+    for i, t0 in enumerate(starts):
+        if len(rows) == CHUNK_WINDOWS:  # dicts of floats cost ~100 B a value: keep few alive
+            chunks.append(pd.DataFrame(rows, index=range(i - len(rows), i)))
+            rows = []
         sel = (t >= t0) & (t < t0 + cfg.length_s)
         w = x[sel]
         finite = np.isfinite(w)
@@ -103,7 +109,8 @@ def signal_windows(t: np.ndarray, x: np.ndarray, fs: float, starts: np.ndarray, 
             inside = (ts >= t0) & (ts < t0 + cfg.length_s) & np.isfinite(vs)
             row["speed"] = float(np.median(vs[inside])) if inside.any() else np.nan
         rows.append(row)
-    out = pd.DataFrame(rows, index=range(len(starts)))
+    chunks.append(pd.DataFrame(rows, index=range(len(starts) - len(rows), len(starts))))
+    out = pd.concat(chunks) if len(chunks) > 1 else chunks[0]
     return out.add_prefix(prefix)
 
 

@@ -41,11 +41,16 @@ class Trained:
         return predict_proba(self.model, self.normaliser, df)
 
 
-def predict_proba(model: RoadNet | Ensemble, norm: Normaliser, df: pd.DataFrame) -> np.ndarray:
+def predict_proba(model: RoadNet | Ensemble, norm: Normaliser, df: pd.DataFrame, batch: int = 512) -> np.ndarray:
+    """Class probabilities (n, classes), ``batch`` windows at a time so memory does not grow with
+    the video's length."""
     model.eval()
-    x, tr = norm.transform(df)
+    out = []
     with torch.no_grad():
-        return torch.softmax(model(x, tr), dim=1).numpy()
+        for i in range(0, len(df), batch):
+            x, tr = norm.transform(df.iloc[i:i + batch])
+            out.append(torch.softmax(model(x, tr), dim=1).numpy())
+    return np.concatenate(out) if out else np.zeros((0, len(CLASSES)), dtype=np.float32)
 
 
 def _labels(p: np.ndarray) -> list[str]:

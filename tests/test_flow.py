@@ -102,3 +102,20 @@ def test_sample_is_bilinear():
     field[..., 1] = 2 * np.arange(10)[:, None]
     out = sample(field, np.array([[2.5, 3.25]]))
     np.testing.assert_allclose(out, [[2.5, 6.5]], atol=1e-5)
+
+
+def test_every_frame_layout_becomes_the_same_uint8_gray():
+    from features.video import to_gray
+
+    rng = np.random.default_rng(3)
+    gray = (rng.random((48, 64)) * 255).astype(np.uint8)
+    bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    bgra = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGRA)
+    for frame in (gray, bgr, bgra):
+        out = to_gray(frame)
+        assert out.dtype == np.uint8 and out.shape == (48, 64)
+        np.testing.assert_array_equal(out, gray)
+    # 16-bit frames are stretched to 0-255, keeping their order.
+    deep = to_gray(gray.astype(np.uint16) * 200)
+    assert deep.dtype == np.uint8 and deep.min() == 0 and deep.max() == 255
+    assert np.array_equal(np.argsort(deep.ravel(), kind="stable"), np.argsort(gray.ravel(), kind="stable"))
