@@ -41,7 +41,7 @@ class Trained:
         return predict_proba(self.model, self.normaliser, df)
 
 
-def predict_proba(model: RoadNet | Ensemble, norm: Normaliser, df: pd.DataFrame, batch: int = 512) -> np.ndarray:
+def predict_proba(model: RoadNet | Ensemble, norm: Normaliser, df: pd.DataFrame, batch: int = 128) -> np.ndarray:
     """Class probabilities (n, classes), ``batch`` windows at a time so memory does not grow with
     the video's length."""
     model.eval()

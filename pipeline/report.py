@@ -17,6 +17,25 @@ from features.signal import bandpass, dynamic_acc  # noqa: E402
 COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
 
 
+def _dense_line(ax, x: np.ndarray, y: np.ndarray, bins: int = 1500, **style) -> None:
+    """Plot y(x); past 4 samples a bin, as the min-max band of each of ``bins`` bins,
+    which looks the same at figure resolution and costs a fraction of the memory
+    (Agg holds every segment of a dense 10-minute line, ~40 MB)."""
+    if x.size <= 4 * bins:
+        ax.plot(x, y, **style)
+        return
+    edges = np.linspace(0, x.size, bins + 1).astype(int)
+    ok = np.isfinite(y)
+    lo = np.full(bins, np.nan)
+    hi = np.full(bins, np.nan)
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        seg = y[a:b][ok[a:b]]
+        if seg.size:
+            lo[i], hi[i] = seg.min(), seg.max()
+    centre = x[(edges[:-1] + edges[1:]) // 2]
+    ax.fill_between(centre, lo, hi, color=style.get("color"), lw=0, step="mid")
+
+
 def _spectrum(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Hann-windowed FFT magnitude of the whole trace, zero-padded to 0.01 Hz."""
     n = max(x.size, int(fs / 0.01))
@@ -78,6 +97,9 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
 LABEL_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple"}
 
 
+MAX_EVENT_NOTES = 40
+
+
 def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: pd.DataFrame,
                  events: pd.DataFrame, units: str) -> Path:
     """The a_z timeline with coloured rough stretches and defect events, and its spectrum
@@ -89,21 +111,26 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
     good = np.isfinite(a)
     fig, (ax, ax_f) = plt.subplots(2, 1, figsize=(12, 7), constrained_layout=True,
                                    gridspec_kw={"height_ratios": [1.6, 1]})
+    # One collection per class (not an artist per span): a long video has thousands.
+    spans = ax.get_xaxis_transform()
     rough = windows[windows.label == "rough"]
-    for w in rough.itertuples():
-        ax.axvspan(w.t_start, w.t_end, color=LABEL_COLOURS["rough"], alpha=0.08, lw=0)
-    for e in events.itertuples():
-        ax.axvspan(e.start_s, e.end_s, color=LABEL_COLOURS[e.label], alpha=0.35, lw=0)
-        ax.annotate(f"{e.label} {e.confidence:.2f}", (e.start_s, 1.0), xycoords=("data", "axes fraction"),
-                    fontsize=7, va="top")
-    ax.plot(t, a, lw=0.7, color="k")
+    ax.broken_barh(list(zip(rough.t_start, rough.t_end - rough.t_start, strict=True)), (0, 1), transform=spans,
+                   color=LABEL_COLOURS["rough"], alpha=0.08, lw=0)
+    for label, group in events.groupby("label"):
+        ax.broken_barh(list(zip(group.start_s, group.end_s - group.start_s, strict=True)), (0, 1), transform=spans,
+                       color=LABEL_COLOURS[label], alpha=0.35, lw=0)
+    if len(events) <= MAX_EVENT_NOTES:  # beyond that the labels overlap; events.csv lists them all
+        for e in events.itertuples():
+            ax.annotate(f"{e.label} {e.confidence:.2f}", (e.start_s, 1.0), xycoords=("data", "axes fraction"),
+                        fontsize=7, va="top")
+    _dense_line(ax, t, a, lw=0.7, color="k")
     ax.set(xlabel="t (s)", ylabel=f"camera a_z ({units.replace('^2', '²')})",
            title=f"{name}: orange bump, purple pothole, olive rough (windows)")
     if good.sum() > 8:
         x = a[good]
         f, mag = _spectrum(x, fps)
         peak = peak_frequency(x, fps, (0.5, min(15.0, 0.45 * fps)))
-        ax_f.plot(f, mag, lw=0.8)
+        _dense_line(ax_f, f, mag, lw=0.8, color="C0")
         ax_f.axvline(peak, color="red", ls="--")
         ax_f.set(xlim=(0, fps / 2), xlabel="frequency (Hz)", ylabel="|FFT|", title=f"spectrum: peak {peak:.2f} Hz")
     fig.savefig(path, dpi=100)

@@ -13,8 +13,8 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 import pandas as pd
 
@@ -22,6 +22,11 @@ from sim.road import Road, RoadConfig, generate_road
 from sim.scene import SceneConfig, draw_style, scene_mjcf
 from sim.tyre import ring_envelope, tyre_force
 from sim.vehicle import CORNERS, Camera, VehicleParams, vehicle_mjcf
+
+if TYPE_CHECKING:
+    import mujoco
+# mujoco itself is imported where a drive runs, so that reading a config (SimConfig) does
+# not load it: `pipeline score` and friends never need the simulator.
 
 IMU_COLUMNS = ["t", "acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "cam_acc_z"]
 TRUTH_COLUMNS = ["t", "frame", "x", "y", "heave", "roll", "pitch", "yaw", "speed",
@@ -77,6 +82,8 @@ def road_for(spec: DriveSpec, sim: SimConfig, road_cfg: RoadConfig, rng: np.rand
 
 def build_model(spec: DriveSpec, road: Road, camera: Camera, scene: SceneConfig,
                 sim: SimConfig, rng: np.random.Generator) -> mujoco.MjModel:
+    import mujoco
+
     style = draw_style(scene, rng)
     visual, asset, world, assets = scene_mjcf(
         float(road.x[-1]), road.events, spec.vehicle.track_m, style, scene, rng,
@@ -161,6 +168,8 @@ class _Car:
 
     def settle(self, model: mujoco.MjModel, data: mujoco.MjData, speed: float) -> None:
         """Start at rest equilibrium over the local road height, moving at ``speed``."""
+        import mujoco
+
         mujoco.mj_forward(model, data)
         z_road, _ = self.surface(data.xpos[self.wheels][:, 0])
         data.qpos[2] += z_road.mean()
@@ -179,6 +188,8 @@ def run_drive(
 ) -> DriveResult:
     """Simulate one drive. Frames go to ``frame_sink`` (RGB uint8); with no sink nothing
     is rendered and the physics is identical. All randomness comes from ``spec.seed``."""
+    import mujoco
+
     if sim.physics_hz % sim.imu_hz or sim.physics_hz % camera.fps:
         raise ValueError(
             f"physics_hz ({sim.physics_hz}) must be a multiple of imu_hz ({sim.imu_hz}) "
