@@ -73,26 +73,29 @@ def dynamic_acc(t: np.ndarray, proper_acc: np.ndarray, band: tuple[float, float]
 
 
 def fill_gaps(t: np.ndarray, x: np.ndarray, max_gap_s: float) -> tuple[np.ndarray, float, float]:
-    """``x`` with its NaN/inf samples linearly interpolated over ``t`` (s).
+    """``x`` with its NaN/inf samples linearly interpolated over ``t`` (s), and held at the
+    first or last good value at the ends.
 
-    Returns (filled, longest gap in s, start of that gap in s). Gaps are measured from the
-    last good sample before to the first after, so a single lost sample at 200 Hz is a
-    0.01 s gap. Runs longer than ``max_gap_s`` are left NaN for the caller to refuse."""
+    Returns (filled, longest gap in s, start of that gap in s). A gap is the time between
+    the good samples around a bad run, so k lost samples at spacing dt are a (k + 1) dt
+    gap wherever they are (a run at an end counts one dt beyond the trace). Runs longer
+    than ``max_gap_s`` (within 1 us) are left NaN for the caller to refuse."""
+    t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
     good = np.isfinite(x)
     if good.all():
         return x, 0.0, float("nan")
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     if not good.any():
-        return x, float(t[-1] - t[0]), float(t[0])
+        return x, float(t[-1] - t[0] + 2 * dt), float(t[0] - dt)
     idx = np.flatnonzero(good)
-    # Gap of each bad run: time between the good samples around it (the ends count to the edge).
-    before = np.searchsorted(idx, np.arange(len(x)), side="right") - 1
-    lo = np.where(before >= 0, t[idx[np.clip(before, 0, None)]], t[0])
-    hi_i = np.clip(before + 1, 0, len(idx) - 1)
-    hi = np.where(before + 1 < len(idx), t[idx[hi_i]], t[-1])
+    before = np.searchsorted(idx, np.arange(len(x)), side="right") - 1  # last good index <= i
+    lo = np.where(before >= 0, t[idx[np.clip(before, 0, None)]], t[0] - dt)
+    after = np.clip(before + 1, 0, len(idx) - 1)
+    hi = np.where(before + 1 < len(idx), t[idx[after]], t[-1] + dt)
     gap = np.where(good, 0.0, hi - lo)
     worst = int(np.argmax(gap))
     out = x.copy()
-    fill = ~good & (gap <= max_gap_s)
+    fill = ~good & (gap <= max_gap_s + 1e-6)
     out[fill] = np.interp(t[fill], t[idx], x[idx])
     return out, float(gap[worst]), float(lo[worst])

@@ -80,15 +80,20 @@ def _rateless_format(path: Path) -> str | None:
 
 
 def to_gray(frame: np.ndarray) -> np.ndarray:
-    """uint8 grayscale from a BGR, BGRA or already-gray frame."""
+    """uint8 grayscale from a BGR, BGRA or already-gray frame; 16-bit frames keep their
+    high byte, float frames are read as [0, 1] or [0, 255]."""
     if frame.ndim == 2:
         gray = frame
     elif frame.shape[2] == 4:
         gray = cv2.cvtColor(frame, cv2.COLOR_BGRA2GRAY)
     else:
         gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-    if gray.dtype != np.uint8:
-        gray = cv2.normalize(gray, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    if gray.dtype == np.uint16:  # a fixed scale: a per-frame stretch would flicker and break the flow
+        gray = (gray >> 8).astype(np.uint8)
+    elif gray.dtype != np.uint8:
+        gray = np.asarray(gray, dtype=np.float32)
+        scale = 255.0 if np.nanmax(gray, initial=0.0) <= 1.0 else 1.0  # floats in [0, 1] or [0, 255]
+        gray = np.clip(np.nan_to_num(gray * scale), 0, 255).astype(np.uint8)
     return gray
 
 

@@ -15,6 +15,7 @@ import sys
 import sim  # (MUJOCO_GL is read once, before mujoco is imported)
 from features.video import VideoError
 from pipeline.config import ConfigError
+from pipeline.executor import ExecutorError
 from pipeline.io import InputError
 
 VERBS = ("demo", "generate", "features", "train", "score", "inspect_drive", "validate")
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(_verb_module(argv)).parse_args(argv)
     try:
         return args.run(args)
-    except (ConfigError, InputError, VideoError, sim.OutputError) as exc:
+    except (ConfigError, InputError, VideoError, ExecutorError, sim.OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,7 +1,8 @@
 """`pipeline demo [--out DIR]`: the whole chain on a small default, in minutes.
 
 generate -> features (with the Fig. 3/4 report) -> train (camera and IMU reference)
--> score a held-out drive's video. Every step resumes, so a rerun is quick.
+-> score a held-out drive's video. Every step resumes, so a rerun is quick; train and
+score are redone in place, and a folder that is not a demo's is refused.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pipeline import layout
 from pipeline.config import check_int, load_generate_config
 from pipeline.features import FeaturesConfig, features, features_dir, print_table
 from pipeline.generate import generate, override
-from pipeline.io import read_parquet
+from pipeline.io import InputError, read_parquet
 from pipeline.score import score_video
 from pipeline.train import print_metrics, train_stage
 
@@ -29,6 +30,9 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     out = Path(out)
     workers = workers or max(1, min(4, os.cpu_count() or 1))
     data, model, scored = out / "data", out / "model", out / "score"
+    if out.is_dir() and any(out.iterdir()) and not (data / "drives").is_dir():
+        # A rerun redoes train and score in place; a folder of something else is not touched.
+        raise InputError(f"{out} exists and is not a demo folder (no data/drives); choose another --out")
     times = {}
     t0 = time.perf_counter()
     cfg = override(load_generate_config(None), "drive", "duration_s", duration_s)

@@ -9,7 +9,10 @@ value; the caller writes the manifest once every task is done):
   workers on this machine; ``--scheduler tcp://host:8786`` uses a running cluster. Its
   workers must have roadvib installed and see the dataset folder at the same path.
 
-The first failing task cancels the ones not yet started and its error is raised here.
+The first failing task cancels the ones not yet started and its error is raised here; a
+worker that dies (out of memory, a native crash) or a lost scheduler is an ExecutorError.
+Setup (one render thread, the dataset path check) reaches the workers present when the
+run starts; workers that join later get neither.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import logging
 import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -27,6 +31,13 @@ from pipeline.config import ConfigError, check_int
 
 KINDS = ("local", "dask")
 WORKER_WAIT_S = 60.0
+RESUME = "rerun the same command to resume: finished drives are kept"
+WORKER_DIED = ("a worker process died while running a task (out of memory, or a crash in a native "
+               f"library); {RESUME}")
+
+
+class ExecutorError(RuntimeError):
+    """The workers could not be started, reached or kept alive."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,7 +92,10 @@ def _results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) ->
         pool = ProcessPoolExecutor(ex.workers, mp_context=get_context("spawn"), initializer=_one_render_thread)
         try:
             for f in as_completed([pool.submit(fn, *a) for a in arg_tuples]):
-                yield f.result()
+                try:
+                    yield f.result()
+                except BrokenProcessPool:
+                    raise ExecutorError(WORKER_DIED) from None
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -94,39 +108,52 @@ def _one_render_thread() -> None:
 def _dask_results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) -> Iterator:
     from distributed import Client, LocalCluster
     from distributed import as_completed as dask_completed
+    from distributed.comm.core import CommClosedError
+    from distributed.scheduler import KilledWorker
 
-    cluster = None
+    cluster = client = None
     try:
         if ex.scheduler:
-            client = Client(ex.scheduler, timeout="10s")
+            try:
+                client = Client(ex.scheduler, timeout="10s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ConfigError(f"--scheduler: cannot reach a Dask scheduler at {ex.scheduler} ({exc})") from None
         else:
-            cluster = LocalCluster(n_workers=ex.workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.ERROR)
-            client = Client(cluster)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise ConfigError(f"--scheduler: cannot reach a Dask scheduler at {ex.scheduler} ({exc})") from None
-    try:
+            try:
+                cluster = LocalCluster(n_workers=ex.workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=":0", silence_logs=logging.ERROR)
+                client = Client(cluster)
+            except (OSError, TimeoutError, RuntimeError) as exc:
+                raise ExecutorError(f"--executor dask: the LocalCluster did not start ({exc})") from None
         _check_workers(client, root, ex)
         client.run(_one_render_thread)
         futures = [client.submit(fn, *a, pure=False) for a in arg_tuples]
         try:
             for f in dask_completed(futures):
-                yield f.result()
+                try:
+                    yield f.result()
+                except KilledWorker:
+                    raise ExecutorError(WORKER_DIED) from None
+                except CommClosedError as exc:
+                    raise ExecutorError(f"lost the Dask scheduler ({exc}); {RESUME}") from None
         finally:
             client.cancel(futures)
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
 
 
 def _check_workers(client, root: Path, ex: Executor) -> None:
+    where = ex.scheduler or "the LocalCluster"
     try:
         client.wait_for_workers(1, timeout=WORKER_WAIT_S)
     except TimeoutError:
-        raise ConfigError(f"--scheduler: no Dask worker joined {ex.scheduler} within {WORKER_WAIT_S:g} s") from None
-    seen = client.run(os.path.isdir, str(root.resolve()))
+        raise ExecutorError(f"no Dask worker joined {where} within {WORKER_WAIT_S:g} s") from None
+    path = os.path.abspath(root)
+    seen = client.run(os.path.isdir, path)
     blind = sorted(w for w, ok in seen.items() if not ok)
     if blind:
-        raise ConfigError(f"Dask workers {', '.join(blind)} cannot see {root.resolve()}; the dataset folder "
+        raise ConfigError(f"Dask workers {', '.join(blind)} cannot see {path}; the dataset folder "
                           "must be on a filesystem that every worker mounts at the same path")

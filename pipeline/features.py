@@ -1,10 +1,11 @@
 """`pipeline features`: camera acceleration, per-window features and fidelity.
 
-For each method and drive: the video's camera motion (the expensive, resumable part)
-goes to ``features/<method>/motion/<drive_id>.parquet``. Then, cheaply and every time:
-a calibration fitted on the train drives against the camera-mount IMU, the acceleration
-traces, ``windows.parquet`` (written last) and, on the test drives, ``fidelity.json``
-with the paper's Fig. 3 and Fig. 4 remade as PNGs (``--report``).
+Every drive's IMU is checked first. Then, for each method and drive: the video's camera
+motion (the expensive, resumable part) goes to ``features/<method>/motion/<drive_id>.parquet``.
+Then, cheaply and every time: a calibration fitted on the train drives against the
+camera-mount IMU, the acceleration traces, ``windows.parquet`` (which also carries the
+calibration in its metadata, so the two cannot disagree) and, on the test drives,
+``fidelity.json`` with the paper's Fig. 3 and Fig. 4 remade as PNGs (``--report``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import os
 import time
 from pathlib import Path
 
@@ -105,7 +107,7 @@ def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, meth
             if parquet_metadata(mdir / f"{d['drive_id']}.parquet").get("identity") != identity]
     bar = tqdm(total=len(drives), initial=len(drives) - len(todo), unit="drive",
                desc=f"features {method.name}", disable=not progress)
-    args = [(str(root.resolve()), d, method.name, cfg, intrinsics_of(info), info.video, identity) for d in todo]
+    args = [(os.path.abspath(root), d, method.name, cfg, intrinsics_of(info), info.video, identity) for d in todo]
     run_tasks(motion_task, args, executor, root, on_done=lambda _: bar.update())
     bar.close()
 
@@ -137,12 +139,13 @@ def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: 
     """Calibration, acceleration, windows and fidelity for one method (motion computed)."""
     fdir = features_dir(root, method.name)
     fps = float(info.fps)
-    motions, imus, events = {}, {}, {}
-    for d in drives.itertuples():
+    motions, imus, events, truths = {}, {}, {}, {}
+    for d in drives.itertuples():  # every input is read (and checked) before anything is written
         motions[d.drive_id] = read_parquet(fdir / "motion" / f"{d.drive_id}.parquet", "motion/1")
         ddir = layout.drive_dir(root, d.drive_id)
         imus[d.drive_id] = read_imu(ddir / "imu.parquet")
         events[d.drive_id] = read_parquet(ddir / "events.parquet", layout.SCHEMAS["events"])
+        truths[d.drive_id] = read_parquet(ddir / "truth.parquet", layout.SCHEMAS["truth"], columns=["t", "speed"])
     mounts = {d.drive_id: mount_of(d) for d in drives.itertuples()}
 
     calibration = Calibration()
@@ -159,14 +162,14 @@ def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: 
         acc = acceleration(motions[d.drive_id], fps, mounts[d.drive_id], calibration, fy=info.fy)
         accels[d.drive_id] = acc
         write_parquet(acc, fdir / "accel" / f"{d.drive_id}.parquet", "accel/1", {"units": method.units})
-        truth = read_parquet(layout.drive_dir(root, d.drive_id) / "truth.parquet", layout.SCHEMAS["truth"],
-                             columns=["t", "speed"])
         windows.append(drive_windows(acc, fps, imus[d.drive_id], events[d.drive_id], d.drive_id, d.split,
-                                     float(d.duration_s), cfg.windows, odometry=truth))
+                                     float(d.duration_s), cfg.windows, odometry=truths[d.drive_id]))
     table = pd.concat(windows, ignore_index=True)
     write_parquet(table, fdir / "windows.parquet", FEATURE_SCHEMA_VERSION,
                   {"feature_schema": FEATURE_SCHEMA_VERSION, "method": method.name, "units": method.units,
-                   "window": json.dumps(to_dict(cfg.windows))})
+                   "window": json.dumps(to_dict(cfg.windows)),
+                   # The calibration travels with the windows it made: train reads it from here.
+                   "calibration": json.dumps(calibration.to_dict())})
 
     test = drives[drives.split == "test"].drive_id.tolist()
     per_drive = {}
@@ -213,6 +216,8 @@ def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfi
     if isinstance(executor, int):
         executor = Executor(workers=executor)
     info, drives = load_dataset(root)
+    for d in drives.itertuples():  # fail before hours of video work, not after
+        read_imu(layout.drive_dir(root, d.drive_id) / "imu.parquet")
     results = {}
     for name in methods:
         method = get_method(name)

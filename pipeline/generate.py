@@ -1,7 +1,8 @@
 """`pipeline generate`: simulated drives over labeled defects, resumable and atomic.
 
-Each drive is rendered into a temporary folder ``drives/.<id>~<host>~<pid>~*.tmp`` and renamed into place only
-when every file is written, so a drive folder either is complete or does not exist.
+Each drive is rendered into a temporary folder ``drives/.<id>~<host>.<tag>~<pid>~*.tmp``
+and renamed into place only when every file is written, so a drive folder either is
+complete or does not exist; a task that fails removes its folder.
 The manifest (``meta/drives.parquet``, then ``meta/info.json``) is written last. A rerun
 with the same arguments skips complete drives; other arguments on the same folder are
 refused instead of mixing two datasets.
@@ -13,6 +14,7 @@ import argparse
 import dataclasses
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -104,26 +106,30 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
     final = layout.drive_dir(root, plan.drive_id)
     tmp = temp_path(final)
     tmp.mkdir()
-    spec = DriveSpec(vehicle=get_vehicle(plan.vehicle), speed_mps=plan.speed_mps,
-                     duration_s=plan.duration_s, seed=plan.seed)
-    cam = cfg.camera
-    video = video_name(cfg.video.codec)
-    t0 = time.perf_counter()
-    with VideoWriter(tmp / video, cam.fps, cam.width, cam.height, cfg.video.codec) as writer:
-        result = run_drive(spec, cam, cfg.sim, cfg.road, cfg.scene, frame_sink=writer.write)
-    road = pd.DataFrame({"x": result.road.x, "z_left": result.road.z[0], "z_right": result.road.z[1]})
-    tables = {"imu": result.imu, "truth": result.truth, "events": result.events,
-              "segments": result.segments, "road": road.astype("float32")}
-    for name, df in tables.items():
-        write_parquet(df, tmp / f"{name}.parquet", layout.SCHEMAS[name])
-    row = {**dataclasses.asdict(plan), "n_frames": result.n_frames,
-           "n_events": int(len(result.events)), "video": video}
-    meta = {**row, "identity": identity, "timings_s": result.timings,
-            "wall_s": time.perf_counter() - t0}
-    (tmp / layout.DRIVE_META).write_text(json.dumps(meta, indent=2))
-    if final.exists():  # a damaged leftover: keep it aside rather than delete it
-        final.rename(final.parent / f".stale-{plan.drive_id}-{int(time.time())}")
-    os.replace(tmp, final)
+    try:
+        spec = DriveSpec(vehicle=get_vehicle(plan.vehicle), speed_mps=plan.speed_mps,
+                         duration_s=plan.duration_s, seed=plan.seed)
+        cam = cfg.camera
+        video = video_name(cfg.video.codec)
+        t0 = time.perf_counter()
+        with VideoWriter(tmp / video, cam.fps, cam.width, cam.height, cfg.video.codec) as writer:
+            result = run_drive(spec, cam, cfg.sim, cfg.road, cfg.scene, frame_sink=writer.write)
+        road = pd.DataFrame({"x": result.road.x, "z_left": result.road.z[0], "z_right": result.road.z[1]})
+        tables = {"imu": result.imu, "truth": result.truth, "events": result.events,
+                  "segments": result.segments, "road": road.astype("float32")}
+        for name, df in tables.items():
+            write_parquet(df, tmp / f"{name}.parquet", layout.SCHEMAS[name])
+        row = {**dataclasses.asdict(plan), "n_frames": result.n_frames,
+               "n_events": int(len(result.events)), "video": video}
+        meta = {**row, "identity": identity, "timings_s": result.timings,
+                "wall_s": time.perf_counter() - t0}
+        (tmp / layout.DRIVE_META).write_text(json.dumps(meta, indent=2))
+        if final.exists():  # a damaged leftover: keep it aside rather than delete it
+            final.rename(final.parent / f".stale-{plan.drive_id}-{int(time.time())}")
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return row
 
 
@@ -159,7 +165,7 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Execu
     todo = [p for p in plans if not drive_is_complete(root, p, identity)]
     bar = tqdm(total=len(plans), initial=len(plans) - len(todo), unit="drive",
                desc="generate", disable=not progress)
-    args = [(p, str(root.resolve()), cfg, identity) for p in todo]
+    args = [(p, os.path.abspath(root), cfg, identity) for p in todo]
     run_tasks(run_drive_task, args, executor, root, on_done=lambda _: bar.update())
     bar.close()
     return write_manifest(cfg, root, plans, seed)

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pipeline import layout  # noqa: E402
-from pipeline.io import InputError, read_parquet  # noqa: E402
+from pipeline.io import InputError, read_parquet, save_png  # noqa: E402
 
 COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
 
@@ -100,7 +100,7 @@ def inspect_drive(drive: Path, out: Path | None = None) -> Path:
         table.set_fontsize(7)
     ax_tab.set_title(f"events ({len(events)})")
     out = Path(out) if out else drive / "inspect.png"
-    fig.savefig(out, dpi=90)
+    save_png(fig, out, dpi=90)
     plt.close(fig)
     return out
 

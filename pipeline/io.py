@@ -1,12 +1,15 @@
 """Atomic writes and checked reads. Every artifact goes to a temporary name in the same
 folder and is ``os.replace``d into place, so a killed run never leaves a half file.
 
-Temporary names say who writes them, ``.<name>~<host>~<pid>~<random>.tmp``, so a rerun
-can delete what a killed process left behind and leave a live writer's files alone.
+Temporary names say who writes them, ``.<name>~<host>.<tag>~<pid>~<random>.tmp`` (the
+tag tells machines and containers of one hostname apart), so a rerun can delete what a
+killed process left behind and leave a live writer's files alone.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import secrets
 import shutil
@@ -24,15 +27,26 @@ class InputError(ValueError):
     """An input file is missing, unreadable, corrupt or of the wrong schema."""
 
 
-def _host() -> str:
-    return socket.gethostname().replace("~", "-") or "localhost"
+@functools.cache
+def owner_token() -> str:
+    """``<hostname>.<tag>``: the tag hashes the boot id and the pid namespace, so two
+    machines of the same name, or a container sharing the host's name, never pass for
+    each other when deciding whether a pid is alive."""
+    parts = []
+    for source in ("/proc/sys/kernel/random/boot_id", "/proc/self/ns/pid"):
+        try:
+            parts.append(Path(source).read_text().strip() if "boot" in source else str(os.stat(source).st_ino))
+        except OSError:
+            parts.append("?")
+    tag = hashlib.sha256("|".join(parts).encode()).hexdigest()[:8]
+    return f"{socket.gethostname().replace('~', '-') or 'localhost'}.{tag}"
 
 
 def temp_path(path: Path) -> Path:
-    """A fresh, unused temporary name beside ``path`` that names this host and process."""
+    """A fresh, unused temporary name beside ``path`` that names this machine and process."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return path.parent / f".{path.name}~{_host()}~{os.getpid()}~{secrets.token_hex(4)}.tmp"
+    return path.parent / f".{path.name}~{owner_token()}~{os.getpid()}~{secrets.token_hex(4)}.tmp"
 
 
 def is_temp(path: Path) -> bool:
@@ -41,14 +55,14 @@ def is_temp(path: Path) -> bool:
 
 
 def _owner_is_dead(path: Path) -> bool:
-    """True if ``path`` is a temporary of a process on this host that no longer runs."""
+    """True if ``path`` is a temporary of a process of this machine that no longer runs."""
     try:
-        _, host, pid, _ = Path(path).name.rsplit("~", 3)
+        _, owner, pid, _ = Path(path).name.rsplit("~", 3)
         pid = int(pid)
     except ValueError:
         return False
-    if host != _host():
-        return False  # another machine's writer: we cannot tell, so leave it
+    if owner != owner_token():
+        return False  # another machine's (or container's) writer: we cannot tell, so leave it
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -135,3 +149,15 @@ def refuse_overwrite(folder: Path, names: tuple[str, ...], force: bool) -> None:
     if found and not force:
         raise InputError(f"{folder} already holds {', '.join(found)}; pass --force to replace them "
                          "or choose another --out")
+
+
+def save_png(fig, path: Path, dpi: int = 100) -> Path:
+    """Save a matplotlib figure as PNG atomically (a temporary name, then a rename)."""
+    path = Path(path)
+    tmp = temp_path(path)
+    try:
+        fig.savefig(tmp, dpi=dpi, format="png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

@@ -13,27 +13,28 @@ import pandas as pd  # noqa: E402
 
 from features.extract import Method  # noqa: E402
 from features.signal import bandpass, dynamic_acc  # noqa: E402
+from pipeline.io import save_png  # noqa: E402
 
 COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
 
 
 def _dense_line(ax, x: np.ndarray, y: np.ndarray, bins: int = 1500, **style) -> None:
-    """Plot y(x); past 4 samples a bin, as the min-max band of each of ``bins`` bins,
-    which looks the same at figure resolution and costs a fraction of the memory
-    (Agg holds every segment of a dense 10-minute line, ~40 MB)."""
+    """Plot y(x); past 4 samples a bin, as each of ``bins`` bins' min and max joined in a
+    zigzag, which looks the same at figure resolution (quiet stretches stay a visible
+    line) and costs a fraction of the memory (Agg holds every segment of a dense
+    10-minute line, ~40 MB)."""
     if x.size <= 4 * bins:
         ax.plot(x, y, **style)
         return
     edges = np.linspace(0, x.size, bins + 1).astype(int)
-    ok = np.isfinite(y)
     lo = np.full(bins, np.nan)
     hi = np.full(bins, np.nan)
+    ok = np.isfinite(y)
     for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
         seg = y[a:b][ok[a:b]]
         if seg.size:
             lo[i], hi[i] = seg.min(), seg.max()
-    centre = x[(edges[:-1] + edges[1:]) // 2]
-    ax.fill_between(centre, lo, hi, color=style.get("color"), lw=0, step="mid")
+    ax.plot(np.repeat(x[(edges[:-1] + edges[1:]) // 2], 2), np.column_stack([lo, hi]).ravel(), **style)
 
 
 def _spectrum(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
@@ -75,7 +76,7 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
                  "dashed: front axle on a bump/pothole")
     ax.legend(loc="upper right", fontsize=8)
     paths.append(Path(out_dir) / "fig3_timeline.png")
-    fig.savefig(paths[-1], dpi=100)
+    save_png(fig, paths[-1])
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
@@ -89,7 +90,7 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
     fig.suptitle(f"{drive_id}: mean of 4 s FFT peaks, camera {cm['f_cam_hz']:.2f} Hz vs IMU {cm['f_imu_hz']:.2f} Hz "
                  f"(paper: 0.80 vs 0.87 Hz); red: whole-drive peak")
     paths.append(Path(out_dir) / "fig4_spectrum.png")
-    fig.savefig(paths[-1], dpi=100)
+    save_png(fig, paths[-1])
     plt.close(fig)
     return paths
 
@@ -133,6 +134,6 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
         _dense_line(ax_f, f, mag, lw=0.8, color="C0")
         ax_f.axvline(peak, color="red", ls="--")
         ax_f.set(xlim=(0, fps / 2), xlabel="frequency (Hz)", ylabel="|FFT|", title=f"spectrum: peak {peak:.2f} Hz")
-    fig.savefig(path, dpi=100)
+    save_png(fig, path)
     plt.close(fig)
     return Path(path)

@@ -26,7 +26,14 @@ from models.train import TrainConfig, train
 from pipeline import layout
 from pipeline.config import ConfigError, from_dict, read_toml
 from pipeline.features import features_dir, load_dataset
-from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, refuse_overwrite
+from pipeline.io import (
+    InputError,
+    atomic_write_text,
+    parquet_metadata,
+    read_parquet,
+    refuse_overwrite,
+    save_png,
+)
 
 EVENT_TOLERANCE_S = 0.5
 
@@ -94,7 +101,7 @@ def confusion_figure(path: Path, results: dict[str, dict]) -> None:
                xlabel="predicted", ylabel="true",
                title=f"{name}: macro-F1 {res['window']['macro_f1']:.2f}, event F1 bump "
                      f"{res['event']['bump']['f1']:.2f} pothole {res['event']['pothole']['f1']:.2f}")
-    fig.savefig(path, dpi=100)
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -114,7 +121,10 @@ def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainC
     evaluated = splits["test"] if len(splits["test"]) else splits["val"]
     truth = true_events(root, evaluated)
     val_truth = true_events(root, splits["val"])
-    calibration = json.loads((features_dir(root, method) / "calibration.json").read_text())
+    if "calibration" not in meta:
+        raise InputError(f"{features_dir(root, method) / 'windows.parquet'}: no calibration in its metadata "
+                         "(made by an older roadvib); rerun `pipeline features`")
+    calibration = json.loads(meta["calibration"])
     mounts = drives[["cam_height_m", "cam_tilt_deg", "cam_lever_m"]].median()
     extra = {"method": method, "units": meta.get("units", ""), "window": json.loads(meta["window"]),
              "calibration": calibration, "fps": info.fps,

@@ -39,7 +39,7 @@ def dead_pid():
 
 
 def temp_name(final: str, pid: int) -> str:
-    """A temporary name as pipeline.io writes it, owned by ``pid`` on this host."""
-    import socket
+    """A temporary name as pipeline.io writes it, owned by ``pid`` on this machine."""
+    from pipeline.io import owner_token
 
-    return f".{final}~{socket.gethostname()}~{pid}~0000.tmp"
+    return f".{final}~{owner_token()}~{pid}~0000.tmp"

@@ -143,13 +143,21 @@ def test_imu_time_must_increase(data, capsys):
 
 
 def test_fill_gaps_measures_each_gap_between_good_samples():
-    t = np.arange(40) / 200.0
+    t = np.arange(400) / 200.0
     x = np.sin(t * 20)
     y = x.copy()
-    y[5] = np.nan  # a 0.01 s gap
-    y[20:26] = np.nan  # a 0.035 s gap
+    y[5] = np.nan  # one lost sample: a 0.01 s gap
+    y[20:26] = np.nan  # six: 0.035 s
     filled, gap, start = fill_gaps(t, y, 0.02)
     assert abs(filled[5] - (x[4] + x[6]) / 2) < 1e-12
     assert np.isnan(filled[20:26]).all() and np.isfinite(np.delete(filled, range(20, 26))).all()
     assert gap == pytest.approx(0.035) and start == pytest.approx(t[19])
     assert fill_gaps(t, x, 0.02)[1] == 0.0
+    # 9 lost samples at 200 Hz are exactly a 0.05 s gap, inside or at either end.
+    for lost in (slice(100, 109), slice(0, 9), slice(391, 400)):
+        y = x.copy()
+        y[lost] = np.nan
+        filled, gap, _ = fill_gaps(t, y, 0.05)
+        assert gap == pytest.approx(0.05) and np.isfinite(filled).all(), lost
+        y[lost.start + 9 if lost.start < 391 else 390] = np.nan  # one more is too many
+        assert fill_gaps(t, y, 0.05)[1] == pytest.approx(0.055)

@@ -128,6 +128,18 @@ def test_random_toml_files_give_one_error_line_through_every_verb(tmp_path_facto
     lines = err.getvalue().strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), (text, err.getvalue())
     assert sorted(p.name for p in busy.iterdir()) == ["precious.txt"] and not (tmp / "model").exists()
+    # An invalid value is refused by name; a valid one gets as far as the missing dataset.
+    from pipeline.features import load_features_config
+    from pipeline.train import load_train_config
+
+    loader = {"generate": load_generate_config, "features": load_features_config, "train": load_train_config}[verb]
+    try:
+        loader(tmp / "c.toml")
+    except ConfigError as exc:
+        assert lines[0] == f"error: {exc}", (text, lines[0])
+        assert str(exc).startswith((section, "--config", "sim.physics_hz")), (text, str(exc))
+    else:
+        assert "dataset" in lines[0], (text, lines[0])
 
 
 @settings(max_examples=40, deadline=None)

@@ -56,3 +56,19 @@ def test_an_unreachable_scheduler_is_one_clear_line(tiny_dataset, tmp_path, caps
                  "--scheduler", "tcp://127.0.0.1:9"]) == 2
     err = capsys.readouterr().err
     assert "cannot reach a Dask scheduler at tcp://127.0.0.1:9" in err and "Traceback" not in err
+
+
+def die(code):
+    """A task whose worker process dies (as on an out-of-memory kill)."""
+    import os
+
+    os._exit(code)
+
+
+@pytest.mark.parametrize("where", ["local pool", "dask"])
+def test_a_worker_that_dies_is_one_clear_error(cluster, tmp_path, where):
+    from pipeline.executor import Executor, ExecutorError, run_tasks
+
+    ex = Executor(workers=2) if where == "local pool" else Executor(kind="dask", scheduler=cluster.scheduler_address)
+    with pytest.raises(ExecutorError, match="a worker process died while running a task"):
+        run_tasks(die, [(3,)], ex, tmp_path)

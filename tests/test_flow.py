@@ -115,7 +115,9 @@ def test_every_frame_layout_becomes_the_same_uint8_gray():
         out = to_gray(frame)
         assert out.dtype == np.uint8 and out.shape == (48, 64)
         np.testing.assert_array_equal(out, gray)
-    # 16-bit frames are stretched to 0-255, keeping their order.
-    deep = to_gray(gray.astype(np.uint16) * 200)
-    assert deep.dtype == np.uint8 and deep.min() == 0 and deep.max() == 255
-    assert np.array_equal(np.argsort(deep.ravel(), kind="stable"), np.argsort(gray.ravel(), kind="stable"))
+    # 16-bit frames keep their high byte (a fixed scale: no per-frame flicker); floats
+    # in [0, 1] are scaled to 0-255.
+    np.testing.assert_array_equal(to_gray(gray.astype(np.uint16) * 257), gray)
+    dim = to_gray((gray.astype(np.uint16) * 257) // 4)
+    np.testing.assert_array_equal(dim, gray // 4)
+    np.testing.assert_allclose(to_gray(gray.astype(np.float32) / 255.0), gray, atol=1)

@@ -51,9 +51,9 @@ def test_a_long_trace_is_drawn_as_its_min_max_band():
     y = np.random.default_rng(1).normal(size=x.size)
     fig, ax = plt.subplots()
     _dense_line(ax, x, y, color="k")
-    assert not ax.lines and len(ax.collections) == 1
-    band = ax.collections[0].get_paths()[0].vertices[:, 1]
-    assert np.isclose(band.max(), y.max()) and np.isclose(band.min(), y.min())
+    (line,) = ax.lines
+    band = line.get_ydata()
+    assert len(band) == 2 * 1500 and band.max() == y.max() and band.min() == y.min()
     plt.close(fig)
     fig, ax = plt.subplots()
     _dense_line(ax, x[:500], y[:500], color="k")  # short: the line itself
