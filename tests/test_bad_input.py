@@ -161,3 +161,17 @@ def test_fill_gaps_measures_each_gap_between_good_samples():
         assert gap == pytest.approx(0.05) and np.isfinite(filled).all(), lost
         y[lost.start + 9 if lost.start < 391 else 390] = np.nan  # one more is too many
         assert fill_gaps(t, y, 0.05)[1] == pytest.approx(0.055)
+
+
+def test_windows_carry_their_calibration_and_train_insists_on_it(data, tmp_path, capsys):
+    import json
+
+    path = data / "features" / "dis" / "windows.parquet"
+    table = pq.read_table(path)
+    meta = dict(table.schema.metadata)
+    saved = json.loads(meta[b"calibration"])
+    assert saved == json.loads((data / "features" / "dis" / "calibration.json").read_text())
+    del meta[b"calibration"]
+    pq.write_table(table.replace_schema_metadata(meta), path)
+    fails_clearly(capsys, ["train", "--data", str(data), "--out", str(tmp_path / "model")],
+                  "no calibration in its metadata")
