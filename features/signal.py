@@ -4,7 +4,9 @@ resampling. Frequencies in Hz, sample rates in Hz."""
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
+
+# scipy.signal (Butterworth filters) is imported where it is used: it costs ~60 MB resident
+# and only the IMU side needs it, not the camera path of `pipeline score`.
 
 G = 9.81  # m/s^2, what an accelerometer at rest reads on its up axis
 
@@ -45,6 +47,8 @@ def band_derivative(x: np.ndarray, fs: float, lo: float, hi: float, order: int =
 
 def bandpass(x: np.ndarray, fs: float, lo: float, hi: float, order: int = 4) -> np.ndarray:
     """Zero-phase Butterworth band-pass (filtfilt); ``hi`` is clipped below Nyquist."""
+    from scipy import signal
+
     hi = min(hi, 0.45 * fs)
     sos = signal.butter(order, [lo, hi], btype="band", fs=fs, output="sos")
     return signal.sosfiltfilt(sos, np.asarray(x, dtype=float))
@@ -57,6 +61,8 @@ def resample_to(t_new: np.ndarray, t: np.ndarray, x: np.ndarray, fs_new: float) 
     fs = 1.0 / np.median(np.diff(t))
     x = np.asarray(x, dtype=float)
     if fs > fs_new * 1.05:
+        from scipy import signal
+
         sos = signal.butter(6, 0.45 * fs_new, btype="low", fs=fs, output="sos")
         x = signal.sosfiltfilt(sos, x)
     return np.interp(t_new, t, x)

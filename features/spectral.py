@@ -6,7 +6,6 @@ All take a 1-D window x (m/s^2, or px/s^2 for the paper's trace) sampled at fs (
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 #: Band energies: name -> (Hz, Hz); an upper edge above Nyquist is clipped to it.
 ENERGY_BANDS = {"band_low": (0.5, 2.0), "band_mid": (2.0, 5.0), "band_high": (5.0, 15.0)}
@@ -28,14 +27,18 @@ def wk_gain(f: np.ndarray) -> np.ndarray:
 
 
 def time_features(x: np.ndarray) -> dict[str, float]:
-    """RMS, peak |x|, crest factor, kurtosis (Pearson: 3 for a Gaussian) and skewness."""
+    """RMS, peak |x|, crest factor, kurtosis (Pearson: 3 for a Gaussian) and skewness,
+    from the central moments m_k = mean((x - mean)^k): m4 / m2^2 and m3 / m2^1.5 (the
+    biased estimators, as scipy.stats' defaults; scipy.stats itself costs ~60 MB resident,
+    too much for `pipeline score`)."""
     x = np.asarray(x, dtype=float) - np.mean(x)
-    rms = float(np.sqrt(np.mean(x**2)))
+    m2 = float(np.mean(x**2))
+    rms = np.sqrt(m2)
     peak = float(np.max(np.abs(x)))
     flat = rms < 1e-12
     return {"rms": rms, "peak": peak, "crest": 0.0 if flat else peak / rms,
-            "kurtosis": 3.0 if flat else float(stats.kurtosis(x, fisher=False)),
-            "skewness": 0.0 if flat else float(stats.skew(x))}
+            "kurtosis": 3.0 if flat else float(np.mean(x**4)) / m2**2,
+            "skewness": 0.0 if flat else float(np.mean(x**3)) / m2**1.5}
 
 
 def spectral_features(x: np.ndarray, fs: float, lo: float = 0.5) -> dict[str, float]:

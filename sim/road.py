@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
-from scipy import signal
 
 #: ISO 8608 class means of the displacement PSD at n0 = 0.1 cycle/m, in m^3.
 ISO8608_GD_N0 = {"A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6, "E": 4096e-6}
@@ -129,6 +128,8 @@ def golden_car_response(dt: float) -> tuple[np.ndarray, np.ndarray]:
     )
     b = np.array([[0], [0], [0], [k1 / mu]])
     cmat = np.array([[0, 1, 0, -1]])
+    from scipy import signal  # here, not at the top: reading a RoadConfig must stay light
+
     ad, bd, cd, dd, _ = signal.cont2discrete((a, b, cmat, np.zeros((1, 1))), dt, method="zoh")
     num, den = signal.ss2tf(ad, bd, cd, dd)
     return num[0], den
@@ -157,6 +158,8 @@ def iri(profile: np.ndarray, dx: float, lead_in_m: float = IRI_LEAD_IN_M) -> flo
     slope = (y[i_ref] - y[0]) / (i_ref * dx)
     y = y - (y[0] + slope * x)
     num, den = golden_car_response(dx / IRI_SPEED_MPS)
+    from scipy import signal
+
     rate = signal.lfilter(num, den, y)
     return float(np.mean(np.abs(rate[lead:])) / IRI_SPEED_MPS * 1000.0)
 

@@ -13,14 +13,15 @@ from features.windows import CHUNK_WINDOWS, WindowConfig, signal_windows
 def loaded_after_help(verb):
     code = ("import sys\nfrom pipeline.cli import main\n"
             f"try:\n    main(['{verb}', '--help'])\nexcept SystemExit:\n    pass\n"
-            "print('torch' in sys.modules, 'mujoco' in sys.modules)")
+            "print('torch' in sys.modules, 'mujoco' in sys.modules, 'scipy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    return dict(zip(("torch", "mujoco"), (v == "True" for v in out[-2:]), strict=True))
+    return dict(zip(("torch", "mujoco", "scipy"), (v == "True" for v in out[-3:]), strict=True))
 
 
 def test_a_verb_imports_only_its_own_stack():
     assert loaded_after_help("generate")["torch"] is False
-    assert loaded_after_help("score") == {"torch": True, "mujoco": False}
+    # scipy (~60 MB resident) serves only the IMU side; the camera path is numpy.
+    assert loaded_after_help("score") == {"torch": True, "mujoco": False, "scipy": False}
 
 
 def test_chunked_window_features_equal_one_pass():

@@ -115,3 +115,12 @@ def test_drive_windows_give_both_camera_and_imu_columns():
     assert w.rms.iloc[5] == pytest.approx(1 / np.sqrt(2), rel=0.05)
     assert w.imu_rms.iloc[5] == pytest.approx(1 / np.sqrt(2), rel=0.05)
     assert set(w[w.label == "bump"].t_start) == {3.5, 4.0, 4.5, 5.0}
+
+
+def test_moment_features_equal_scipy_stats():
+    from scipy import stats
+
+    x = np.random.default_rng(4).gamma(2.0, size=500)
+    f = time_features(x)
+    assert f["kurtosis"] == pytest.approx(stats.kurtosis(x, fisher=False), rel=1e-12)
+    assert f["skewness"] == pytest.approx(stats.skew(x), rel=1e-12)
