@@ -50,7 +50,7 @@ from pipeline.io import (
 
 FIDELITY_BAND = (0.5, 8.0)
 MAX_LAG_S = 0.2
-MAX_IMU_GAP_S = 0.05  # NaN runs up to this long in an IMU column are interpolated; longer ones refused
+MAX_IMU_GAP_S = 0.05  # s between good IMU samples that is interpolated (9 lost at 200 Hz); longer is refused
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,9 +113,10 @@ def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, meth
 
 
 def read_imu(path: Path) -> pd.DataFrame:
-    """The IMU table, checked: ``t`` finite and increasing; NaN or inf gaps in a channel of at
-    most MAX_IMU_GAP_S are linearly interpolated (a dropped sample or two), longer ones are
-    an InputError naming the column and time, since they would corrupt the calibration."""
+    """The IMU table, checked: ``t`` finite and increasing; NaN or inf samples in a channel
+    whose gap between good samples is at most MAX_IMU_GAP_S are linearly interpolated (see
+    ``fill_gaps``); a longer gap is an InputError naming the column and time, since it
+    would corrupt the calibration."""
     imu = read_parquet(path, layout.SCHEMAS["imu"])
     t = imu.t.to_numpy(dtype=float)
     if len(t) < 2 or not np.isfinite(t).all() or (np.diff(t) <= 0).any():
