@@ -18,6 +18,7 @@ run starts; workers that join later get neither.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import os
@@ -74,9 +75,10 @@ def run_tasks(fn: Callable, arg_tuples: Sequence[tuple], executor: Executor, roo
     """Run ``fn(*args)`` for every tuple; ``on_done`` sees each result as it arrives.
     ``root`` is the dataset folder, which Dask workers must be able to see."""
     results = []
-    for r in _results(fn, list(arg_tuples), executor, Path(root)):
-        on_done(r)
-        results.append(r)
+    with contextlib.closing(_results(fn, list(arg_tuples), executor, Path(root))) as done:
+        for r in done:  # closing: the pool or cluster is shut down even if on_done raises
+            on_done(r)
+            results.append(r)
     return results
 
 
