@@ -8,13 +8,18 @@ import numpy as np
 from features.signal import bandpass
 
 
-def peak_frequency(x: np.ndarray, fs: float, band: tuple[float, float], resolution_hz: float = 0.01) -> float:
-    """Frequency (Hz) of the largest Hann-windowed FFT magnitude of x within ``band``,
+def hann_spectrum(x: np.ndarray, fs: float, resolution_hz: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies (Hz) and Hann-windowed FFT magnitude |X| / n of x minus its mean,
     zero-padded to ``resolution_hz``."""
     x = np.asarray(x, dtype=float)
     n = max(x.size, int(np.ceil(fs / resolution_hz)))
-    spec = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size), n))
-    f = np.fft.rfftfreq(n, 1 / fs)
+    return np.fft.rfftfreq(n, 1 / fs), np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size), n)) / x.size
+
+
+def peak_frequency(x: np.ndarray, fs: float, band: tuple[float, float], resolution_hz: float = 0.01) -> float:
+    """Frequency (Hz) of the largest Hann-windowed FFT magnitude of x within ``band``,
+    zero-padded to ``resolution_hz``."""
+    f, spec = hann_spectrum(x, fs, resolution_hz)
     inside = (f >= band[0]) & (f <= band[1])
     return float(f[inside][np.argmax(spec[inside])])
 

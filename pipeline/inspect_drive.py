@@ -21,8 +21,6 @@ import numpy as np  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.io import InputError, read_parquet, save_png  # noqa: E402
 
-COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
-
 
 def read_frame(video: Path, index: int) -> np.ndarray:
     cap = cv2.VideoCapture(str(video))
@@ -62,7 +60,7 @@ def inspect_drive(drive: Path, out: Path | None = None) -> Path:
     ax_road.plot(road.x, road.z_left * 100, lw=0.7, label="left track")
     ax_road.plot(road.x, road.z_right * 100, lw=0.7, label="right track")
     for e in events.itertuples():
-        ax_road.axvspan(e.x_start, max(e.x_end, e.x_start + 0.5), color=COLOURS[e.label],
+        ax_road.axvspan(e.x_start, max(e.x_end, e.x_start + 0.5), color=layout.CLASS_COLOURS[e.label],
                         alpha=0.15 if e.label == "rough" else 0.6, lw=0)
         if e.label != "rough":
             ax_road.annotate(f"{e.kind}\n{e.amplitude_m * 100:.0f} cm {e.tracks}", (e.x_start, 0),
@@ -80,7 +78,7 @@ def inspect_drive(drive: Path, out: Path | None = None) -> Path:
     ax_rate.plot(imu.t, np.degrees(imu.gyro_y), color="k", lw=0.6, alpha=0.6, label="pitch rate")
     ax_rate.set_ylabel("pitch rate (deg/s)")
     for e in defects.itertuples():
-        ax_acc.axvline(e.t_front, color=COLOURS[e.label], lw=1.2, ls="--")
+        ax_acc.axvline(e.t_front, color=layout.CLASS_COLOURS[e.label], lw=1.2, ls="--")
     ax_acc.axvline(t_show, color="red", lw=0.8)
     lines = ax_acc.get_legend_handles_labels()[0] + ax_rate.get_legend_handles_labels()[0]
     ax_acc.legend(lines, [ln.get_label() for ln in lines], loc="upper right", fontsize=8)

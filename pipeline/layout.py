@@ -17,6 +17,8 @@ from pipeline.io import InputError, atomic_write_text
 
 CODEBASE_VERSION = "1.0.0"
 CLASSES = ("smooth", "rough", "bump", "pothole")
+#: Plot colour of each class (smooth windows are left blank).
+CLASS_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple"}
 
 INFO_PATH = "meta/info.json"
 DRIVES_PATH = "meta/drives.parquet"

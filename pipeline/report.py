@@ -12,10 +12,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from features.extract import Method  # noqa: E402
+from features.fidelity import hann_spectrum, peak_frequency  # noqa: E402
 from features.signal import bandpass, dynamic_acc  # noqa: E402
+from pipeline import layout  # noqa: E402
 from pipeline.io import save_png  # noqa: E402
-
-COLOURS = {"bump": "tab:orange", "pothole": "tab:purple", "rough": "tab:olive"}
 
 
 def _dense_line(ax, x: np.ndarray, y: np.ndarray, bins: int = 1500, **style) -> None:
@@ -35,12 +35,6 @@ def _dense_line(ax, x: np.ndarray, y: np.ndarray, bins: int = 1500, **style) -> 
         if seg.size:
             lo[i], hi[i] = seg.min(), seg.max()
     ax.plot(np.repeat(x[(edges[:-1] + edges[1:]) // 2], 2), np.column_stack([lo, hi]).ravel(), **style)
-
-
-def _spectrum(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hann-windowed FFT magnitude of the whole trace, zero-padded to 0.01 Hz."""
-    n = max(x.size, int(fs / 0.01))
-    return np.fft.rfftfreq(n, 1 / fs), np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size), n)) / x.size
 
 
 def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd.DataFrame,
@@ -69,7 +63,7 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
         ax2.set_ylabel("camera a_z (px/s²)", color="tab:red")
         ax.set_ylabel("IMU a_z (m/s²), band-passed")
     for e in events[events.label != "rough"].itertuples():
-        ax.axvline(e.t_front, color=COLOURS[e.label], ls="--", lw=1)
+        ax.axvline(e.t_front, color=layout.CLASS_COLOURS[e.label], ls="--", lw=1)
     ax.set_xlabel("t (s)")
     ax.set_title(f"{drive_id}: camera vs IMU, {band[0]}-{band[1]} Hz — r = {cm['r']:.2f} "
                  f"(camera mount, lag {cm['lag_s'] * 1000:+.0f} ms), r = {fc['r']:.2f} (CG); "
@@ -82,7 +76,7 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
     for ax, (name, x, f_peak) in zip(axes, [(f"camera ({method.name})", cam, cm["f_peak_cam_hz"]),
                                            ("IMU at camera mount", mount, cm["f_peak_imu_hz"])], strict=True):
-        f, mag = _spectrum(x[np.isfinite(x)], fps)
+        f, mag = hann_spectrum(x[np.isfinite(x)], fps)
         inside = (f >= band[0] * 0.5) & (f <= band[1] * 1.2)
         ax.plot(f[inside], mag[inside], lw=1)
         ax.axvline(f_peak, color="red", ls="--")
@@ -95,9 +89,6 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
     return paths
 
 
-LABEL_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple"}
-
-
 MAX_EVENT_NOTES = 40
 
 
@@ -105,8 +96,6 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
                  events: pd.DataFrame, units: str) -> Path:
     """The a_z timeline with coloured rough stretches and defect events, and its spectrum
     with the dominant peak."""
-    from features.fidelity import peak_frequency
-
     t = acc.t.to_numpy()
     a = acc.a_z.to_numpy()
     good = np.isfinite(a)
@@ -116,10 +105,10 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
     spans = ax.get_xaxis_transform()
     rough = windows[windows.label == "rough"]
     ax.broken_barh(list(zip(rough.t_start, rough.t_end - rough.t_start, strict=True)), (0, 1), transform=spans,
-                   color=LABEL_COLOURS["rough"], alpha=0.08, lw=0)
+                   color=layout.CLASS_COLOURS["rough"], alpha=0.08, lw=0)
     for label, group in events.groupby("label"):
         ax.broken_barh(list(zip(group.start_s, group.end_s - group.start_s, strict=True)), (0, 1), transform=spans,
-                       color=LABEL_COLOURS[label], alpha=0.35, lw=0)
+                       color=layout.CLASS_COLOURS[label], alpha=0.35, lw=0)
     if len(events) <= MAX_EVENT_NOTES:  # beyond that the labels overlap; events.csv lists them all
         for e in events.itertuples():
             ax.annotate(f"{e.label} {e.confidence:.2f}", (e.start_s, 1.0), xycoords=("data", "axes fraction"),
@@ -129,7 +118,7 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
            title=f"{name}: orange bump, purple pothole, olive rough (windows)")
     if good.sum() > 8:
         x = a[good]
-        f, mag = _spectrum(x, fps)
+        f, mag = hann_spectrum(x, fps)
         peak = peak_frequency(x, fps, (0.5, min(15.0, 0.45 * fps)))
         _dense_line(ax_f, f, mag, lw=0.8, color="C0")
         ax_f.axvline(peak, color="red", ls="--")
