@@ -59,17 +59,13 @@ def synthetic_frames(n: int, size: tuple[int, int]):
 
 
 def write_h264(path: Path, frames, size: tuple[int, int]) -> Path:
-    import av
+    """RGB frames to ``path`` with the generator's own (luma-lossless H.264) writer."""
+    from sim.video import VideoWriter
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(path), "w") as c:
-        s = c.add_stream("libx264", rate=FPS, options={"qp": "0", "preset": "ultrafast"})
-        s.width, s.height, s.pix_fmt = size[0], size[1], "yuv444p"
+    with VideoWriter(path, FPS, *size, codec="h264") as w:
         for f in frames:
-            for p in s.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
-                c.mux(p)
-        for p in s.encode():
-            c.mux(p)
+            w.write(f)
     return path
 
 

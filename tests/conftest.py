@@ -43,3 +43,15 @@ def temp_name(final: str, pid: int) -> str:
     from pipeline.io import owner_token
 
     return f".{final}~{owner_token()}~{pid}~0000.tmp"
+
+
+def remux_index_first(src, dst):
+    """The same stream with the MP4 index at the front, so a cut file still decodes."""
+    import av
+
+    with av.open(str(src)) as i, av.open(str(dst), "w", format="mp4", options={"movflags": "faststart"}) as o:
+        out = o.add_stream_from_template(i.streams.video[0])
+        for pkt in i.demux(i.streams.video[0]):
+            if pkt.dts is not None:
+                pkt.stream = out
+                o.mux(pkt)

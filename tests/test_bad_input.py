@@ -9,6 +9,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import remux_index_first
 
 from features.signal import fill_gaps
 from pipeline import layout
@@ -63,18 +64,6 @@ def test_a_damaged_dataset_file_stops_features_and_keeps_the_old_outputs(data, c
     damage(data)
     fails_clearly(capsys, ["features", "--data", str(data)], needle)
     assert outputs(data) == before
-
-
-def remux_index_first(src, dst):
-    """The same stream with the MP4 index at the front, so a cut file still decodes."""
-    import av
-
-    with av.open(str(src)) as i, av.open(str(dst), "w", format="mp4", options={"movflags": "faststart"}) as o:
-        out = o.add_stream_from_template(i.streams.video[0])
-        for pkt in i.demux(i.streams.video[0]):
-            if pkt.dts is not None:
-                pkt.stream = out
-                o.mux(pkt)
 
 
 @pytest.mark.parametrize("index_first, needle", [

@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import remux_index_first
 
 from pipeline.cli import main
 
@@ -142,16 +143,14 @@ def write_ffv1(path, frames, size, fps=30.0, color=True):
 
 
 def write_faststart_h264(path, frames, size, fps=30):
-    import av
+    """H.264 as the generator writes it, then remuxed with the index first."""
+    from sim.video import VideoWriter
 
-    with av.open(str(path), "w", options={"movflags": "faststart"}) as c:
-        s = c.add_stream("libx264", rate=fps)
-        s.width, s.height, s.pix_fmt = size[0], size[1], "yuv420p"
+    plain = path.with_name("plain-" + path.name)
+    with VideoWriter(plain, fps, *size, codec="h264") as w:
         for f in frames:
-            for p in s.encode(av.VideoFrame.from_ndarray(f, format="bgr24")):
-                c.mux(p)
-        for p in s.encode():
-            c.mux(p)
+            w.write(f)
+    remux_index_first(plain, path)
 
 
 def score(video, model, out, *extra):
