@@ -14,6 +14,7 @@ from pathlib import Path
 
 from pipeline import layout
 from pipeline.config import check_int, load_generate_config
+from pipeline.executor import Executor
 from pipeline.features import FeaturesConfig, features, features_dir, print_table
 from pipeline.generate import generate, override
 from pipeline.io import InputError, read_parquet
@@ -37,12 +38,12 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     t0 = time.perf_counter()
     cfg = override(load_generate_config(None), "drive", "duration_s", duration_s)
     print(f"[1/4] generate: {drives} drives of {duration_s:g} s into {data}")
-    manifest = generate(cfg, data, drives, DEMO_SEED, workers)
+    manifest = generate(cfg, data, drives, DEMO_SEED, Executor(workers=workers))
     times["generate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     print(f"[2/4] features ({METHOD}): camera acceleration, windows, fidelity")
-    results = features(data, [METHOD], FeaturesConfig(), workers, report=True)
+    results = features(data, [METHOD], FeaturesConfig(), Executor(workers=workers), report=True)
     print_table(results)
     times["features"] = time.perf_counter() - t0
 

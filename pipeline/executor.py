@@ -47,10 +47,8 @@ class Executor:
     workers: int = 1  # local processes, or LocalCluster workers
     scheduler: str | None = None  # address of a running Dask scheduler
 
-    @property
-    def shares_cores(self) -> bool:
-        """True when tasks run side by side, so each should stay on one core."""
-        return self.kind == "dask" or self.workers > 1
+
+IN_PROCESS = Executor()  # the default: tasks run one after another in this process
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,9 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def from_args(args: argparse.Namespace) -> Executor:
     workers = check_int("--workers", args.workers, 1, 256)
-    kind = "dask" if args.scheduler else args.executor
-    if kind not in KINDS:
-        raise ConfigError(f"--executor: {kind!r} is not one of {', '.join(KINDS)}")
+    kind = "dask" if args.scheduler else args.executor  # argparse keeps --executor to KINDS
     return Executor(kind=kind, workers=workers, scheduler=args.scheduler or None)
 
 

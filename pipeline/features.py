@@ -1,11 +1,12 @@
 """`pipeline features`: camera acceleration, per-window features and fidelity.
 
-Every drive's IMU is checked first. Then, for each method and drive: the video's camera
-motion (the expensive, resumable part) goes to ``features/<method>/motion/<drive_id>.parquet``.
-Then, cheaply and every time: a calibration fitted on the train drives against the
-camera-mount IMU, the acceleration traces, ``windows.parquet`` (which also carries the
-calibration in its metadata, so the two cannot disagree) and, on the test drives,
-``fidelity.json`` with the paper's Fig. 3 and Fig. 4 remade as PNGs (``--report``).
+Every drive's IMU, events and odometry are read and checked first, once. Then, for each
+method and drive: the video's camera motion (the expensive, resumable part) goes to
+``features/<method>/motion/<drive_id>.parquet``. Then, cheaply and every time: a
+calibration fitted on the train drives against the camera-mount IMU, the acceleration
+traces, ``windows.parquet`` (which also carries the calibration in its metadata, so the
+two cannot disagree) and, on the test drives, ``fidelity.json`` with the paper's Fig. 3
+and Fig. 4 remade as PNGs (``--report``).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from features.signal import dynamic_acc, fill_gaps
 from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
 from pipeline import executor, layout
 from pipeline.config import ConfigError, from_dict, read_toml, to_dict
-from pipeline.executor import Executor, run_tasks
+from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import (
     InputError,
     atomic_write_text,
@@ -135,18 +136,35 @@ def imu_target(imu: pd.DataFrame, t: np.ndarray, fps: float, band: tuple[float, 
     return dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
 
 
-def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method, cfg: FeaturesConfig,
-               report: bool) -> dict:
-    """Calibration, acceleration, windows and fidelity for one method (motion computed)."""
-    fdir = features_dir(root, method.name)
-    fps = float(info.fps)
-    motions, imus, events, truths = {}, {}, {}, {}
-    for d in drives.itertuples():  # every input is read (and checked) before anything is written
-        motions[d.drive_id] = read_parquet(fdir / "motion" / f"{d.drive_id}.parquet", "motion/1")
+@dataclasses.dataclass(frozen=True)
+class DriveInputs:
+    """What every method reads besides its motion, per drive id: the checked IMU, the
+    events and the odometry (truth t, speed)."""
+
+    imus: dict[str, pd.DataFrame]
+    events: dict[str, pd.DataFrame]
+    truths: dict[str, pd.DataFrame]
+
+
+def read_inputs(root: Path, drives: pd.DataFrame) -> DriveInputs:
+    """Read and check every drive's IMU, events and odometry (an InputError names the file)."""
+    imus, events, truths = {}, {}, {}
+    for d in drives.itertuples():
         ddir = layout.drive_dir(root, d.drive_id)
         imus[d.drive_id] = read_imu(ddir / "imu.parquet")
         events[d.drive_id] = read_parquet(ddir / "events.parquet", layout.SCHEMAS["events"])
         truths[d.drive_id] = read_parquet(ddir / "truth.parquet", layout.SCHEMAS["truth"], columns=["t", "speed"])
+    return DriveInputs(imus, events, truths)
+
+
+def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method, cfg: FeaturesConfig,
+               inputs: DriveInputs, report: bool) -> dict:
+    """Calibration, acceleration, windows and fidelity for one method (motion computed)."""
+    fdir = features_dir(root, method.name)
+    fps = float(info.fps)
+    imus, events, truths = inputs.imus, inputs.events, inputs.truths
+    # Every input is read (and checked) before anything is written.
+    motions = {d: read_parquet(fdir / "motion" / f"{d}.parquet", "motion/1") for d in drives.drive_id}
     mounts = {d.drive_id: mount_of(d) for d in drives.itertuples()}
 
     calibration = Calibration()
@@ -210,22 +228,19 @@ def summarize(per_drive: dict, method: Method) -> dict:
 
 
 def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfig(),
-             executor: Executor | int = 1, report: bool = False, progress: bool = True) -> dict[str, dict]:
-    """Motion (on ``executor``; an int: that many local processes), then calibration,
-    windows and fidelity for each method; returns each method's fidelity summary."""
+             executor: Executor = IN_PROCESS, report: bool = False, progress: bool = True) -> dict[str, dict]:
+    """Motion (on ``executor``), then calibration, windows and fidelity for each method;
+    returns each method's fidelity summary."""
     root = Path(root)
-    if isinstance(executor, int):
-        executor = Executor(workers=executor)
     info, drives = load_dataset(root)
-    for d in drives.itertuples():  # fail before hours of video work, not after
-        read_imu(layout.drive_dir(root, d.drive_id) / "imu.parquet")
+    inputs = read_inputs(root, drives)  # once for all methods, and before hours of video work
     results = {}
     for name in methods:
         method = get_method(name)
         t0 = time.perf_counter()
         compute_motion(root, info, drives, method, cfg.motion, executor, progress)
         wall = time.perf_counter() - t0
-        results[name] = run_method(root, info, drives, method, cfg, report)
+        results[name] = run_method(root, info, drives, method, cfg, inputs, report)
         results[name]["motion_wall_s"] = wall
     return results
 

@@ -31,7 +31,7 @@ from pipeline.config import (
     load_generate_config,
     to_dict,
 )
-from pipeline.executor import Executor, run_tasks
+from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, read_parquet, remove_dead_temps, temp_path, write_parquet
 
 
@@ -149,12 +149,10 @@ def _check_existing(root: Path, identity: str) -> None:
         raise InputError(f"{root} exists and is not a roadvib dataset; choose another --out")
 
 
-def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Executor | int = 1,
+def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Executor = IN_PROCESS,
              progress: bool = True) -> pd.DataFrame:
     """Make (or finish) the dataset at ``root``; returns the drives manifest. ``executor``
-    is where the drives run (an int: that many local processes)."""
-    if isinstance(executor, int):
-        executor = Executor(workers=executor)
+    is where the drives run."""
     root = Path(root)
     identity = dataset_identity(cfg, seed)
     _check_existing(root, identity)
