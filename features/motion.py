@@ -32,13 +32,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from features.signal import band_derivative
+from features import quality
+from features.signal import band_derivative, nyquist_cap
 from features.video import VideoError
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "2"
+MOTION_MODEL_VERSION = "3"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
-                  "n_used"]
+                  "n_used", "inlier_frac", "texture", "match_corr"]
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ class Intrinsics:
     height: int
 
     @classmethod
-    def from_fov(cls, width: int, height: int, fovy_deg: float = 60.0) -> Intrinsics:
+    def from_fov(cls, width: int, height: int, fovy_deg: float) -> Intrinsics:
         """Square pixels about the image centre from a vertical field of view (deg)."""
         fy = (height / 2) / math.tan(math.radians(fovy_deg) / 2)
         return cls(fx=fy, fy=fy, cx=width / 2, cy=height / 2, width=width, height=height)
@@ -213,6 +214,17 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[n
     return p, 1.4826 * float(np.median(np.abs(r))), n_used
 
 
+def inlier_fraction(plane: RoadPlane, flow: np.ndarray, p: np.ndarray, tol_px: float) -> float:
+    """Share of the plane's points whose measured flow (N, 2; px) the motion ``p`` explains
+    to within ``tol_px`` (px, Euclidean). Lost tracks (NaN) and a failed fit count as misses."""
+    if not np.isfinite(p).all():
+        return 0.0
+    model = plane.flow(p)
+    n = len(plane.points)
+    miss = np.hypot(flow[:, 0] - model[:n], flow[:, 1] - model[n:])
+    return float(np.mean(miss < tol_px))
+
+
 def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
                     cfg: MotionConfig, flow: Callable | None = None, paper_flow: Callable | None = None,
                     progress: Callable[[int], None] | None = None) -> pd.DataFrame:
@@ -220,9 +232,12 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
 
     t (s) is the midpoint (k + 0.5) / fps of the pair. With ``flow``, pitch, yaw, roll
     (rad) and heave, forward, lateral (m) are the rigid-motion increments of the pair,
-    fitted on the road band (the flow is computed on that band only). With
-    ``paper_flow``, d_paper is the paper's grid-mean vertical flow (px) over the whole
-    frame. Columns without their flow are NaN. Only the previous frame is kept."""
+    fitted on the road band (the flow is computed on that band only); resid_px is the
+    fit's robust residual scale (px), n_used the points with flow, inlier_frac the share
+    of points the fit explains to 3 huber_px, and match_corr the flow's match correlation
+    (``features.quality``). With ``paper_flow``, d_paper is the paper's grid-mean vertical
+    flow (px) over the whole frame. Columns without their flow are NaN. texture (gray
+    levels/px, ``features.quality``) is always measured. Only the previous frame is kept."""
     y0, y1 = road_rows(k, mount, cfg)
     road_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
     full_pts = grid(k.width, k.height, cfg.grid_step_px)
@@ -235,22 +250,27 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     crop_pts = road_pts - np.array([0, top], dtype=np.float32)
     plane = RoadPlane(road_pts, k, mount)
     n_params = len(PARAMS)
-    rows, prev = [], None
+    band = slice(int(y0) - top, int(math.ceil(y1)) - top)  # the road band's rows in the crop
+    rows, prev, prev_s, prev_tex = [], None, None, np.nan
     for i, frame in enumerate(frames):
         if frame.shape != (k.height, k.width):
             raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
                              f"are for {k.width}x{k.height}")
+        frame_s = quality.smooth(frame[top:bottom])
+        tex = quality.texture(frame_s[band])
         if prev is not None:
             if flow is not None:
                 vec = flow(prev[top:bottom], frame[top:bottom], crop_pts)
                 p, resid, n = fit_motion(plane, vec, cfg)
+                inliers = inlier_fraction(plane, vec, p, 3 * cfg.huber_px)
+                corr = quality.match_corr(prev_s, frame_s, crop_pts, vec)
             else:
-                p, resid, n = np.full(n_params, np.nan), np.nan, 0
+                p, resid, n, inliers, corr = np.full(n_params, np.nan), np.nan, 0, np.nan, np.nan
             d = float(np.nanmean(paper_flow(prev, frame, full_pts)[:, 1])) if paper_flow else np.nan
-            rows.append(((i - 0.5) / fps, d, *p, resid, n))
+            rows.append(((i - 0.5) / fps, d, *p, resid, n, inliers, min(prev_tex, tex), corr))
             if progress:
                 progress(1)
-        prev = frame
+        prev, prev_s, prev_tex = frame, frame_s, tex
     return pd.DataFrame(rows, columns=MOTION_COLUMNS)
 
 
@@ -297,7 +317,7 @@ def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
     heave_rate = motion.heave.to_numpy() * fps
     cols = []
     for lo, hi in bands:
-        hi = min(hi, 0.45 * fps)
+        hi = nyquist_cap(hi, fps)
         cols.append(-mount.lever_m * band_derivative(pitch_rate, fps, lo, hi))
         cols.append(band_derivative(heave_rate, fps, lo, hi))
     return np.column_stack(cols)

@@ -8,7 +8,13 @@ import numpy as np
 # scipy.signal (Butterworth filters) is imported where it is used: it costs ~60 MB resident
 # and only the IMU side needs it, not the camera path of `pipeline score`.
 
-G = 9.81  # m/s^2, what an accelerometer at rest reads on its up axis
+#: Filters stop at this share of the sample rate: a guard below Nyquist (0.5).
+NYQUIST_SHARE = 0.45
+
+
+def nyquist_cap(hi: float, fs: float) -> float:
+    """An upper band edge (Hz) held below the Nyquist frequency of rate ``fs`` (Hz)."""
+    return min(hi, NYQUIST_SHARE * fs)
 
 
 def band_weights(freqs: np.ndarray, lo: float, hi: float, octave: float = 0.5) -> np.ndarray:
@@ -49,32 +55,33 @@ def bandpass(x: np.ndarray, fs: float, lo: float, hi: float, order: int = 4) -> 
     """Zero-phase Butterworth band-pass (filtfilt); ``hi`` is clipped below Nyquist."""
     from scipy import signal
 
-    hi = min(hi, 0.45 * fs)
-    sos = signal.butter(order, [lo, hi], btype="band", fs=fs, output="sos")
+    sos = signal.butter(order, [lo, nyquist_cap(hi, fs)], btype="band", fs=fs, output="sos")
     return signal.sosfiltfilt(sos, np.asarray(x, dtype=float))
 
 
 def resample_to(t_new: np.ndarray, t: np.ndarray, x: np.ndarray, fs_new: float) -> np.ndarray:
-    """x(t) at times t_new: low-passed to 0.45 fs_new first when x is faster, so the
-    result does not alias."""
+    """x(t) at times t_new: low-passed below fs_new's Nyquist first when x is faster, so
+    the result does not alias."""
     t = np.asarray(t, dtype=float)
     fs = 1.0 / np.median(np.diff(t))
     x = np.asarray(x, dtype=float)
     if fs > fs_new * 1.05:
         from scipy import signal
 
-        sos = signal.butter(6, 0.45 * fs_new, btype="low", fs=fs, output="sos")
+        sos = signal.butter(6, nyquist_cap(np.inf, fs_new), btype="low", fs=fs, output="sos")
         x = signal.sosfiltfilt(sos, x)
     return np.interp(t_new, t, x)
 
 
 def dynamic_acc(t: np.ndarray, proper_acc: np.ndarray, band: tuple[float, float],
                 t_out: np.ndarray | None = None, fs_out: float | None = None) -> np.ndarray:
-    """An accelerometer's dynamic vertical acceleration (m/s^2): proper acceleration
-    minus g, band-passed at its own rate; sampled at ``t_out`` (rate ``fs_out``) if given."""
+    """An accelerometer's dynamic vertical acceleration (m/s^2): its proper acceleration
+    less its mean (gravity's constant reading, and any bias), band-passed at its own rate;
+    sampled at ``t_out`` (rate ``fs_out``) if given."""
     t = np.asarray(t, dtype=float)
     fs = 1.0 / np.median(np.diff(t))
-    acc = bandpass(np.asarray(proper_acc, dtype=float) - G, fs, *band)
+    x = np.asarray(proper_acc, dtype=float)
+    acc = bandpass(x - np.mean(x), fs, *band)
     return acc if t_out is None else resample_to(t_out, t, acc, fs_out)
 
 

@@ -110,3 +110,30 @@ def gray_frames(path: str | Path) -> Iterator[np.ndarray]:
             yield to_gray(frame)
     finally:
         cap.release()
+
+
+@dataclass(frozen=True)
+class ContainerInfo:
+    """What a video's container says, read without decoding: frames counted from packets,
+    size (px) and the stream's average frame rate (Hz, 0 if it stores none)."""
+
+    n_frames: int
+    width: int
+    height: int
+    fps: float
+
+
+def container_info(path: str | Path) -> ContainerInfo:
+    """Count the video packets of ``path`` with PyAV (about 30x faster than decoding)."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            if not c.streams.video:
+                raise VideoError(f"{path}: holds no video stream")
+            s = c.streams.video[0]
+            n = sum(1 for p in c.demux(s) if p.size)
+            rate = float(s.average_rate) if s.average_rate else 0.0
+            return ContainerInfo(n, s.codec_context.width, s.codec_context.height, rate)
+    except (av.FFmpegError, OSError, ValueError) as exc:
+        raise VideoError(f"{path}: not a readable video ({type(exc).__name__})") from None

@@ -15,8 +15,19 @@ import pandas as pd
 from features.signal import dynamic_acc
 from features.spectral import spectral_features, time_features
 
-FEATURE_SCHEMA_VERSION = "windows/3"
-CLASSES = ("smooth", "rough", "bump", "pothole")
+FEATURE_SCHEMA_VERSION = "windows/4"
+#: The scalar features of a window, each marked True if it is a magnitude spanning decades
+#: (a model may compress it with a log). ``speed`` is m/s; the rest are described in
+#: ``features.spectral`` and ``signal_windows``.
+SCALAR_FEATURES = {"rms": True, "peak": True, "crest": True, "kurtosis": True, "skewness": False,
+                   "dom_freq": False, "centroid": False, "band_low": True, "band_mid": True, "band_high": True,
+                   "wk_rms": True, "pitch_rate_rms": True, "pitch_rate_peak": True, "roll_rate_rms": True,
+                   "roll_rate_peak": True, "speed": False}
+#: The resampled traces of a window (column stems): a_z, pitch rate, roll rate.
+TRACE_STEMS = ("trace_", "pitch_rate_trace_", "roll_rate_trace_")
+#: Event labels that mark a defect crossing, and the rough-segment label.
+DEFECT_LABELS = ("bump", "pothole")
+ROUGH_LABEL, SMOOTH_LABEL = "rough", "smooth"
 
 
 @dataclass(frozen=True)
@@ -39,6 +50,20 @@ def trace_columns(n: int, prefix: str = "") -> list[str]:
     return [f"{prefix}trace_{i:02d}" for i in range(n)]
 
 
+def scalar_feature_names(prefix: str = "") -> list[str]:
+    """The scalar feature columns of a window table (``imu_`` for the IMU reference)."""
+    return [prefix + name for name in SCALAR_FEATURES]
+
+
+def magnitude_feature_names(prefix: str = "") -> list[str]:
+    return [prefix + name for name, magnitude in SCALAR_FEATURES.items() if magnitude]
+
+
+def trace_feature_names(trace_len: int, prefix: str = "") -> list[list[str]]:
+    """The trace columns of each channel, in TRACE_STEMS order."""
+    return [[f"{prefix}{stem}{i:02d}" for i in range(trace_len)] for stem in TRACE_STEMS]
+
+
 def window_starts(duration_s: float, cfg: WindowConfig) -> np.ndarray:
     """Start times (s) of every whole window inside [0, duration_s]."""
     n = int(np.floor((duration_s - cfg.length_s) / cfg.hop_s + 1e-9)) + 1
@@ -48,10 +73,10 @@ def window_starts(duration_s: float, cfg: WindowConfig) -> np.ndarray:
 def window_labels(starts: np.ndarray, length_s: float, events: pd.DataFrame, duration_s: float) -> list[str]:
     """The label of each window from the drive's events (see module docstring)."""
     labels = []
-    defects = events[events.label.isin(["bump", "pothole"])]
+    defects = events[events.label.isin(DEFECT_LABELS)]
     crossings = [(t, lab) for lab, tf, tr in zip(defects.label, defects.t_front, defects.t_rear, strict=True)
                  for t in (tf, tr) if np.isfinite(t)]
-    rough = events[events.label == "rough"]
+    rough = events[events.label == ROUGH_LABEL]
     spans = [(tf, te if np.isfinite(te) else duration_s)
              for tf, te in zip(rough.t_front, rough.t_rear_end, strict=True)]
     for t0 in starts:
@@ -61,7 +86,7 @@ def window_labels(starts: np.ndarray, length_s: float, events: pd.DataFrame, dur
             labels.append(min(inside)[1])
             continue
         on_rough = sum(max(0.0, min(t1, b) - max(t0, a)) for a, b in spans)
-        labels.append("rough" if on_rough > length_s / 2 else "smooth")
+        labels.append(ROUGH_LABEL if on_rough > length_s / 2 else SMOOTH_LABEL)
     return labels
 
 

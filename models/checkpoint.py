@@ -1,76 +1,81 @@
-"""Checkpoints: the state_dict plus plain metadata (label map, feature-schema version,
-normalisation statistics, configs), loadable with ``torch.load(weights_only=True)``."""
+"""Checkpoints: the state_dict plus plain metadata (classes, normalisation statistics, the
+training config and the caller's model card), loadable with ``torch.load(weights_only=True)``.
+
+``to_bytes`` makes the file's content (the caller writes it atomically); ``load`` refuses a
+file that is not a checkpoint, or whose weights do not fit the network it describes, with
+one ``CheckpointError`` line.
+"""
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
-from models.data import CLASSES, Normaliser
+from models.data import Normaliser
 from models.network import Ensemble, RoadNet
 from models.train import TrainConfig
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 class CheckpointError(ValueError):
-    """A checkpoint is missing, unreadable or made for another feature schema."""
+    """A checkpoint is missing, unreadable, damaged or not a roadvib checkpoint."""
 
 
-def save(path: Path, model: RoadNet | Ensemble, norm: Normaliser, cfg: TrainConfig, feature_schema: str,
-         extra: dict | None = None) -> None:
-    """Write atomically. ``extra`` holds plain data (str, numbers, lists, dicts) only."""
-    path = Path(path)
+def to_bytes(model: RoadNet | Ensemble, norm: Normaliser, classes: tuple[str, ...], cfg: TrainConfig,
+             card: dict) -> bytes:
+    """The checkpoint file's content. ``card`` holds plain data (str, numbers, lists, dicts)."""
     payload = {
         "checkpoint_version": CHECKPOINT_VERSION,
         "state_dict": model.state_dict(),
-        "classes": list(CLASSES),
-        "feature_schema": feature_schema,
+        "classes": list(classes),
         "normaliser": norm.to_dict(),
         "train_config": asdict(cfg),
-        "n_scalars": len(norm.scalars),
         "n_members": len(model.members) if isinstance(model, Ensemble) else 0,  # 0: a single RoadNet
-        "extra": extra or {},
+        "card": card,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    return buf.getvalue()
 
 
-def load(path: Path, feature_schema: str | None = None) -> tuple[RoadNet | Ensemble, Normaliser, dict]:
-    """Model, normaliser and the whole metadata dict; refuses another feature schema."""
+def load(path: Path) -> tuple[RoadNet | Ensemble, Normaliser, dict]:
+    """Model (in eval mode), normaliser and the whole metadata dict (``card`` among it)."""
     path = Path(path)
     try:
         payload = torch.load(path, weights_only=True, map_location="cpu")
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
-    except Exception as exc:  # torch raises several types for a corrupt file
-        raise CheckpointError(f"{path}: not a readable roadvib checkpoint ({exc})") from None
+    except IsADirectoryError:
+        raise CheckpointError(f"{path}: a folder, not a checkpoint file") from None
+    except Exception:  # torch raises several types, with pages of advice, for a file it cannot read
+        raise CheckpointError(f"{path}: not a roadvib checkpoint (torch cannot read it)") from None
     if not isinstance(payload, dict) or payload.get("checkpoint_version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: not a roadvib checkpoint of version {CHECKPOINT_VERSION}")
-    if feature_schema is not None and payload["feature_schema"] != feature_schema:
-        raise CheckpointError(
-            f"{path}: trained on feature schema {payload['feature_schema']}, this roadvib computes "
-            f"{feature_schema}; retrain with `pipeline train`")
-    if tuple(payload["classes"]) != CLASSES:
-        raise CheckpointError(f"{path}: classes {payload['classes']} differ from {list(CLASSES)}")
-    cfg = payload["train_config"]
-    norm = Normaliser(**payload["normaliser"])
-    def member():
-        return RoadNet(payload["n_scalars"], norm.n_channels, len(CLASSES), cfg["width"], cfg["dropout"])
-
-    n = payload.get("n_members", 0)
-    model = Ensemble([member() for _ in range(n)]) if n else member()
-    model.load_state_dict(payload["state_dict"])
-    model.eval()
+        found = payload.get("checkpoint_version") if isinstance(payload, dict) else None
+        raise CheckpointError(f"{path}: checkpoint version {found}, this roadvib reads {CHECKPOINT_VERSION}; "
+                              "retrain with `pipeline train`")
+    try:
+        model, norm = _build(payload)
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: damaged checkpoint ({first[:200]}); retrain with `pipeline train`") from None
     return model, norm, payload
+
+
+def _build(payload: dict) -> tuple[RoadNet | Ensemble, Normaliser]:
+    cfg, classes = payload["train_config"], payload["classes"]
+    norm = Normaliser(**payload["normaliser"])
+    if len(norm.mean) != len(norm.scalars) or len(norm.std) != len(norm.scalars):
+        raise ValueError("normaliser statistics do not match its columns")
+
+    def member():
+        return RoadNet(len(norm.scalars), norm.n_channels, len(classes), int(cfg["width"]), float(cfg["dropout"]))
+
+    n = int(payload["n_members"])
+    model = Ensemble([member() for _ in range(n)]) if n else member()
+    model.load_state_dict(payload["state_dict"])  # strict: a missing key or wrong shape raises
+    model.eval()
+    return model, norm

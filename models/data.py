@@ -12,42 +12,45 @@ import numpy as np
 import pandas as pd
 import torch
 
-CLASSES = ("smooth", "rough", "bump", "pothole")
-SCALARS = ("rms", "peak", "crest", "kurtosis", "skewness", "dom_freq", "centroid", "band_low", "band_mid",
-           "band_high", "wk_rms", "pitch_rate_rms", "pitch_rate_peak", "roll_rate_rms", "roll_rate_peak",
-           "speed")
-#: Magnitudes spanning decades: compressed with log before normalising.
-LOG_SCALARS = {"rms", "peak", "crest", "kurtosis", "band_low", "band_mid", "band_high", "wk_rms",
-               "pitch_rate_rms", "pitch_rate_peak", "roll_rate_rms", "roll_rate_peak"}
-#: Trace channels for the CNN: a_z, pitch rate, roll rate (column-name stems).
-CHANNELS = ("trace_", "pitch_rate_trace_", "roll_rate_trace_")
 
+@dataclass(frozen=True)
+class Inputs:
+    """The window-table columns a network reads: scalar features (``log_scalars`` among
+    them are compressed with a log first) and one list of trace columns per channel. The
+    names come from whoever made the table; a missing column is an error, never dropped."""
 
-def trace_names(columns, stem: str) -> list[str]:
-    return sorted(c for c in columns if c.startswith(stem))
+    scalars: tuple[str, ...]
+    log_scalars: tuple[str, ...]
+    traces: tuple[tuple[str, ...], ...]
+
+    def check(self, columns) -> None:
+        missing = [c for c in (*self.scalars, *sum(self.traces, ())) if c not in columns]
+        if missing:
+            raise ValueError(f"the window table lacks {len(missing)} input column(s): {', '.join(missing[:5])}")
+        if not self.scalars or not self.traces or any(len(t) != len(self.traces[0]) for t in self.traces):
+            raise ValueError("inputs need scalar columns and trace channels of one length")
 
 
 @dataclass
 class Normaliser:
     """Column names and the statistics that map a window table to network inputs."""
 
-    prefix: str  # "" for the camera, "imu_" for the IMU reference
     scalars: list[str]
+    log_scalars: list[str]
     traces: list[list[str]]  # one list of columns per channel
     mean: list[float]
     std: list[float]
     trace_scale: list[float]  # per channel
 
     @classmethod
-    def fit(cls, df: pd.DataFrame, prefix: str = "") -> Normaliser:
-        scalars = [prefix + s for s in SCALARS if prefix + s in df]
-        traces = [names for stem in CHANNELS if (names := trace_names(df.columns, prefix + stem))]
-        if not scalars or not traces or any(len(t) != len(traces[0]) for t in traces):
-            raise ValueError(f"no complete {prefix or 'camera'} feature columns in the window table")
-        x = _compress(df, scalars, prefix)
+    def fit(cls, df: pd.DataFrame, inputs: Inputs) -> Normaliser:
+        inputs.check(df.columns)
+        scalars, logs = list(inputs.scalars), [c for c in inputs.scalars if c in inputs.log_scalars]
+        traces = [list(t) for t in inputs.traces]
+        x = _compress(df, scalars, logs)
         std = np.nanstd(x, axis=0)
         scales = [float(np.nanstd(df[t].to_numpy(dtype=np.float64))) for t in traces]
-        return cls(prefix, scalars, traces, np.nan_to_num(np.nanmean(x, axis=0)).tolist(),
+        return cls(scalars, logs, traces, np.nan_to_num(np.nanmean(x, axis=0)).tolist(),
                    np.where(std > 1e-9, std, 1.0).tolist(), [s if s > 1e-12 else 1.0 for s in scales])
 
     @property
@@ -56,10 +59,8 @@ class Normaliser:
 
     def transform(self, df: pd.DataFrame) -> tuple[torch.Tensor, torch.Tensor]:
         """(scalars (n, k), traces (n, channels, length)) as float32 tensors."""
-        missing = [c for c in self.scalars + sum(self.traces, []) if c not in df]
-        if missing:
-            raise ValueError(f"window table lacks columns {missing[:5]}")
-        x = (_compress(df, self.scalars, self.prefix) - np.array(self.mean)) / np.array(self.std)
+        Inputs(tuple(self.scalars), tuple(self.log_scalars), tuple(map(tuple, self.traces))).check(df.columns)
+        x = (_compress(df, self.scalars, self.log_scalars) - np.array(self.mean)) / np.array(self.std)
         tr = np.stack([df[cols].to_numpy(dtype=np.float64) / scale
                        for cols, scale in zip(self.traces, self.trace_scale, strict=True)], axis=1)
         tr = np.sign(tr) * np.log1p(np.abs(tr))  # impulses span decades too
@@ -71,16 +72,16 @@ class Normaliser:
         return asdict(self)
 
 
-def _compress(df: pd.DataFrame, cols: list[str], prefix: str) -> np.ndarray:
+def _compress(df: pd.DataFrame, cols: list[str], logs: list[str]) -> np.ndarray:
     out = []
     for c in cols:
         v = df[c].to_numpy(dtype=np.float64)
-        out.append(np.log(np.abs(v) + 1e-6) if c[len(prefix):] in LOG_SCALARS else v)
+        out.append(np.log(np.abs(v) + 1e-6) if c in logs else v)
     return np.column_stack(out)
 
 
-def encode_labels(labels: pd.Series) -> torch.Tensor:
-    unknown = set(labels) - set(CLASSES)
+def encode_labels(labels: pd.Series, classes: tuple[str, ...]) -> torch.Tensor:
+    unknown = set(labels) - set(classes)
     if unknown:
-        raise ValueError(f"unknown labels {sorted(unknown)}; expected {', '.join(CLASSES)}")
-    return torch.tensor([CLASSES.index(v) for v in labels], dtype=torch.long)
+        raise ValueError(f"unknown labels {sorted(unknown)}; expected {', '.join(classes)}")
+    return torch.tensor([classes.index(v) for v in labels], dtype=torch.long)

@@ -11,8 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-DEFECTS = ("bump", "pothole")
-
 
 def window_metrics(y_true: list[str], y_pred: list[str], classes: tuple[str, ...]) -> dict:
     """Per-class precision, recall, F1 and support, macro-F1, accuracy and the confusion
@@ -38,8 +36,8 @@ def _prf(tp: int, fp: int, fn: int) -> dict:
             "tp": int(tp), "fp": int(fp), "fn": int(fn)}
 
 
-def merge_events(windows: pd.DataFrame, label_col: str = "pred", conf_col: str | None = None,
-                 min_windows: int = 1) -> pd.DataFrame:
+def merge_events(windows: pd.DataFrame, defects: tuple[str, ...], label_col: str = "pred",
+                 conf_col: str | None = None, min_windows: int = 1) -> pd.DataFrame:
     """Runs of consecutive (overlapping or touching) windows of one drive with the same
     defect label -> events with start_s, end_s, label and confidence (mean of conf_col).
     Runs of fewer than ``min_windows`` windows are dropped: a defect under the car shows
@@ -57,7 +55,7 @@ def merge_events(windows: pd.DataFrame, label_col: str = "pred", conf_col: str |
             if cur:
                 rows.append(cur)
             cur = {"drive_id": did, "start_s": w.t_start, "end_s": w.t_end, "label": lab, "conf": [conf]} \
-                if lab in DEFECTS else None
+                if lab in defects else None
         if cur:
             rows.append(cur)
     rows = [r for r in rows if len(r["conf"]) >= min_windows]
@@ -66,10 +64,11 @@ def merge_events(windows: pd.DataFrame, label_col: str = "pred", conf_col: str |
     return out
 
 
-def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, tolerance_s: float = 0.5) -> dict:
+def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, defects: tuple[str, ...],
+                  tolerance_s: float = 0.5) -> dict:
     """Precision, recall, F1 per defect class. truth: drive_id, label, t_front."""
     out = {}
-    for c in DEFECTS:
+    for c in defects:
         p = pred[pred.label == c]
         t = truth[truth.label == c]
         used: set[int] = set()

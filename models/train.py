@@ -4,6 +4,7 @@ the validation macro-F1, seeded."""
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,7 +12,7 @@ import pandas as pd
 import torch
 from torch import nn
 
-from models.data import CLASSES, Normaliser, encode_labels
+from models.data import Inputs, Normaliser, encode_labels
 from models.metrics import window_metrics
 from models.network import Ensemble, RoadNet
 
@@ -33,6 +34,7 @@ class TrainConfig:
 class Trained:
     model: RoadNet | Ensemble
     normaliser: Normaliser
+    classes: tuple[str, ...]
     config: TrainConfig
     history: list[dict]
     best_epoch: int
@@ -50,37 +52,44 @@ def predict_proba(model: RoadNet | Ensemble, norm: Normaliser, df: pd.DataFrame,
         for i in range(0, len(df), batch):
             x, tr = norm.transform(df.iloc[i:i + batch])
             out.append(torch.softmax(model(x, tr), dim=1).numpy())
-    return np.concatenate(out) if out else np.zeros((0, len(CLASSES)), dtype=np.float32)
+    return np.concatenate(out) if out else np.zeros((0, model_classes(model)), dtype=np.float32)
 
 
-def _labels(p: np.ndarray) -> list[str]:
-    return [CLASSES[i] for i in p.argmax(axis=1)]
+def model_classes(model: RoadNet | Ensemble) -> int:
+    """The number of classes the network's head outputs."""
+    net = model.members[0] if isinstance(model, Ensemble) else model
+    return int(net.head[-1].out_features)
 
 
-def train(train_df: pd.DataFrame, val_df: pd.DataFrame, prefix: str = "", cfg: TrainConfig = TrainConfig()) -> Trained:
-    """Train ``cfg.ensemble`` members on ``train_df``'s windows (camera columns, or
-    ``imu_`` ones with that prefix), each keeping its epoch with the best validation
-    macro-F1, and average them."""
+def train(train_df: pd.DataFrame, val_df: pd.DataFrame, inputs: Inputs, classes: tuple[str, ...],
+          cfg: TrainConfig = TrainConfig(), progress: Callable[[int], None] | None = None) -> Trained:
+    """Train ``cfg.ensemble`` members on ``train_df``'s windows (the ``inputs`` columns,
+    labels in ``classes``), each keeping its epoch with the best validation macro-F1, and
+    average them. ``progress`` is called with 1 after every epoch of every member."""
     if len(train_df) == 0:
         raise ValueError("no training windows")
-    norm = Normaliser.fit(train_df, prefix)
-    members = [_train_one(train_df, val_df, norm, cfg, cfg.seed + k) for k in range(cfg.ensemble)]
+    norm = Normaliser.fit(train_df, inputs)
+    members = [_train_one(train_df, val_df, norm, classes, cfg, cfg.seed + k, progress) for k in range(cfg.ensemble)]
     model = Ensemble([m for m, _, _ in members])
     model.eval()
     history = [h | {"member": k} for k, (_, hist, _) in enumerate(members) for h in hist]
-    return Trained(model, norm, cfg, history, int(np.median([b for _, _, b in members])))
+    return Trained(model, norm, classes, cfg, history, int(np.median([b for _, _, b in members])))
 
 
-def _train_one(train_df: pd.DataFrame, val_df: pd.DataFrame, norm: Normaliser, cfg: TrainConfig,
-               seed: int) -> tuple[RoadNet, list[dict], int]:
+def _train_one(train_df: pd.DataFrame, val_df: pd.DataFrame, norm: Normaliser, classes: tuple[str, ...],
+               cfg: TrainConfig, seed: int, progress: Callable[[int], None] | None) -> tuple[RoadNet, list[dict], int]:
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     x, tr = norm.transform(train_df)
-    y = encode_labels(train_df.label)
-    counts = torch.bincount(y, minlength=len(CLASSES)).float()
+    y = encode_labels(train_df.label, classes)
+    counts = torch.bincount(y, minlength=len(classes)).float()
     # Balanced sampling: each class is drawn equally often whatever its share of windows.
     weights = (1.0 / counts.clamp(min=1))[y]
-    model = RoadNet(x.shape[1], norm.n_channels, len(CLASSES), cfg.width, cfg.dropout)
+    model = RoadNet(x.shape[1], norm.n_channels, len(classes), cfg.width, cfg.dropout)
+
+    def labels(p: np.ndarray) -> list[str]:
+        return [classes[i] for i in p.argmax(axis=1)]
+
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs)
     loss_fn = nn.CrossEntropyLoss()
@@ -100,13 +109,17 @@ def _train_one(train_df: pd.DataFrame, val_df: pd.DataFrame, norm: Normaliser, c
             opt.step()
             total += float(loss.detach()) * len(b)
         sched.step()
-        f1 = window_metrics(list(val.label), _labels(predict_proba(model, norm, val)), CLASSES)["macro_f1"]
+        f1 = window_metrics(list(val.label), labels(predict_proba(model, norm, val)), classes)["macro_f1"]
         history.append({"epoch": epoch, "loss": total / len(idx), "val_macro_f1": f1})
+        if progress:
+            progress(1)
         if f1 > best:
             best, best_state, best_epoch, stale = f1, copy.deepcopy(model.state_dict()), epoch, 0
         else:
             stale += 1
             if stale >= cfg.patience:
+                if progress:
+                    progress(cfg.epochs - epoch - 1)  # the epochs early stopping saved
                 break
     model.load_state_dict(best_state)
     model.eval()

@@ -1,25 +1,25 @@
 """`pipeline demo [--out DIR]`: the whole chain on a small default, in minutes.
 
 generate -> features (with the Fig. 3/4 report) -> train (camera and IMU reference)
--> score a held-out drive's video. Every step resumes, so a rerun is quick; train and
-score are redone in place, and a folder that is not a demo's is refused.
+-> score a held-out drive's video, each step run as its own verb through the CLI, so the
+demo uses exactly the files and checks a user's commands do. Every step resumes, so a
+rerun is quick; a folder that is not a demo's is refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from pathlib import Path
 
+import pandas as pd
+
 from pipeline import layout
-from pipeline.config import check_int, load_generate_config
-from pipeline.executor import Executor
-from pipeline.features import FeaturesConfig, features, features_dir, print_table
-from pipeline.generate import generate, override
-from pipeline.io import InputError, read_parquet
-from pipeline.score import score_video
-from pipeline.train import print_metrics, train_stage
+from pipeline.config import check_int
+from pipeline.dataset import Dataset
+from pipeline.io import InputError
 
 DEMO_DRIVES = 32
 DEMO_DURATION_S = 25.0
@@ -27,7 +27,17 @@ DEMO_SEED = 7
 METHOD = "dis"
 
 
-def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION_S, workers: int | None = None) -> dict:
+def _verb(argv: list[str], quiet: bool) -> None:
+    """Run one verb; its error line is already printed, so stop the demo with its status."""
+    from pipeline.cli import main
+
+    rc = main((["--quiet"] if quiet else []) + argv)
+    if rc != 0:
+        raise SystemExit(rc)
+
+
+def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION_S, workers: int | None = None,
+         quiet: bool = False) -> dict:
     out = Path(out)
     workers = workers or max(1, min(4, os.cpu_count() or 1))
     data, model, scored = out / "data", out / "model", out / "score"
@@ -35,50 +45,49 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
         # A rerun redoes train and score in place; a folder of something else is not touched.
         raise InputError(f"{out} exists and is not a demo folder (no data/drives); choose another --out")
     times = {}
-    t0 = time.perf_counter()
-    cfg = override(load_generate_config(None), "drive", "duration_s", duration_s)
-    print(f"[1/4] generate: {drives} drives of {duration_s:g} s into {data}")
-    manifest = generate(cfg, data, drives, DEMO_SEED, Executor(workers=workers))
-    times["generate"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    print(f"[2/4] features ({METHOD}): camera acceleration, windows, fidelity")
-    results = features(data, [METHOD], FeaturesConfig(), Executor(workers=workers), report=True)
-    print_table(results)
-    times["features"] = time.perf_counter() - t0
+    def step(name: str, title: str, argv: list[str]) -> None:
+        if not quiet:
+            print(title)
+        t0 = time.perf_counter()
+        _verb(argv, quiet)
+        times[name] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    print("[3/4] train: camera model and IMU reference")
-    metrics = train_stage(data, model, METHOD, force=True)  # the demo folder is its own: reruns redo these
-    print_metrics(metrics)
-    times["train"] = time.perf_counter() - t0
+    w = ["--workers", str(workers)]
+    step("generate", f"[1/4] generate: {drives} drives of {duration_s:g} s into {data}",
+         ["generate", "--out", str(data), "--drives", str(drives), "--seed", str(DEMO_SEED),
+          "--duration", str(duration_s), *w])
+    step("features", f"[2/4] features ({METHOD}): camera acceleration, windows, fidelity",
+         ["features", "--data", str(data), "--method", METHOD, "--report", *w])
+    # The demo folder is its own: train and score replace their earlier results when the inputs changed.
+    step("train", "[3/4] train: camera model and IMU reference",
+         ["train", "--data", str(data), "--out", str(model), "--method", METHOD, "--force"])
+    ds = Dataset.open(data)
+    test = ds.ids("test")[0]
+    video = ds.video_path(test)
+    step("score", f"[4/4] score a held-out drive: {video}",
+         ["score", str(video), "--model", str(model), "--out", str(scored), "--force"])
 
-    t0 = time.perf_counter()
-    test = manifest[manifest.split == "test"].drive_id.iloc[0]
-    info = layout.InfoJson.load(data)
-    video = layout.drive_dir(data, test) / info.video
-    print(f"[4/4] score a held-out drive: {video}")
-    res = score_video(video, model, scored, force=True)
-    truth = read_parquet(layout.drive_dir(data, test) / "events.parquet", layout.SCHEMAS["events"])
-    times["score"] = time.perf_counter() - t0
-    ev = res["events"]
-    print(f"  found {len(ev)} events; the drive has "
-          f"{int(truth.label.isin(['bump', 'pothole']).sum())} bumps/potholes")
-    for e in ev.itertuples():
-        print(f"  {e.start_s:6.2f}-{e.end_s:6.2f} s {e.label:8s} ({e.confidence:.2f})")
-    print("\nResults (seconds: " + ", ".join(f"{k} {v:.0f}" for k, v in times.items()) + "):")
-    print(f"  a drive, inspected:  pipeline inspect {layout.drive_dir(data, test)}")
-    print(f"  camera vs IMU:       {features_dir(data, METHOD)}/fig3_timeline.png, fig4_spectrum.png, fidelity.json")
-    print(f"  classifier:          {model}/metrics.json, {model}/confusion.png")
-    print(f"  scored video:        {scored}/report.png, events.csv, windows.parquet, acceleration.parquet")
-    return {"times": times, "metrics": metrics, "fidelity": results[METHOD], "score": res}
+    truth = ds.events(test)
+    found = pd.read_csv(layout.SCORE_EVENTS.at(scored))
+    if not quiet:
+        print(f"  the drive has {int(truth.label.isin(layout.DEFECTS).sum())} bumps/potholes; "
+              f"the camera model found {len(found)} events")
+        print("\nResults (seconds: " + ", ".join(f"{k} {v:.0f}" for k, v in times.items()) + "):")
+        print(f"  a drive, inspected:  pipeline inspect {ds.drive_dir(test)}")
+        print(f"  camera vs IMU:       {ds.features_dir(METHOD)}/fig3_timeline.png, fig4_spectrum.png, fidelity.json")
+        print(f"  classifier:          {model}/metrics.json, {model}/confusion.png")
+        print(f"  scored video:        {scored}/report.png, events.csv, windows.parquet, acceleration.parquet")
+    metrics = json.loads(layout.METRICS.at(model).read_text())
+    fidelity = json.loads(layout.FIDELITY.at(data, method=METHOD).read_text())
+    return {"times": times, "metrics": metrics, "fidelity": fidelity, "events": found, "video": str(video)}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="generate, features, train and score on a small default")
-    p.add_argument("--out", type=Path, default=Path("runs/demo"))
-    p.add_argument("--drives", type=int, default=DEMO_DRIVES)
-    p.add_argument("--duration", type=float, default=DEMO_DURATION_S, help="s per drive")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder")
+    p.add_argument("--drives", type=int, default=DEMO_DRIVES, help="simulated drives")
+    p.add_argument("--duration", type=float, default=DEMO_DURATION_S, help="seconds per drive")
     p.add_argument("--workers", type=int, help="processes (default: cores, at most 4)")
     p.set_defaults(run=run)
 
@@ -86,5 +95,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     n = check_int("--drives", args.drives, 3, 10_000)
     workers = None if args.workers is None else check_int("--workers", args.workers, 1, 256)
-    demo(args.out, n, args.duration, workers)
+    demo(args.out, n, args.duration, workers, quiet=getattr(args, "quiet", False))
     return 0

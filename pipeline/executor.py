@@ -13,15 +13,28 @@ The first failing task cancels the ones not yet started and its error is raised 
 worker that dies (out of memory, a native crash) or a lost scheduler is an ExecutorError.
 Setup (one render thread, the dataset path check) reaches the workers present when the
 run starts; workers that join later get neither.
+
+Killing the parent of ``--workers N`` also stops its workers, so no orphan keeps writing
+into the dataset: a pool worker asks Linux for SIGKILL when its parent dies
+(``PR_SET_PDEATHSIG``) and a watchdog thread exits it within ``WATCH_S`` once its parent pid
+changes (that also covers a parent that died before the worker started, and non-Linux
+systems). LocalCluster workers exit on their own when the process holding their nanny
+dies (distributed's parent-alive pipe), and get the same watchdog; workers of a
+``--scheduler`` cluster belong to that cluster and are left alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import dataclasses
 import logging
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +45,8 @@ from pipeline.config import ConfigError, check_int
 
 KINDS = ("local", "dask")
 WORKER_WAIT_S = 60.0
+WATCH_S = 0.5  # how often a worker checks that its parent is alive (s)
+PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 RESUME = "rerun the same command to resume: finished drives are kept"
 WORKER_DIED = ("a worker process died while running a task (out of memory, or a crash in a native "
                f"library); {RESUME}")
@@ -87,7 +102,7 @@ def _results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) ->
         for a in arg_tuples:
             yield fn(*a)
     else:
-        pool = ProcessPoolExecutor(ex.workers, mp_context=get_context("spawn"), initializer=_one_render_thread)
+        pool = local_pool(ex.workers)
         try:
             for f in as_completed([pool.submit(fn, *a) for a in arg_tuples]):
                 try:
@@ -98,9 +113,47 @@ def _results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) ->
             pool.shutdown(wait=True, cancel_futures=True)
 
 
+def local_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` spawned processes that render with one thread each and die with this one.
+    Call it from a thread that outlives the pool: Linux sends the death signal when the
+    thread that started a worker exits."""
+    return ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker,
+                               initargs=(os.getpid(),))
+
+
+def _init_worker(parent_pid: int) -> None:
+    _one_render_thread()
+    _die_with_parent(parent_pid, pdeathsig=True)
+
+
 def _one_render_thread() -> None:
     """Workers share the cores: one Mesa llvmpipe thread each instead of one per core."""
     os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
+def _die_with_parent(parent_pid: int, pdeathsig: bool = False) -> None:
+    """Exit this worker as soon as ``parent_pid`` is no longer its parent.
+
+    ``pdeathsig``: also have Linux SIGKILL it the moment the parent dies. Not for Dask
+    workers, whose starting thread in the parent may end while they run."""
+    if pdeathsig and sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # it died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="roadvib-parent-watch", daemon=True).start()
+
+
+def _watch_if_child(parent_pid: int) -> None:
+    """A Dask worker's watchdog, if ``parent_pid`` started it (never exits it at once)."""
+    if os.getppid() == parent_pid:
+        _die_with_parent(parent_pid)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(WATCH_S)
+    os._exit(1)
 
 
 def _dask_results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Path) -> Iterator:
@@ -125,6 +178,8 @@ def _dask_results(fn: Callable, arg_tuples: list[tuple], ex: Executor, root: Pat
                 raise ExecutorError(f"--executor dask: the LocalCluster did not start ({exc})") from None
         _check_workers(client, root, ex)
         client.run(_one_render_thread)
+        if cluster is not None:  # our own LocalCluster: its workers are our children
+            client.run(_watch_if_child, os.getpid())
         futures = [client.submit(fn, *a, pure=False) for a in arg_tuples]
         try:
             for f in dask_completed(futures):

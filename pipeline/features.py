@@ -35,19 +35,13 @@ from features.motion import (
     band_components,
     fit_calibration,
 )
-from features.signal import dynamic_acc, fill_gaps
-from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig, drive_windows
+from features.signal import dynamic_acc, fill_gaps, nyquist_cap
+from features.windows import WindowConfig, drive_windows
 from pipeline import executor, layout
 from pipeline.config import ConfigError, from_dict, read_toml, to_dict
+from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
-from pipeline.io import (
-    InputError,
-    atomic_write_text,
-    parquet_metadata,
-    read_parquet,
-    remove_dead_temps,
-    write_parquet,
-)
+from pipeline.io import InputError, atomic_write_text, parquet_metadata, remove_dead_temps
 
 FIDELITY_BAND = (0.5, 8.0)
 MAX_LAG_S = 0.2
@@ -61,64 +55,47 @@ class FeaturesConfig:
     calibrate: bool = True
 
 
-def features_dir(root: Path, method: str) -> Path:
-    return Path(root) / "features" / method
-
-
-def motion_identity(method: Method, cfg: MotionConfig) -> str:
+def motion_identity(method: Method, cfg: MotionConfig, video_sha256: str) -> str:
+    """What a cached motion file was computed from: method, settings, model version and video."""
     text = json.dumps({"method": dataclasses.asdict(method), "motion": dataclasses.asdict(cfg),
-                       "version": layout.CODEBASE_VERSION, "model": MOTION_MODEL_VERSION}, sort_keys=True)
+                       "model": MOTION_MODEL_VERSION, "schema": layout.MOTION.schema, "video": video_sha256},
+                      sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def load_dataset(root: Path) -> tuple[layout.InfoJson, pd.DataFrame]:
-    info = layout.InfoJson.load(root)
-    drives = read_parquet(Path(root) / layout.DRIVES_PATH, layout.SCHEMAS["drives"])
-    return info, drives
-
-
-def intrinsics_of(info: layout.InfoJson) -> Intrinsics:
-    return Intrinsics(info.fx, info.fy, info.cx, info.cy, info.width, info.height)
-
-
-def mount_of(row) -> Mount:
-    return Mount(height_m=float(row.cam_height_m), tilt_deg=float(row.cam_tilt_deg), lever_m=float(row.cam_lever_m))
-
-
-def motion_task(root: str, drive: dict, method_name: str, cfg: MotionConfig, k: Intrinsics,
-                video: str, identity: str) -> str:
+def motion_task(root: str, did: str, video: str, method_name: str, cfg: MotionConfig, k: Intrinsics,
+                mount: Mount, identity: str) -> str:
     """Compute and atomically write one drive's motion (runs in a worker)."""
-    method = METHODS[method_name]
-    row = pd.Series(drive)
-    path = layout.drive_dir(Path(root), row.drive_id) / video
-    motion, info, _ = video_motion(path, method, intrinsics=k, mount=mount_of(row), cfg=cfg)
-    out = features_dir(Path(root), method_name) / "motion" / f"{row.drive_id}.parquet"
-    write_parquet(motion, out, "motion/1", {"identity": identity, "fps": repr(info.fps)})
-    return row.drive_id
+    motion, info, _ = video_motion(Path(video), METHODS[method_name], intrinsics=k, mount=mount, cfg=cfg)
+    layout.MOTION.write(motion, Path(root), {"identity": identity, "fps": repr(info.fps)},
+                        method=method_name, drive_id=did)
+    return did
 
 
-def compute_motion(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method,
-                   cfg: MotionConfig, executor: Executor, progress: bool) -> None:
-    identity = motion_identity(method, cfg)
-    fdir = features_dir(root, method.name)
-    mdir = fdir / "motion"
-    for folder in (fdir, mdir, fdir / "accel"):
+def compute_motion(ds: Dataset, method: Method, cfg: MotionConfig, executor: Executor, progress: bool) -> None:
+    fdir = ds.features_dir(method.name)
+    for folder in (fdir, fdir / "motion", fdir / "accel"):
         remove_dead_temps(folder)  # what a killed run left
-    todo = [d for d in drives.to_dict("records")
-            if parquet_metadata(mdir / f"{d['drive_id']}.parquet").get("identity") != identity]
-    bar = tqdm(total=len(drives), initial=len(drives) - len(todo), unit="drive",
+    args = []
+    for d in ds.drives.itertuples():
+        identity = motion_identity(method, cfg, d.video_sha256)
+        path = layout.MOTION.at(ds.root, method=method.name, drive_id=d.drive_id)
+        if parquet_metadata(path).get("identity") != identity:
+            args.append((os.path.abspath(ds.root), d.drive_id, str(ds.video_path(d.drive_id)), method.name, cfg,
+                         ds.info.intrinsics(), ds.mount(d.drive_id), identity))
+    bar = tqdm(total=len(ds.drives), initial=len(ds.drives) - len(args), unit="drive",
                desc=f"features {method.name}", disable=not progress)
-    args = [(os.path.abspath(root), d, method.name, cfg, intrinsics_of(info), info.video, identity) for d in todo]
-    run_tasks(motion_task, args, executor, root, on_done=lambda _: bar.update())
+    run_tasks(motion_task, args, executor, ds.root, on_done=lambda _: bar.update())
     bar.close()
 
 
-def read_imu(path: Path) -> pd.DataFrame:
+def read_imu(root: Path, did: str) -> pd.DataFrame:
     """The IMU table, checked: ``t`` finite and increasing; NaN or inf samples in a channel
     whose gap between good samples is at most MAX_IMU_GAP_S are linearly interpolated (see
     ``fill_gaps``); a longer gap is an InputError naming the column and time, since it
     would corrupt the calibration."""
-    imu = read_parquet(path, layout.SCHEMAS["imu"])
+    path = layout.IMU.at(root, drive_id=did)
+    imu = layout.IMU.read(root, drive_id=did)
     t = imu.t.to_numpy(dtype=float)
     if len(t) < 2 or not np.isfinite(t).all() or (np.diff(t) <= 0).any():
         raise InputError(f"{path}: column t must be finite and strictly increasing")
@@ -146,51 +123,53 @@ class DriveInputs:
     truths: dict[str, pd.DataFrame]
 
 
-def read_inputs(root: Path, drives: pd.DataFrame) -> DriveInputs:
-    """Read and check every drive's IMU, events and odometry (an InputError names the file)."""
+def read_inputs(ds: Dataset, progress: bool = True) -> DriveInputs:
+    """Check every drive's video against its fingerprint, and read and check its IMU, events
+    and odometry (an InputError names the file): all before hours of video work."""
     imus, events, truths = {}, {}, {}
-    for d in drives.itertuples():
-        ddir = layout.drive_dir(root, d.drive_id)
-        imus[d.drive_id] = read_imu(ddir / "imu.parquet")
-        events[d.drive_id] = read_parquet(ddir / "events.parquet", layout.SCHEMAS["events"])
-        truths[d.drive_id] = read_parquet(ddir / "truth.parquet", layout.SCHEMAS["truth"], columns=["t", "speed"])
+    for did in tqdm(ds.ids(), unit="drive", desc="check inputs", disable=not progress, leave=False):
+        ds.check_video(did)
+        imus[did] = read_imu(ds.root, did)
+        events[did] = ds.events(did)
+        truths[did] = layout.TRUTH.read(ds.root, columns=["t", "speed"], drive_id=did)
     return DriveInputs(imus, events, truths)
 
 
-def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: Method, cfg: FeaturesConfig,
-               inputs: DriveInputs, report: bool) -> dict:
+def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveInputs, report: bool) -> dict:
     """Calibration, acceleration, windows and fidelity for one method (motion computed)."""
-    fdir = features_dir(root, method.name)
+    root, info, drives = ds.root, ds.info, ds.drives
+    fdir = ds.features_dir(method.name)
     fps = float(info.fps)
     imus, events, truths = inputs.imus, inputs.events, inputs.truths
     # Every input is read (and checked) before anything is written.
-    motions = {d: read_parquet(fdir / "motion" / f"{d}.parquet", "motion/1") for d in drives.drive_id}
-    mounts = {d.drive_id: mount_of(d) for d in drives.itertuples()}
+    motions = {d: layout.MOTION.read(root, method=method.name, drive_id=d) for d in drives.drive_id}
+    mounts = {d: ds.mount(d) for d in drives.drive_id}
 
     calibration = Calibration()
-    train = drives[drives.split == "train"].drive_id.tolist()
+    train = ds.ids("train")
     if method.flow is not None and cfg.calibrate and train:
-        span = (calibration.bands[0][0], min(calibration.bands[-1][1], 0.45 * fps))
+        span = (calibration.bands[0][0], nyquist_cap(calibration.bands[-1][1], fps))
         comps = [band_components(motions[d], fps, mounts[d], calibration.bands) for d in train]
         targets = [imu_target(imus[d], motions[d].t.to_numpy(), fps, span) for d in train]
         calibration = fit_calibration(comps, targets, train, calibration.bands)
-    atomic_write_text(fdir / "calibration.json", json.dumps(calibration.to_dict(), indent=2))
+    atomic_write_text(layout.CALIBRATION.at(root, method=method.name), json.dumps(calibration.to_dict(), indent=2))
 
     windows, accels = [], {}
     for d in drives.itertuples():
         acc = acceleration(motions[d.drive_id], fps, mounts[d.drive_id], calibration, fy=info.fy)
         accels[d.drive_id] = acc
-        write_parquet(acc, fdir / "accel" / f"{d.drive_id}.parquet", "accel/1", {"units": method.units})
+        layout.ACCEL.write(acc, root, {"units": method.units}, method=method.name, drive_id=d.drive_id)
         windows.append(drive_windows(acc, fps, imus[d.drive_id], events[d.drive_id], d.drive_id, d.split,
                                      float(d.duration_s), cfg.windows, odometry=truths[d.drive_id]))
     table = pd.concat(windows, ignore_index=True)
-    write_parquet(table, fdir / "windows.parquet", FEATURE_SCHEMA_VERSION,
-                  {"feature_schema": FEATURE_SCHEMA_VERSION, "method": method.name, "units": method.units,
-                   "window": json.dumps(to_dict(cfg.windows)),
-                   # The calibration travels with the windows it made: train reads it from here.
-                   "calibration": json.dumps(calibration.to_dict())})
+    # Everything the windows were made with travels with them: train copies it into the model card.
+    layout.WINDOWS.write(table, root, {
+        "method": method.name, "units": method.units, "window": json.dumps(to_dict(cfg.windows)),
+        "motion": json.dumps(to_dict(cfg.motion)), "calibration": json.dumps(calibration.to_dict()),
+        "intrinsics": json.dumps(dataclasses.asdict(info.intrinsics())), "dataset": info.identity,
+        "fps": repr(fps)}, method=method.name)
 
-    test = drives[drives.split == "test"].drive_id.tolist()
+    test = ds.ids("test")
     per_drive = {}
     for did in test:
         acc, imu = accels[did], imus[did]
@@ -203,7 +182,7 @@ def run_method(root: Path, info: layout.InfoJson, drives: pd.DataFrame, method: 
               "max_lag_s": MAX_LAG_S, "test_drives": test, "summary": summary, "per_drive": per_drive,
               "calibration": calibration.to_dict(), "n_windows": int(len(table)),
               "labels": table.label.value_counts().to_dict()}
-    atomic_write_text(fdir / "fidelity.json", json.dumps(result, indent=2))
+    atomic_write_text(layout.FIDELITY.at(root, method=method.name), json.dumps(result, indent=2))
     if report and test:
         from pipeline.report import fidelity_figures
 
@@ -231,16 +210,15 @@ def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfi
              executor: Executor = IN_PROCESS, report: bool = False, progress: bool = True) -> dict[str, dict]:
     """Motion (on ``executor``), then calibration, windows and fidelity for each method;
     returns each method's fidelity summary."""
-    root = Path(root)
-    info, drives = load_dataset(root)
-    inputs = read_inputs(root, drives)  # once for all methods, and before hours of video work
+    ds = Dataset.open(root)
+    inputs = read_inputs(ds, progress)  # once for all methods, and before hours of video work
     results = {}
     for name in methods:
         method = get_method(name)
         t0 = time.perf_counter()
-        compute_motion(root, info, drives, method, cfg.motion, executor, progress)
+        compute_motion(ds, method, cfg.motion, executor, progress)
         wall = time.perf_counter() - t0
-        results[name] = run_method(root, info, drives, method, cfg, inputs, report)
+        results[name] = run_method(ds, method, cfg, inputs, report)
         results[name]["motion_wall_s"] = wall
     return results
 
@@ -292,10 +270,11 @@ def run(args: argparse.Namespace) -> int:
         if m not in METHODS:
             raise ConfigError(f"--method: unknown method {m!r}; allowed: {', '.join(METHODS)}, all")
     cfg = load_features_config(args.config)
-    if not (Path(args.data) / layout.INFO_PATH).exists():
-        raise InputError(f"{args.data}: no dataset here (run `pipeline generate` first)")
-    results = features(args.data, methods, cfg, ex, args.report)
+    quiet = getattr(args, "quiet", False)
+    results = features(args.data, methods, cfg, ex, args.report, progress=not quiet)
+    if quiet:
+        return 0
     print_table(results)
     for name in results:
-        print(f"{name}: {features_dir(args.data, name)}")
+        print(f"{name}: {layout.features_dir(args.data, name)}")
     return 0

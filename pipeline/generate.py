@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from features.motion import Intrinsics
 from pipeline import executor, layout
 from pipeline.config import (
     ConfigError,
@@ -31,8 +32,10 @@ from pipeline.config import (
     load_generate_config,
     to_dict,
 )
+from pipeline.dataset import InfoJson, read_drive_meta, video_fingerprint
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
-from pipeline.io import InputError, read_parquet, remove_dead_temps, temp_path, write_parquet
+from pipeline.io import InputError, atomic_write_text, remove_dead_temps, temp_path
+from pipeline.outputs import check_out_dir
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,24 +78,22 @@ def plan_drives(cfg: GenerateConfig, n: int, seed: int) -> list[DrivePlan]:
 
 
 def dataset_identity(cfg: GenerateConfig, seed: int) -> str:
-    return f"{config_hash(cfg)}-{seed}"
+    return layout.dataset_identity(config_hash(cfg), seed)
 
 
 def drive_is_complete(root: Path, plan: DrivePlan, identity: str) -> bool:
-    """True if the drive folder holds every file, each readable, from this dataset."""
-    d = layout.drive_dir(root, plan.drive_id)
-    try:
-        meta = json.loads((d / layout.DRIVE_META).read_text())
-    except (OSError, json.JSONDecodeError):
+    """True if the drive folder holds every file, each readable, from this dataset, and its
+    video still matches the fingerprint recorded when it was written."""
+    meta = read_drive_meta(root, plan.drive_id)
+    if meta is None or meta.get("identity") != identity:
         return False
-    if meta.get("identity") != identity or not (d / meta.get("video", "-")).is_file():
-        return False
+    video = layout.VIDEO.at(root, drive_id=plan.drive_id, video=meta.get("video", "-"))
     try:
         for t in layout.DRIVE_TABLES:
-            read_parquet(d / f"{t}.parquet", layout.SCHEMAS[t], columns=[])
-    except InputError:
+            t.read(root, columns=[], drive_id=plan.drive_id)
+        return video.is_file() and video_fingerprint(video)["video_sha256"] == meta.get("video_sha256")
+    except (InputError, ValueError, OSError):
         return False
-    return (d / meta["video"]).stat().st_size > 0
 
 
 def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: str) -> dict:
@@ -117,13 +118,13 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
         road = pd.DataFrame({"x": result.road.x, "z_left": result.road.z[0], "z_right": result.road.z[1]})
         tables = {"imu": result.imu, "truth": result.truth, "events": result.events,
                   "segments": result.segments, "road": road.astype("float32")}
-        for name, df in tables.items():
-            write_parquet(df, tmp / f"{name}.parquet", layout.SCHEMAS[name])
+        for t in layout.DRIVE_TABLES:  # the temp folder stands in for drives/<id> until the rename
+            t.write_to(tables[t.name], tmp / Path(t.path).name)
         row = {**dataclasses.asdict(plan), "n_frames": result.n_frames,
-               "n_events": int(len(result.events)), "video": video}
-        meta = {**row, "identity": identity, "timings_s": result.timings,
+               "n_events": int(len(result.events)), "video": video, **video_fingerprint(tmp / video)}
+        meta = {"schema": layout.DRIVE_META.schema, **row, "identity": identity, "timings_s": result.timings,
                 "wall_s": time.perf_counter() - t0}
-        (tmp / layout.DRIVE_META).write_text(json.dumps(meta, indent=2))
+        atomic_write_text(tmp / Path(layout.DRIVE_META.path).name, json.dumps(meta, indent=2))
         if final.exists():  # a damaged leftover: keep it aside rather than delete it
             final.rename(final.parent / f".stale-{plan.drive_id}-{int(time.time())}")
         os.replace(tmp, final)
@@ -134,11 +135,14 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
 
 
 def _check_existing(root: Path, identity: str) -> None:
-    info = root / layout.INFO_PATH
+    check_out_dir(root)
+    info = layout.INFO.at(root)
     if info.exists():
         try:
-            data = json.loads(info.read_text())
-        except json.JSONDecodeError:
+            data = json.loads(info.read_bytes().decode("utf-8"))
+            if not isinstance(data, dict):
+                raise ValueError
+        except (ValueError, UnicodeDecodeError):
             raise InputError(f"{info}: corrupt; move it away to rebuild the manifest") from None
         old = f"{data.get('config_hash')}-{data.get('seed')}"
         if old != identity:
@@ -170,12 +174,16 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Execu
 
 
 def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed: int) -> pd.DataFrame:
+    """``drives.parquet`` (with each video's fingerprint) and then ``info.json``, from the
+    finished drive folders."""
     from sim.vehicle import get_vehicle
 
-    rows, videos = [], set()
+    rows = []
     for p in plans:
-        meta = json.loads((layout.drive_dir(root, p.drive_id) / layout.DRIVE_META).read_text())
-        videos.add(meta["video"])
+        meta = read_drive_meta(root, p.drive_id)
+        if meta is None:
+            raise InputError(f"{layout.DRIVE_META.at(root, drive_id=p.drive_id)}: missing or unreadable after its "
+                             "drive finished; rerun the same command")
         v = get_vehicle(p.vehicle)
         rows.append({"drive_id": p.drive_id, "split": p.split, "seed": p.seed,
                      "vehicle": p.vehicle, "speed_mps": p.speed_mps,
@@ -184,14 +192,17 @@ def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed
                      # The camera mount, for turning image motion into metres.
                      "cam_height_m": v.origin_height_m + v.camera_pos[2],
                      "cam_tilt_deg": v.camera_pitch_deg,
-                     "cam_lever_m": v.camera_pos[0] - v.sprung_com()[0]})
+                     "cam_lever_m": v.camera_pos[0] - v.sprung_com()[0],
+                     **{k: meta[k] for k in ("fps", "width", "height", "video", "video_frames", "video_bytes",
+                                             "video_sha256")}})
     drives = pd.DataFrame(rows)
-    write_parquet(drives, root / layout.DRIVES_PATH, layout.SCHEMAS["drives"])
+    layout.DRIVES.write(drives, root)
     cam = cfg.camera
-    layout.InfoJson(
-        codebase_version=layout.CODEBASE_VERSION, fps=cam.fps, width=cam.width,
-        height=cam.height, **cam.intrinsics(), fovy_deg=cam.fovy_deg, imu_hz=cfg.sim.imu_hz,
-        classes=list(layout.CLASSES), video=videos.pop(),
+    k = Intrinsics.from_fov(cam.width, cam.height, cam.fovy_deg)  # MuJoCo: square pixels about the centre
+    InfoJson(
+        format_version=layout.DATASET_FORMAT, codebase_version=layout.package_version(), fps=cam.fps,
+        width=cam.width, height=cam.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, fovy_deg=cam.fovy_deg,
+        imu_hz=cfg.sim.imu_hz, classes=layout.CLASSES, video=rows[0]["video"],
         seed=seed, n_drives=len(plans), config_hash=config_hash(cfg), config=to_dict(cfg),
     ).save(root)
     return drives
@@ -202,7 +213,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="dataset folder")
     p.add_argument("--drives", type=int, default=4, help="number of drives (default 4)")
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
-    p.add_argument("--config", type=Path, help="scenario TOML (see configs/)")
+    p.add_argument("--config", type=Path, help="scenario TOML (example: pipeline/configs/scenario.toml)")
     executor.add_arguments(p)
     p.add_argument("--duration", type=float, help="override drive.duration_s (s)")
     p.set_defaults(run=run)
@@ -216,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None:
         cfg = override(cfg, "drive", "duration_s", args.duration)
     t0 = time.perf_counter()
-    drives = generate(cfg, args.out, n, seed, ex)
+    drives = generate(cfg, args.out, n, seed, ex, progress=not getattr(args, "quiet", False))
     wall = time.perf_counter() - t0
     sim_s = float(drives.duration_s.sum())
     print(f"{len(drives)} drives, {sim_s:.0f} s simulated, in {args.out} "

@@ -8,12 +8,14 @@ killed process left behind and leave a live writer's files alone.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
 import secrets
 import shutil
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -86,36 +88,37 @@ def remove_dead_temps(folder: Path) -> list[Path]:
     return removed
 
 
-def _tmp_near(path: Path) -> Path:
-    tmp = temp_path(path)
-    tmp.touch(mode=0o644)
-    return tmp
-
-
-def atomic_write_text(path: Path, text: str) -> None:
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """The one atomic-write helper: yields a temporary name beside ``path`` to write to,
+    renamed onto ``path`` when the block succeeds and deleted when it fails."""
     path = Path(path)
-    tmp = _tmp_near(path)
+    tmp = temp_path(path)
     try:
-        tmp.write_text(text)
+        yield tmp
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def write_parquet(df: pd.DataFrame, path: Path, schema: str, extra: dict[str, str] | None = None) -> None:
     """Write ``df`` atomically with ``schema`` (e.g. "imu/1") and any ``extra`` key/value
     strings in the file metadata."""
-    path = Path(path)
     table = pa.Table.from_pandas(df, preserve_index=False)
     meta = {**(table.schema.metadata or {}), SCHEMA_KEY: schema.encode()}
     meta.update({k.encode(): v.encode() for k, v in (extra or {}).items()})
-    table = table.replace_schema_metadata(meta)
-    tmp = _tmp_near(path)
-    try:
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(path) as tmp:
+        pq.write_table(table.replace_schema_metadata(meta), tmp)
 
 
 def read_parquet(path: Path, schema: str | None = None, columns: list[str] | None = None) -> pd.DataFrame:
@@ -143,21 +146,17 @@ def parquet_metadata(path: Path) -> dict[str, str]:
     return {k.decode(errors="replace"): v.decode(errors="replace") for k, v in meta.items()}
 
 
-def refuse_overwrite(folder: Path, names: tuple[str, ...], force: bool) -> None:
-    """Raise InputError if ``folder`` already holds any of ``names`` and ``force`` is off."""
-    found = [n for n in names if (Path(folder) / n).exists()]
-    if found and not force:
-        raise InputError(f"{folder} already holds {', '.join(found)}; pass --force to replace them "
-                         "or choose another --out")
+def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file's bytes (read in 1 MiB chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
 
 
 def save_png(fig, path: Path, dpi: int = 100) -> Path:
-    """Save a matplotlib figure as PNG atomically (a temporary name, then a rename)."""
-    path = Path(path)
-    tmp = temp_path(path)
-    try:
+    """Save a matplotlib figure as PNG atomically."""
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return Path(path)

@@ -1,89 +1,200 @@
-"""The on-disk dataset layout, defined once, and the typed ``info.json``.
+"""The artifact registry: every file a stage writes or reads, defined once.
+
+Each ``Artifact`` holds its path template (relative to the folder it lives in: a dataset
+``DATA``, a model folder or a score ``OUT``), its schema version and, for tables, the
+columns it must have with their kinds (``f`` float, ``i`` integer, ``s`` string). Readers,
+writers and ``pipeline validate`` go through it; no schema string stands anywhere else.
 
 DATA/
-  meta/info.json          InfoJson: versions, camera, classes, config and its hash
-  meta/drives.parquet     one row per drive (the manifest, written last)
-  drives/<drive_id>/      imu, truth, events, segments, road (Parquet), video, drive.json
+  meta/info.json                       INFO     what the dataset is (``pipeline.dataset.InfoJson``)
+  meta/drives.parquet                  DRIVES   one row per drive (the manifest, written last)
+  drives/<drive_id>/{imu,truth,events,segments,road}.parquet, drive.json, video
+  features/<method>/motion/<drive_id>.parquet, accel/<drive_id>.parquet,
+                    calibration.json, windows.parquet, fidelity.json
+MODEL/  model.pt (with its model card), imu_model.pt, metrics.json, config.json, confusion.png
+OUT/    acceleration.parquet, windows.parquet, events.csv, report.png
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import re
+from importlib import metadata
 from pathlib import Path
-from typing import Any
 
-from pipeline.io import InputError, atomic_write_text
+import numpy as np
+import pandas as pd
 
-CODEBASE_VERSION = "1.0.0"
+from features.motion import MOTION_COLUMNS
+from features.windows import FEATURE_SCHEMA_VERSION, scalar_feature_names
+from pipeline.io import InputError, read_parquet, write_parquet
+
+#: The dataset layout's version: a reader refuses another major version.
+DATASET_FORMAT = "2.0"
 CLASSES = ("smooth", "rough", "bump", "pothole")
+#: Event labels in ``events.parquet``; every one but smooth (smooth is the absence of events).
+EVENT_LABELS = CLASSES[1:]
+DEFECTS = ("bump", "pothole")
+SPLITS = ("train", "val", "test")
 #: Plot colour of each class (smooth windows are left blank).
-CLASS_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple"}
+CLASS_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple",
+                 "unknown": "lightgrey"}
 
-INFO_PATH = "meta/info.json"
-DRIVES_PATH = "meta/drives.parquet"
+
+def package_version() -> str:
+    """The installed roadvib version (the one version the CLI, info.json and cards report)."""
+    try:
+        return metadata.version("roadvib")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+_KIND_OK = {"f": "fiu", "i": "iu", "s": "OSU", "b": "b"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Artifact:
+    """One file kind: path template, schema version and required columns (name -> kind)."""
+
+    name: str
+    path: str
+    schema: str = ""
+    columns: tuple[tuple[str, str], ...] = ()
+
+    def at(self, root: Path, **fields: str) -> Path:
+        return Path(root) / self.path.format(**fields)
+
+    def check(self, df: pd.DataFrame, where: Path | str) -> pd.DataFrame:
+        """``df`` unchanged, or an InputError naming ``where`` and the first bad column."""
+        for col, kind in self.columns:
+            if col not in df.columns:
+                raise InputError(f"{where}: no column {col!r} (a {self.schema} table needs "
+                                 f"{', '.join(c for c, _ in self.columns)})")
+            if df[col].dtype.kind not in _KIND_OK[kind] and not (kind == "s" and _all_str(df[col])):
+                raise InputError(f"{where}: column {col!r} is {df[col].dtype}, a {self.schema} table "
+                                 f"needs {'numbers' if kind in 'fi' else 'text'}")
+        return df
+
+    def read(self, root: Path, columns: list[str] | None = None, **fields: str) -> pd.DataFrame:
+        return self.read_from(self.at(root, **fields), columns)
+
+    def write(self, df: pd.DataFrame, root: Path, extra: dict[str, str] | None = None, **fields: str) -> Path:
+        return self.write_to(df, self.at(root, **fields), extra)
+
+    def write_to(self, df: pd.DataFrame, path: Path, extra: dict[str, str] | None = None) -> Path:
+        """Write ``df`` at an explicit ``path`` (e.g. inside a temporary folder), atomically."""
+        missing = [c for c, _ in self.columns if c not in df.columns]
+        if missing:
+            raise ValueError(f"{self.name}: writing without required columns {missing}")
+        write_parquet(df, path, self.schema, extra)
+        return Path(path)
+
+    def read_from(self, path: Path, columns: list[str] | None = None) -> pd.DataFrame:
+        """Read and check the table at an explicit ``path``."""
+        df = read_parquet(path, self.schema, columns)
+        return df if columns is not None else self.check(df, path)
+
+
+def _all_str(s: pd.Series) -> bool:
+    return s.dtype == object and all(isinstance(v, str) for v in s)
+
+
+def _cols(spec: str) -> tuple[tuple[str, str], ...]:
+    """``"t:f frame:i label:s"`` -> (("t", "f"), ("frame", "i"), ("label", "s"))."""
+    return tuple(tuple(item.split(":")) for item in spec.split())
+
+
+# --- a dataset (DATA) ---
+INFO = Artifact("info", "meta/info.json", DATASET_FORMAT)
+DRIVES = Artifact("drives", "meta/drives.parquet", "drives/2", _cols(
+    "drive_id:s split:s seed:i vehicle:s speed_mps:f duration_s:f n_frames:i n_events:i "
+    "cam_height_m:f cam_tilt_deg:f cam_lever_m:f fps:f width:i height:i "
+    "video:s video_frames:i video_bytes:i video_sha256:s"))
 DRIVE_DIR = "drives/{drive_id}"
-DRIVE_TABLES = ("imu", "truth", "events", "segments", "road")
-DRIVE_META = "drive.json"
-#: Parquet schema versions, stored in each file's metadata under ``roadvib_schema``.
-SCHEMAS = {"imu": "imu/1", "truth": "truth/1", "events": "events/1", "segments": "segments/1",
-           "road": "road/1", "drives": "drives/1"}
+DRIVE_META = Artifact("drive_meta", "drives/{drive_id}/drive.json", "drive/1")
+VIDEO = Artifact("video", "drives/{drive_id}/{video}")
+IMU = Artifact("imu", "drives/{drive_id}/imu.parquet", "imu/1", _cols(
+    "t:f acc_x:f acc_y:f acc_z:f gyro_x:f gyro_y:f gyro_z:f cam_acc_z:f"))
+TRUTH = Artifact("truth", "drives/{drive_id}/truth.parquet", "truth/1", _cols(
+    "t:f frame:i x:f y:f heave:f roll:f pitch:f yaw:f speed:f travel_fl:f travel_fr:f travel_rl:f travel_rr:f"))
+EVENTS = Artifact("events", "drives/{drive_id}/events.parquet", "events/1", _cols(
+    "label:s kind:s x_start:f x_end:f severity:f amplitude_m:f tracks:s iso_class:s iri:f "
+    "t_front:f t_rear:f t_front_end:f t_rear_end:f"))
+SEGMENTS = Artifact("segments", "drives/{drive_id}/segments.parquet", "segments/1", _cols(
+    "segment:i label:s iso_class:s x_start:f x_end:f iri_left:f iri_right:f iri:f iri_profile:f"))
+ROAD = Artifact("road", "drives/{drive_id}/road.parquet", "road/1", _cols("x:f z_left:f z_right:f"))
+#: The Parquet tables of one drive folder.
+DRIVE_TABLES = (IMU, TRUTH, EVENTS, SEGMENTS, ROAD)
+
+# --- features/<method>/ inside a dataset ---
+FEATURES_DIR = "features/{method}"
+MOTION = Artifact("motion", "features/{method}/motion/{drive_id}.parquet", "motion/2",
+                  tuple((c, "i" if c == "n_used" else "f") for c in MOTION_COLUMNS))
+ACCEL = Artifact("accel", "features/{method}/accel/{drive_id}.parquet", "accel/1", _cols(
+    "t:f pitch_rate:f roll_rate:f speed:f a_z:f a_z_px:f"))
+CALIBRATION = Artifact("calibration", "features/{method}/calibration.json", "calibration/1")
+WINDOWS = Artifact("windows", "features/{method}/windows.parquet", FEATURE_SCHEMA_VERSION, _cols(
+    "drive_id:s split:s t_start:f t_end:f label:s")
+    + tuple((c, "f") for c in scalar_feature_names()) + tuple((c, "f") for c in scalar_feature_names("imu_")))
+FIDELITY = Artifact("fidelity", "features/{method}/fidelity.json", "fidelity/1")
+
+# --- a model folder (MODEL) ---
+MODEL = Artifact("model", "model.pt", "card/1")
+IMU_MODEL = Artifact("imu_model", "imu_model.pt", "card/1")
+METRICS = Artifact("metrics", "metrics.json", "metrics/1")
+TRAIN_CONFIG = Artifact("train_config", "config.json")
+CONFUSION = Artifact("confusion", "confusion.png")
+MODEL_FILES = (MODEL, IMU_MODEL, METRICS, TRAIN_CONFIG, CONFUSION)
+
+# --- a score folder (OUT) ---
+SCORE_ACCEL = Artifact("score_accel", "acceleration.parquet", "score_accel/2", _cols(
+    "t:f a_z:f a_z_px:f pitch_rate:f usable:b"))
+SCORE_WINDOWS = Artifact("score_windows", "windows.parquet", "score_windows/2", _cols(
+    "t_start:f t_end:f label:s confidence:f usable:b") + tuple((f"p_{c}", "f") for c in CLASSES))
+SCORE_EVENTS = Artifact("score_events", "events.csv", "", _cols("start_s:f end_s:f label:s confidence:f"))
+SCORE_REPORT = Artifact("score_report", "report.png")
+SCORE_FILES = (SCORE_ACCEL, SCORE_WINDOWS, SCORE_EVENTS, SCORE_REPORT)
+
+_DRIVE_ID = re.compile(r"^drive_\d{5,}$")
 
 
 def drive_id(index: int) -> str:
     return f"drive_{index:05d}"
 
 
+def is_drive_id(text: str) -> bool:
+    return bool(_DRIVE_ID.match(text))
+
+
 def drive_dir(root: Path, did: str) -> Path:
     return Path(root) / DRIVE_DIR.format(drive_id=did)
 
 
-@dataclasses.dataclass(frozen=True)
-class InfoJson:
-    """What a dataset is. A reader refuses another major ``codebase_version``."""
+def features_dir(root: Path, method: str) -> Path:
+    return Path(root) / FEATURES_DIR.format(method=method)
 
-    codebase_version: str
-    fps: int
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    fovy_deg: float
-    imu_hz: int
-    classes: list[str]
-    video: str
-    seed: int
-    n_drives: int
-    config_hash: str
-    config: dict[str, Any]
 
-    def validate(self) -> InfoJson:
-        major = self.codebase_version.split(".")[0]
-        if major != CODEBASE_VERSION.split(".")[0]:
-            raise InputError(
-                f"dataset format {self.codebase_version} is not readable by roadvib "
-                f"{CODEBASE_VERSION}; regenerate it with this version's `pipeline generate`")
-        if self.fps <= 0 or self.width <= 0 or self.height <= 0:
-            raise InputError(f"info.json: fps, width and height must be positive, got "
-                             f"{self.fps}, {self.width}, {self.height}")
-        return self
+def dataset_identity(config_hash: str, seed: int) -> str:
+    """What ties a drive folder to its dataset: the config hash and the master seed."""
+    return f"{config_hash}-{seed}"
 
-    def save(self, root: Path) -> None:
-        atomic_write_text(Path(root) / INFO_PATH, json.dumps(dataclasses.asdict(self), indent=2))
 
-    @classmethod
-    def load(cls, root: Path) -> InfoJson:
-        path = Path(root) / INFO_PATH
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: no dataset here (run `pipeline generate` first)") from None
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: corrupt JSON ({exc})") from None
-        names = {f.name for f in dataclasses.fields(cls)}
-        missing = names - set(data)
-        if missing:
-            raise InputError(f"{path}: missing fields {', '.join(sorted(missing))}")
-        return cls(**{k: data[k] for k in names}).validate()
+def check_labels(events: pd.DataFrame, where: Path | str) -> pd.DataFrame:
+    """Refuse event labels outside EVENT_LABELS (an unknown one would read as smooth road)."""
+    unknown = sorted(set(events.label) - set(EVENT_LABELS))
+    if unknown:
+        raise InputError(f"{where}: unknown event label(s) {', '.join(map(str, unknown))}; "
+                         f"allowed: {', '.join(EVENT_LABELS)}")
+    check_finite(events, ["x_start", "x_end"], where)
+    return events
+
+
+def check_finite(df: pd.DataFrame, cols: list[str], where: Path | str, positive: bool = False) -> None:
+    """Every value of ``cols`` finite (and > 0 with ``positive``), or an InputError naming one."""
+    for c in cols:
+        v = df[c].to_numpy(dtype=float)
+        bad = ~np.isfinite(v) | ((v <= 0) if positive else False)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{where}: column {c!r} row {row} is {v[row]!r}; it must be finite"
+                             + (" and positive" if positive else ""))

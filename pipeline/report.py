@@ -13,7 +13,7 @@ import pandas as pd  # noqa: E402
 
 from features.extract import Method  # noqa: E402
 from features.fidelity import hann_spectrum, peak_frequency  # noqa: E402
-from features.signal import bandpass, dynamic_acc  # noqa: E402
+from features.signal import bandpass, dynamic_acc, nyquist_cap  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.io import save_png  # noqa: E402
 
@@ -103,23 +103,32 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: 
                                    gridspec_kw={"height_ratios": [1.6, 1]})
     # One collection per class (not an artist per span): a long video has thousands.
     spans = ax.get_xaxis_transform()
-    rough = windows[windows.label == "rough"]
-    ax.broken_barh(list(zip(rough.t_start, rough.t_end - rough.t_start, strict=True)), (0, 1), transform=spans,
-                   color=layout.CLASS_COLOURS["rough"], alpha=0.08, lw=0)
-    for label, group in events.groupby("label"):
+    from matplotlib.patches import Patch
+
+    legend = []
+    for label, alpha in (("rough", 0.12), ("unknown", 0.35)):  # window classes drawn as stretches
+        w = windows[windows.label == label]
+        ax.broken_barh(list(zip(w.t_start, w.t_end - w.t_start, strict=True)), (0, 1), transform=spans,
+                       color=layout.CLASS_COLOURS[label], alpha=alpha, lw=0)
+        legend.append(Patch(color=layout.CLASS_COLOURS[label], alpha=alpha,
+                            label="rough road (windows)" if label == "rough" else "unknown: no usable optical flow"))
+    for label in layout.DEFECTS:
+        group = events[events.label == label]
         ax.broken_barh(list(zip(group.start_s, group.end_s - group.start_s, strict=True)), (0, 1), transform=spans,
                        color=layout.CLASS_COLOURS[label], alpha=0.35, lw=0)
+        legend.append(Patch(color=layout.CLASS_COLOURS[label], alpha=0.35, label=f"{label} event"))
     if len(events) <= MAX_EVENT_NOTES:  # beyond that the labels overlap; events.csv lists them all
         for e in events.itertuples():
             ax.annotate(f"{e.label} {e.confidence:.2f}", (e.start_s, 1.0), xycoords=("data", "axes fraction"),
                         fontsize=7, va="top")
     _dense_line(ax, t, a, lw=0.7, color="k")
     ax.set(xlabel="t (s)", ylabel=f"camera a_z ({units.replace('^2', '²')})",
-           title=f"{name}: orange bump, purple pothole, olive rough (windows)")
+           title=f"{name}: camera vertical acceleration and detected road defects")
+    ax.legend(handles=legend, loc="lower right", fontsize=8, framealpha=0.8)
     if good.sum() > 8:
         x = a[good]
         f, mag = hann_spectrum(x, fps)
-        peak = peak_frequency(x, fps, (0.5, min(15.0, 0.45 * fps)))
+        peak = peak_frequency(x, fps, (0.5, nyquist_cap(15.0, fps)))
         _dense_line(ax_f, f, mag, lw=0.8, color="C0")
         ax_f.axvline(peak, color="red", ls="--")
         ax_f.set(xlim=(0, fps / 2), xlabel="frequency (Hz)", ylabel="|FFT|", title=f"spectrum: peak {peak:.2f} Hz")

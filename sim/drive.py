@@ -203,55 +203,106 @@ def run_drive(
     data = mujoco.MjData(model)
     car = _Car(model, spec.vehicle, road, sim)
     car.settle(model, data, spec.speed_mps)
+    rec = _Recording.allocate(spec, sim, camera.fps, z_static=data.qpos[2])
+    view = _FrameSource(model, camera, scene, frame_sink) if frame_sink is not None else None
+    try:
+        _simulate(model, data, car, spec.speed_mps, rec, view)
+    finally:
+        if view is not None:
+            view.close()
+    return _package(spec, road, rec.imu, rec.truth, rec.x_trace, rec.timings, len(rec.truth))
 
-    dt = model.opt.timestep
-    n_steps = int(round(spec.duration_s * sim.physics_hz))
-    per_imu = sim.physics_hz // sim.imu_hz
-    per_frame = sim.physics_hz // camera.fps
-    n_imu, n_frames = n_steps // per_imu, n_steps // per_frame
-    imu = np.zeros((n_imu, len(IMU_COLUMNS)))
-    truth = np.zeros((n_frames, len(TRUTH_COLUMNS)))
-    x_trace = np.zeros(n_imu)
-    z_static = data.qpos[2]
-    renderer = view = None
-    if frame_sink is not None:
+
+@dataclass
+class _Recording:
+    """What a drive records, sampled on exact multiples of the physics step: IMU rows and
+    the vehicle's x (m) every ``per_imu`` steps, ground-truth rows every ``per_frame``."""
+
+    n_steps: int
+    per_imu: int
+    per_frame: int
+    z_static: float  # chassis height (m) at rest equilibrium: heave is measured from it
+    imu: np.ndarray
+    truth: np.ndarray
+    x_trace: np.ndarray
+    timings: dict[str, float]
+
+    @classmethod
+    def allocate(cls, spec: DriveSpec, sim: SimConfig, fps: int, z_static: float) -> _Recording:
+        n_steps = int(round(spec.duration_s * sim.physics_hz))
+        per_imu, per_frame = sim.physics_hz // sim.imu_hz, sim.physics_hz // fps
+        n_imu, n_frames = n_steps // per_imu, n_steps // per_frame
+        return cls(n_steps, per_imu, per_frame, z_static,
+                   imu=np.zeros((n_imu, len(IMU_COLUMNS))), truth=np.zeros((n_frames, len(TRUTH_COLUMNS))),
+                   x_trace=np.zeros(n_imu), timings={"physics": 0.0, "render": 0.0, "encode": 0.0})
+
+
+class _FrameSource:
+    """Renders the front camera and hands each frame to the sink, timing both."""
+
+    def __init__(self, model: mujoco.MjModel, camera: Camera, scene: SceneConfig,
+                 sink: Callable[[np.ndarray], None]):
         from sim.render import CulledView, make_renderer
 
-        renderer = make_renderer(model, camera.height, camera.width, fog=scene.fog)
-        view = CulledView(model, renderer, "front", ahead_m=scene.draw_distance_m)
-    timings = {"physics": 0.0, "render": 0.0, "encode": 0.0}
+        self.renderer = make_renderer(model, camera.height, camera.width, fog=scene.fog)
+        self.view = CulledView(model, self.renderer, "front", ahead_m=scene.draw_distance_m)
+        self.sink = sink
+
+    def emit(self, data: mujoco.MjData, timings: dict[str, float]) -> None:
+        clock = time.perf_counter
+        t1 = clock()
+        rgb = self.view.render(data, data.qpos[0])
+        t2 = clock()
+        self.sink(rgb)
+        timings["render"] += t2 - t1
+        timings["encode"] += clock() - t2
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def _simulate(model: mujoco.MjModel, data: mujoco.MjData, car: _Car, target_speed: float,
+              rec: _Recording, view: _FrameSource | None) -> None:
+    """Step the physics ``rec.n_steps`` times, filling ``rec``. Truth (and the frame) is
+    taken between mj_step1 and mj_step2, the IMU after mj_step2, as the sensors need."""
+    import mujoco
+
+    dt = model.opt.timestep
+    n_imu, n_frames = len(rec.imu), len(rec.truth)
+    timings = rec.timings
     clock = time.perf_counter
     k_imu = k_frame = 0
-    for step in range(n_steps):
+    for step in range(rec.n_steps):
         t0 = clock()
         mujoco.mj_step1(model, data)
-        car.apply_forces(data, spec.speed_mps, dt)
+        car.apply_forces(data, target_speed, dt)
         timings["physics"] += clock() - t0
-        if step % per_frame == 0 and k_frame < n_frames:
-            roll, pitch, yaw = _euler(data.qpos[3:7])
-            truth[k_frame] = (step * dt, k_frame, data.qpos[0], data.qpos[1],
-                              data.qpos[2] - z_static, roll, pitch, yaw, data.qvel[0],
-                              *data.qpos[car.susp_q])
-            if renderer is not None:
-                t1 = clock()
-                rgb = view.render(data, data.qpos[0])
-                t2 = clock()
-                frame_sink(rgb)
-                timings["render"] += t2 - t1
-                timings["encode"] += clock() - t2
+        if step % rec.per_frame == 0 and k_frame < n_frames:
+            rec.truth[k_frame] = _truth_row(data, car, step * dt, k_frame, rec.z_static)
+            if view is not None:
+                view.emit(data, timings)
             k_frame += 1
         t0 = clock()
         mujoco.mj_step2(model, data)
         timings["physics"] += clock() - t0
-        if step % per_imu == 0 and k_imu < n_imu:
-            s = data.sensordata
-            imu[k_imu] = (step * dt, *s[car.sens["acc"]], *s[car.sens["gyro"]],
-                          s[car.sens["cam_acc"]][2])
-            x_trace[k_imu] = data.qpos[0]
+        if step % rec.per_imu == 0 and k_imu < n_imu:
+            rec.imu[k_imu] = _imu_row(data, car, step * dt)
+            rec.x_trace[k_imu] = data.qpos[0]
             k_imu += 1
-    if renderer is not None:
-        renderer.close()
-    return _package(spec, road, imu, truth, x_trace, timings, n_frames)
+
+
+def _truth_row(data: mujoco.MjData, car: _Car, t: float, frame: int, z_static: float) -> tuple:
+    """One TRUTH_COLUMNS row: pose (m, rad), speed (m/s) and suspension travel (m)."""
+    roll, pitch, yaw = _euler(data.qpos[3:7])
+    return (t, frame, data.qpos[0], data.qpos[1], data.qpos[2] - z_static, roll, pitch, yaw,
+            data.qvel[0], *data.qpos[car.susp_q])
+
+
+def _imu_row(data: mujoco.MjData, car: _Car, t: float) -> tuple:
+    """One IMU_COLUMNS row: body-frame proper acceleration (m/s^2) and rate (rad/s) at the
+    CG, and the vertical proper acceleration at the camera mount."""
+    s = data.sensordata
+    return (t, *s[car.sens["acc"]], *s[car.sens["gyro"]], s[car.sens["cam_acc"]][2])
 
 
 def crossing_times(x_query: np.ndarray, t: np.ndarray, x_trace: np.ndarray) -> np.ndarray:

@@ -148,11 +148,6 @@ class Camera:
     fps: int = field(default=30, metadata={"range": (5, 240)})
     fovy_deg: float = field(default=60.0, metadata={"range": (10.0, 150.0)})
 
-    def intrinsics(self) -> dict[str, float]:
-        """fx, fy, cx, cy in px. MuJoCo renders square pixels about the image centre."""
-        fy = (self.height / 2) / math.tan(math.radians(self.fovy_deg) / 2)
-        return {"fx": fy, "fy": fy, "cx": self.width / 2, "cy": self.height / 2}
-
 
 def vehicle_mjcf(v: VehicleParams, camera: Camera, x0: float = 0.0) -> tuple[str, str, str]:
     """MJCF of the car at x0 (m): its <body>, its <sensor> entries and its <actuator>

@@ -54,10 +54,10 @@ def truncate(path, keep=0.5):
     (lambda r: truncate(layout.drive_dir(r, "drive_00001") / "imu.parquet"), "imu.parquet: not a readable Parquet"),
     (lambda r: (layout.drive_dir(r, "drive_00002") / "events.parquet").write_bytes(b"PAR1garbagePAR1"),
      "events.parquet: not a readable Parquet"),
-    (lambda r: truncate(r / layout.DRIVES_PATH), "drives.parquet: not a readable Parquet"),
+    (lambda r: truncate(layout.DRIVES.at(r)), "drives.parquet: not a readable Parquet"),
     (lambda r: pq.write_table(pa.table({"t": [0.0, 1.0]}), layout.drive_dir(r, "drive_00000") / "imu.parquet"),
      "imu.parquet: schema unknown, expected imu/1"),
-    (lambda r: (r / layout.INFO_PATH).write_text("{ not json"), "info.json"),
+    (lambda r: (layout.INFO.at(r)).write_text("{ not json"), "info.json"),
 ])
 def test_a_damaged_dataset_file_stops_features_and_keeps_the_old_outputs(data, capsys, damage, needle):
     before = outputs(data)
@@ -67,8 +67,9 @@ def test_a_damaged_dataset_file_stops_features_and_keeps_the_old_outputs(data, c
 
 
 @pytest.mark.parametrize("index_first, needle", [
-    (False, "drive_00001/video.mp4: not a video OpenCV can read"),
-    (True, "drive_00001/video.mp4: only"),  # "... of the 180 frames the container lists decode"
+    # Both are caught by the fingerprint check before any flow is computed.
+    (False, "drive_00001/video.mp4: not a readable video"),  # the index was cut off
+    (True, "drive_00001/video.mp4: 114 frames, the manifest says 180"),
 ])
 def test_a_truncated_dataset_video_is_refused_not_half_used(data, tmp_path, capsys, index_first, needle):
     video = layout.drive_dir(data, "drive_00001") / "video.mp4"

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from models.train import TrainConfig
 from pipeline.cli import main
 from pipeline.config import ConfigError, GenerateConfig, from_dict, load_generate_config
 
@@ -70,13 +71,6 @@ def test_random_values_give_config_errors_never_other_exceptions(section, key, v
         from_dict(GenerateConfig, {section: {key: value}}).check()
     except ConfigError as exc:
         assert str(exc).split(":")[0].startswith((section, f"{section}.{key}", "sim.physics_hz"))
-
-
-def test_the_documented_scenario_is_the_default():
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "configs" / "scenario.toml"
-    assert load_generate_config(path) == GenerateConfig()
 
 
 def toml_value(v):
@@ -150,11 +144,17 @@ def test_random_bytes_as_a_config_file_are_refused_cleanly(tmp_path_factory, blo
 
     path = tmp_path_factory.mktemp("blob") / "c.toml"
     path.write_bytes(blob)
-    for load in (load_generate_config, load_features_config, load_train_config):
+    for load, default in ((load_generate_config, load_generate_config(None)),
+                          (load_features_config, load_features_config(None)), (load_train_config, TrainConfig())):
         try:
-            load(path)
+            cfg = load(path)
         except ConfigError as exc:
-            assert str(exc).split(":")[0], exc
+            msg = str(exc)
+            # One line that names the file (not TOML, unreadable) or the field it refuses.
+            assert "\n" not in msg and (msg.startswith(f"--config: {path}") or ": unknown " in msg
+                                          or ": expected" in msg), msg
+        else:  # the bytes parsed as TOML and set nothing: only whitespace or comments do
+            assert cfg == default, blob
 
 
 def test_cross_field_feature_settings_are_checked():

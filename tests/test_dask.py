@@ -27,12 +27,12 @@ def test_generate_and_features_on_a_dask_cluster_equal_the_local_run(tiny_datase
     assert main(["generate", "--out", str(remote), "--drives", "3", "--seed", "7", "--config", str(cfg),
                  "--scheduler", cluster.scheduler_address]) == 0
     assert main(["validate", str(remote)]) == 0
-    pd.testing.assert_frame_equal(pd.read_parquet(local / layout.DRIVES_PATH),
-                                  pd.read_parquet(remote / layout.DRIVES_PATH))
+    pd.testing.assert_frame_equal(pd.read_parquet(layout.DRIVES.at(local)),
+                                  pd.read_parquet(layout.DRIVES.at(remote)))
     for did in DRIVES:
         for table in layout.DRIVE_TABLES:
-            pd.testing.assert_frame_equal(pd.read_parquet(layout.drive_dir(local, did) / f"{table}.parquet"),
-                                          pd.read_parquet(layout.drive_dir(remote, did) / f"{table}.parquet"))
+            pd.testing.assert_frame_equal(pd.read_parquet(table.at(local, drive_id=did)),
+                                          pd.read_parquet(table.at(remote, drive_id=did)))
         a = list(gray_frames(layout.drive_dir(local, did) / "video.mp4"))
         b = list(gray_frames(layout.drive_dir(remote, did) / "video.mp4"))
         assert len(a) == len(b) > 0 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)), did

@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from features.windows import FEATURE_SCHEMA_VERSION
+from pipeline import layout
 from pipeline.cli import main
 
 
@@ -25,7 +26,7 @@ def featured(tiny_dataset, tmp_path_factory):
 def test_windows_table_is_readable_everywhere(featured):
     path = featured / "features" / "dis" / "windows.parquet"
     meta = pq.read_schema(path).metadata
-    assert meta[b"feature_schema"] == FEATURE_SCHEMA_VERSION.encode()
+    assert meta[b"roadvib_schema"] == layout.WINDOWS.schema.encode() == FEATURE_SCHEMA_VERSION.encode()
     w = pd.read_parquet(path)
     for col in ("drive_id", "split", "t_start", "t_end", "label", "rms", "peak", "crest", "kurtosis",
                 "skewness", "dom_freq", "centroid", "band_low", "band_mid", "band_high", "wk_rms",

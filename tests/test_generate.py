@@ -13,7 +13,9 @@ from conftest import temp_name
 
 from pipeline import layout
 from pipeline.cli import main
+from pipeline.dataset import InfoJson
 from pipeline.generate import split_pattern
+from sim.vehicle import G
 
 
 @pytest.fixture(scope="module")
@@ -23,12 +25,12 @@ def dataset(tiny_dataset):
 
 def test_layout_and_manifest(dataset):
     out, _ = dataset
-    info = layout.InfoJson.load(out)
-    assert info.codebase_version == layout.CODEBASE_VERSION
+    info = InfoJson.load(out)
+    assert info.format_version == layout.DATASET_FORMAT and info.codebase_version == layout.package_version()
     assert (info.width, info.height, info.fps) == (160, 120, 30)
     assert info.fy == pytest.approx(60.0 / np.tan(np.radians(30.0)))
-    assert info.classes == ["smooth", "rough", "bump", "pothole"]
-    drives = pd.read_parquet(out / layout.DRIVES_PATH)
+    assert info.classes == layout.CLASSES
+    drives = pd.read_parquet(layout.DRIVES.at(out))
     assert list(drives.columns[:7]) == ["drive_id", "split", "seed", "vehicle", "speed_mps",
                                         "duration_s", "n_frames"]
     assert sorted(drives.split) == ["test", "train", "val"]
@@ -37,14 +39,14 @@ def test_layout_and_manifest(dataset):
         d = layout.drive_dir(out, did)
         imu = pd.read_parquet(d / "imu.parquet")
         assert {"t", "acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z", "cam_acc_z"} <= set(imu)
-        assert imu.acc_z.mean() == pytest.approx(9.81, abs=0.3)
+        assert imu.acc_z.mean() == pytest.approx(G, abs=0.3)
         truth = pd.read_parquet(d / "truth.parquet")
         assert {"t", "frame", "x", "heave", "pitch", "roll", "speed", "travel_fl"} <= set(truth)
         events = pd.read_parquet(d / "events.parquet")
         assert {"label", "x_start", "x_end", "t_front", "t_rear", "severity", "tracks"} <= set(events)
-        assert set(events.label) <= {"bump", "pothole", "rough"}
+        assert set(events.label) <= set(layout.EVENT_LABELS)
         meta = pq.read_schema(d / "imu.parquet").metadata
-        assert meta[b"roadvib_schema"] == layout.SCHEMAS["imu"].encode()
+        assert meta[b"roadvib_schema"] == layout.IMU.schema.encode()
         cap = cv2.VideoCapture(str(d / info.video))
         assert cap.get(cv2.CAP_PROP_FPS) == 30
         n = 0
@@ -76,27 +78,27 @@ def test_killed_run_is_finished_by_a_rerun(tmp_path, dataset, dead_pid):
     (dead / "imu.parquet").write_bytes(b"partial")
     live = copy / "drives" / temp_name("drive_00001", os.getpid())  # another run, still going
     live.mkdir()
-    (layout.drive_dir(copy, "drive_00002") / layout.DRIVE_META).unlink()
-    (copy / layout.INFO_PATH).unlink()
-    (copy / layout.DRIVES_PATH).unlink()
+    layout.DRIVE_META.at(copy, drive_id="drive_00002").unlink()
+    (layout.INFO.at(copy)).unlink()
+    (layout.DRIVES.at(copy)).unlink()
     keep = (layout.drive_dir(copy, "drive_00000") / "video.mp4").stat().st_mtime_ns
     assert main(["generate", "--out", str(copy), "--drives", "3", "--seed", "7", "--config", str(cfg)]) == 0
     assert (layout.drive_dir(copy, "drive_00000") / "video.mp4").stat().st_mtime_ns == keep
     assert not dead.exists() and live.exists(), "a killed run's temp goes, a live one's stays"
-    assert (layout.drive_dir(copy, "drive_00002") / layout.DRIVE_META).is_file()
+    assert layout.DRIVE_META.at(copy, drive_id="drive_00002").is_file()
     stale = [p.name for p in (copy / "drives").iterdir() if p.name.startswith(".stale-drive_00002")]
     assert len(stale) == 1, "the damaged folder is kept aside, not deleted"
     a = pd.read_parquet(layout.drive_dir(out, "drive_00002") / "imu.parquet")
     b = pd.read_parquet(layout.drive_dir(copy, "drive_00002") / "imu.parquet")
     pd.testing.assert_frame_equal(a, b)
-    assert len(pd.read_parquet(copy / layout.DRIVES_PATH)) == 3
+    assert len(pd.read_parquet(layout.DRIVES.at(copy))) == 3
 
 
 def test_other_settings_on_the_same_folder_are_refused(dataset, capsys):
     out, cfg = dataset
     assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "8", "--config", str(cfg)]) == 2
     assert "other settings" in capsys.readouterr().err
-    assert json.loads((out / layout.INFO_PATH).read_text())["seed"] == 7
+    assert json.loads((layout.INFO.at(out)).read_text())["seed"] == 7
 
 
 def test_inspect_writes_a_png(dataset, tmp_path):
@@ -155,12 +157,12 @@ def test_sigkill_mid_run_then_rerun_gives_the_same_dataset(dataset, tmp_path):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)  # mid-run: the first drive is done, the second is being written
     proc.wait()
-    assert not (target / layout.INFO_PATH).exists(), "the manifest is written last"
+    assert not (layout.INFO.at(target)).exists(), "the manifest is written last"
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     assert main(["validate", str(target)]) == 0
     for did in ("drive_00000", "drive_00001", "drive_00002"):
-        for table in ("imu", "truth", "events"):
-            pd.testing.assert_frame_equal(pd.read_parquet(layout.drive_dir(out, did) / f"{table}.parquet"),
-                                          pd.read_parquet(layout.drive_dir(target, did) / f"{table}.parquet"))
+        for table in (layout.IMU, layout.TRUTH, layout.EVENTS):
+            pd.testing.assert_frame_equal(pd.read_parquet(table.at(out, drive_id=did)),
+                                          pd.read_parquet(table.at(target, drive_id=did)))
     assert sorted(p.name for p in (target / "drives").iterdir() if not p.name.startswith(".stale")) == \
         ["drive_00000", "drive_00001", "drive_00002"]

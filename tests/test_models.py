@@ -6,9 +6,22 @@ import pytest
 import torch
 
 from models import checkpoint
-from models.data import CLASSES, SCALARS, Normaliser
+from models.data import Inputs, Normaliser
 from models.metrics import event_metrics, merge_events, window_metrics
-from models.train import TrainConfig, train
+from models.train import TrainConfig, predict_proba
+from models.train import train as train_net
+from pipeline.layout import CLASSES, DEFECTS
+
+SCALARS = ("rms", "peak", "crest", "skewness", "speed")
+
+
+def inputs(prefix=""):
+    return Inputs(tuple(prefix + s for s in SCALARS), (prefix + "rms", prefix + "peak"),
+                  tuple(tuple(f"{prefix}{stem}{i:02d}" for i in range(64)) for stem in ("trace_", "pitch_rate_trace_")))
+
+
+def train(train_df, val_df, prefix="", cfg=None, **kw):
+    return train_net(train_df, val_df, inputs(prefix), CLASSES, cfg or TrainConfig(), **kw)
 
 
 def synthetic_windows(n_per_class=60, seed=0, prefix=""):
@@ -61,33 +74,56 @@ def test_training_is_seeded():
     np.testing.assert_array_equal(a.predict_proba(test), b.predict_proba(test))
 
 
+def save(path, tr, card=None):
+    path.write_bytes(checkpoint.to_bytes(tr.model, tr.normaliser, CLASSES, tr.config, card or {"method": "dis"}))
+
+
 def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
     tr = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=3, ensemble=2))
     path = tmp_path / "model.pt"
-    checkpoint.save(path, tr.model, tr.normaliser, tr.config, "windows/2", {"method": "dis"})
+    save(path, tr)
     payload = torch.load(path, weights_only=True)
-    assert payload["classes"] == list(CLASSES) and payload["feature_schema"] == "windows/2"
-    model, norm, meta = checkpoint.load(path, "windows/2")
+    assert payload["classes"] == list(CLASSES)
+    model, norm, meta = checkpoint.load(path)
     test = synthetic_windows(10, seed=2)
-    from models.train import predict_proba
-
     np.testing.assert_array_equal(predict_proba(model, norm, test), tr.predict_proba(test))
-    assert meta["extra"]["method"] == "dis"
+    assert meta["card"]["method"] == "dis"
     assert isinstance(norm, Normaliser) and norm.to_dict() == tr.normaliser.to_dict()
 
 
-def test_checkpoint_of_another_schema_or_garbage_is_refused(tmp_path):
+def test_garbage_and_damaged_checkpoints_are_one_line_errors(tmp_path):
     tr = train(synthetic_windows(seed=0), synthetic_windows(20, seed=1), cfg=TrainConfig(epochs=1, ensemble=1))
-    path = tmp_path / "model.pt"
-    checkpoint.save(path, tr.model, tr.normaliser, tr.config, "windows/1")
-    with pytest.raises(checkpoint.CheckpointError, match="retrain"):
-        checkpoint.load(path, "windows/2")
     bad = tmp_path / "bad.pt"
-    bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(checkpoint.CheckpointError, match="not a readable"):
+    bad.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(checkpoint.CheckpointError, match="not a roadvib checkpoint") as err:
         checkpoint.load(bad)
+    assert "\n" not in str(err.value) and "weights_only" not in str(err.value)
     with pytest.raises(checkpoint.CheckpointError, match="no such"):
         checkpoint.load(tmp_path / "none.pt")
+    path = tmp_path / "model.pt"
+    save(path, tr)
+    payload = torch.load(path, weights_only=True)
+    for damage in ("missing key", "wrong shape", "missing tensor", "old version"):
+        p = dict(payload, state_dict=dict(payload["state_dict"]))
+        if damage == "missing key":
+            del p["normaliser"]
+        elif damage == "wrong shape":
+            name = next(iter(p["state_dict"]))
+            p["state_dict"][name] = torch.zeros(3, 3)
+        elif damage == "missing tensor":
+            del p["state_dict"][next(iter(p["state_dict"]))]
+        else:
+            p["checkpoint_version"] = 1
+        torch.save(p, tmp_path / "damaged.pt")
+        with pytest.raises(checkpoint.CheckpointError, match="retrain") as err:
+            checkpoint.load(tmp_path / "damaged.pt")
+        assert "\n" not in str(err.value), damage
+
+
+def test_a_missing_input_column_is_an_error_not_dropped():
+    df = synthetic_windows(5).drop(columns=["crest"])
+    with pytest.raises(ValueError, match="crest"):
+        Normaliser.fit(df, inputs())
 
 
 def test_window_metrics_by_hand():
@@ -106,15 +142,15 @@ def test_events_merge_runs_and_match_within_tolerance():
     w.loc[4:7, "pred"] = "bump"  # 2.0-5.5 s
     w.loc[12:13, "pred"] = "pothole"  # 6.0-8.5 s
     w["conf"] = 0.8
-    ev = merge_events(w, "pred", "conf")
+    ev = merge_events(w, DEFECTS, "pred", "conf")
     assert list(ev.label) == ["bump", "pothole"]
     assert (ev.start_s.iloc[0], ev.end_s.iloc[0]) == (2.0, 5.5)
     truth = pd.DataFrame({"drive_id": ["d", "d", "d"], "label": ["bump", "pothole", "pothole"],
                           "t_front": [4.0, 9.2, 12.0]})
-    m = event_metrics(ev, truth, 0.5)
+    m = event_metrics(ev, truth, DEFECTS, 0.5)
     assert m["bump"]["f1"] == 1.0
     assert m["pothole"]["tp"] == 0 and m["pothole"]["fn"] == 2  # 9.2 is 0.7 s past the event
-    assert event_metrics(ev, truth, 1.0)["pothole"]["tp"] == 1
+    assert event_metrics(ev, truth, DEFECTS, 1.0)["pothole"]["tp"] == 1
 
 
 def test_single_window_blips_can_be_dropped():
@@ -123,5 +159,5 @@ def test_single_window_blips_can_be_dropped():
     w["pred"] = "smooth"
     w.loc[3, "pred"] = "pothole"  # one window only
     w.loc[10:13, "pred"] = "bump"
-    assert list(merge_events(w, "pred", min_windows=1).label) == ["pothole", "bump"]
-    assert list(merge_events(w, "pred", min_windows=2).label) == ["bump"]
+    assert list(merge_events(w, DEFECTS, "pred", min_windows=1).label) == ["pothole", "bump"]
+    assert list(merge_events(w, DEFECTS, "pred", min_windows=2).label) == ["bump"]

@@ -1,6 +1,7 @@
 """train -> score end to end on a small bumpy dataset, and scoring's input errors."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -8,6 +9,7 @@ import pandas as pd
 import pytest
 from conftest import remux_index_first
 
+from pipeline import layout
 from pipeline.cli import main
 
 BUMPY = """
@@ -60,9 +62,10 @@ def test_scoring_a_generated_drive_finds_its_bump(trained, tmp_path, capsys):
     assert main(["score", str(data / "drives" / test / "video.mp4"), "--model", str(model), "--out", str(out)]) == 0
     assert "events" in capsys.readouterr().out
     acc = pd.read_parquet(out / "acceleration.parquet")
-    assert list(acc.columns) == ["t", "a_z", "a_z_px", "pitch_rate"]
+    assert list(acc.columns) == [c for c, _ in layout.SCORE_ACCEL.columns]
+    assert acc.usable.all()  # a rendered drive has texture everywhere
     w = pd.read_parquet(out / "windows.parquet")
-    assert {"t_start", "t_end", "label", "p_smooth", "p_rough", "p_bump", "p_pothole"} <= set(w)
+    assert {c for c, _ in layout.SCORE_WINDOWS.columns} <= set(w)
     np.testing.assert_allclose(w[["p_smooth", "p_rough", "p_bump", "p_pothole"]].sum(axis=1), 1, atol=1e-5)
     events = pd.read_csv(out / "events.csv")
     assert list(events.columns) == ["start_s", "end_s", "label", "confidence"]
@@ -114,7 +117,7 @@ def test_a_model_of_another_feature_schema_is_refused(trained, tmp_path, capsys)
 
     _, model = trained
     payload = torch.load(model / "model.pt", weights_only=True)
-    payload["feature_schema"] = "windows/0"
+    payload["card"]["feature_schema"] = "windows/0"
     other = tmp_path / "old"
     other.mkdir()
     torch.save(payload, other / "model.pt")
@@ -221,14 +224,21 @@ def test_a_raw_stream_is_scored_once_its_rate_is_given(trained, tmp_path):
 
 def test_an_earlier_result_is_kept_unless_forced(trained, tmp_path, capsys):
     _, model = trained
-    video = tmp_path / "v.mkv"
+    video, other = tmp_path / "v.mkv", tmp_path / "w.mkv"
     write_ffv1(video, moving_texture(90), (160, 120))
+    write_ffv1(other, moving_texture(90, seed=1), (160, 120))
     out = tmp_path / "out"
     assert score(video, model, out) == 0
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
     capsys.readouterr()
-    assert score(video, model, out) == 2
+    assert score(video, model, out) == 0  # the same inputs: the result is already complete
+    assert "nothing to do" in capsys.readouterr().out
+    assert score(other, model, out) == 2  # another video's results are not mixed in
     assert "pass --force" in capsys.readouterr().err
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
-    assert score(video, model, out, "--force") == 0
-    assert all(p.stat().st_mtime_ns > before[p.name] for p in out.iterdir())
+    assert score(other, model, out, "--force") == 0
+    assert all(p.stat().st_mtime_ns > before[p.name] for p in out.iterdir() if p.name in score_files())
+
+
+def score_files():
+    return {Path(a.path).name for a in layout.SCORE_FILES}
