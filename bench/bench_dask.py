@@ -28,7 +28,9 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from features.extract import DEFAULT_METHOD  # noqa: E402
 from pipeline import layout  # noqa: E402
+from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.io import atomic_write_text  # noqa: E402
 
 ORDER = ("local", "dask", "dask", "local")
@@ -46,14 +48,16 @@ def executor_args(kind: str, workers: int) -> list[str]:
     return ["--workers", str(workers)] + (["--executor", "dask"] if kind == "dask" else [])
 
 
-def same_dataset(a: Path, b: Path) -> bool:
-    for did in pd.read_parquet(a / layout.DRIVES_PATH).drive_id:
-        for t in (*layout.DRIVE_TABLES,):
-            if not pd.read_parquet(layout.drive_dir(a, did) / f"{t}.parquet").equals(
-                    pd.read_parquet(layout.drive_dir(b, did) / f"{t}.parquet")):
+def same_dataset(a: Path, b: Path, method: str = DEFAULT_METHOD) -> bool:
+    """Every drive table and the method's windows equal in the two datasets."""
+    ids = Dataset.open(a).ids()
+    if ids != Dataset.open(b).ids():
+        return False
+    for did in ids:
+        for t in layout.DRIVE_TABLES:
+            if not t.read(a, drive_id=did).equals(t.read(b, drive_id=did)):
                 return False
-    return pd.read_parquet(a / "features" / "dis" / "windows.parquet").equals(
-        pd.read_parquet(b / "features" / "dis" / "windows.parquet"))
+    return layout.WINDOWS.read(a, method=method).equals(layout.WINDOWS.read(b, method=method))
 
 
 def main() -> None:

@@ -39,8 +39,10 @@ from features.fidelity import fidelity  # noqa: E402
 from features.flow import make_flow  # noqa: E402
 from features.motion import (  # noqa: E402
     Calibration, Intrinsics, MotionConfig, Mount, acceleration, band_components, fit_calibration, road_rows)
-from pipeline.features import imu_target, intrinsics_of, load_dataset, mount_of  # noqa: E402
-from pipeline.io import atomic_write_text, read_parquet  # noqa: E402
+from features.signal import nyquist_cap  # noqa: E402
+from pipeline.dataset import Dataset, mount_of  # noqa: E402
+from pipeline.features import imu_target, read_imu  # noqa: E402  (the features stage's own IMU target)
+from pipeline.io import atomic_write_text  # noqa: E402
 
 TARGET_RTF = {"320x240": 4.0, "640x480": 1.0}
 
@@ -77,21 +79,20 @@ def flow_fps(frames: list[np.ndarray], method: str, params: dict, region: str) -
     return (len(sub) - 1) / (time.perf_counter() - t0)
 
 
-def evaluate(root: Path, drives, info, method: Method, cfg: MotionConfig) -> dict:
+def evaluate(ds: Dataset, drives, method: Method, cfg: MotionConfig) -> dict:
     """Calibrate on train drives, r against the camera-mount IMU on the others."""
-    k, fps = intrinsics_of(info), float(info.fps)
+    k, fps = ds.info.intrinsics(), float(ds.info.fps)
     rows, wall, sim_s = {}, 0.0, 0.0
     for d in drives.itertuples():
         t0 = time.perf_counter()
-        motion, _, _ = video_motion(root / "drives" / d.drive_id / info.video, method, intrinsics=k,
-                                    mount=mount_of(d), cfg=cfg)
+        motion, _, _ = video_motion(ds.video_path(d.drive_id), method, intrinsics=k, mount=mount_of(d), cfg=cfg)
         wall += time.perf_counter() - t0
         sim_s += d.duration_s
-        rows[d.drive_id] = (d, motion, read_parquet(root / "drives" / d.drive_id / "imu.parquet"))
+        rows[d.drive_id] = (d, motion, read_imu(ds.root, d.drive_id))
     train = [v for v in rows.values() if v[0].split == "train"]
     cal = Calibration()
     if method.flow is not None:
-        span = (cal.bands[0][0], min(cal.bands[-1][1], 0.45 * fps))
+        span = (cal.bands[0][0], nyquist_cap(cal.bands[-1][1], fps))
         cal = fit_calibration([band_components(m, fps, mount_of(d), cal.bands) for d, m, _ in train],
                               [imu_target(imu, m.t.to_numpy(), fps, span) for d, m, imu in train],
                               [d.drive_id for d, _, _ in train])
@@ -99,7 +100,7 @@ def evaluate(root: Path, drives, info, method: Method, cfg: MotionConfig) -> dic
     for d, m, imu in rows.values():
         if d.split == "train":
             continue
-        acc = acceleration(m, fps, mount_of(d), cal)
+        acc = acceleration(m, fps, mount_of(d), cal, fy=k.fy)
         a = acc.a_z if method.flow is not None else acc.a_z_px
         f = fidelity(acc.t.to_numpy(), a.to_numpy(), fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy())
         rs.append(f["r"])
@@ -115,8 +116,8 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=6.0, help="rendered seconds for the fps table")
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/flow.json")
     args = p.parse_args()
-    info, drives = load_dataset(args.data)
-    drives = drives.head(args.drives)
+    ds = Dataset.open(args.data)
+    drives = ds.drives.head(args.drives)
     if not {"train"} <= set(drives.split) or set(drives.split) == {"train"}:
         raise SystemExit("--drives must include train and held-out drives")
 
@@ -145,7 +146,7 @@ def main() -> None:
     fid_rows = []
     print(f"\nfidelity vs speed: {len(drives)} drives of {args.data}, r against cam_acc_z, 0.5-8 Hz")
     for label, method, cfg in variants:
-        res = evaluate(args.data, drives, info, method, cfg)
+        res = evaluate(ds, drives, method, cfg)
         fid_rows.append({"variant": label, "method": dataclasses.asdict(method), "motion": dataclasses.asdict(cfg),
                          **res})
         print(f"{label:34s} r {res['r']:.3f} (min {res['r_min']:.3f})  f err {res['f_err_hz']:.2f} Hz  "

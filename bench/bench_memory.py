@@ -30,6 +30,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pipeline import layout  # noqa: E402
+from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.io import atomic_write_text  # noqa: E402
 
 TARGET_MB = 500.0
@@ -44,7 +46,8 @@ def simulated_video(work: Path, minutes: float, size: tuple[int, int]) -> Path:
     cfg.write_text(f"[camera]\nwidth = {size[0]}\nheight = {size[1]}\n")
     subprocess.run([sys.executable, "-m", "pipeline", "generate", "--out", str(data), "--drives", "1",
                     "--seed", "11", "--config", str(cfg), "--duration", str(60 * minutes)], check=True)
-    return data / "drives" / "drive_00000" / "video.mp4"
+    ds = Dataset.open(data)
+    return ds.video_path(ds.ids()[0])
 
 
 def synthetic_frames(n: int, size: tuple[int, int]):
@@ -145,8 +148,8 @@ def main() -> None:
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-memory", help="where videos are kept")
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "memory.json")
     args = p.parse_args()
-    if not (args.model / "model.pt").is_file():
-        raise SystemExit(f"{args.model}: no model.pt; run `pipeline demo --out runs/demo` first")
+    if not layout.MODEL.at(args.model).is_file():
+        raise SystemExit(f"{args.model}: no {layout.MODEL.path}; run `pipeline demo --out runs/demo` first")
     size = tuple(int(v) for v in args.size.lower().split("x"))
     if args.source == "sim":
         video = simulated_video(args.work, args.minutes, size)

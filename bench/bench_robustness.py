@@ -18,18 +18,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
 from features.windows import window_labels  # noqa: E402
-from models.data import CLASSES  # noqa: E402
 from models.metrics import window_metrics  # noqa: E402
-from pipeline.features import load_dataset  # noqa: E402
-from pipeline.io import atomic_write_text, read_parquet  # noqa: E402
-from pipeline.score import score_video  # noqa: E402
+from pipeline import layout  # noqa: E402
+from pipeline.dataset import Dataset  # noqa: E402
+from pipeline.io import atomic_write_text  # noqa: E402
+from pipeline.scoring import score_video  # noqa: E402
 
 PERTURBATIONS = {  # uint8 BGR frame in, uint8 out
     "none": lambda f, rng: f,
@@ -65,30 +64,33 @@ def main() -> None:
     p.add_argument("--model", type=Path, required=True)
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/robustness.json")
     args = p.parse_args()
-    info, drives = load_dataset(args.data)
-    test = drives[drives.split == "test"]
+    ds = Dataset.open(args.data)
+    test = ds.drives[ds.drives.split == "test"]
+    if test.empty:
+        raise SystemExit(f"{args.data}: no test drives")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
         for name in PERTURBATIONS:
             true, pred = [], []
             for d in test.itertuples():
                 video = Path(tmp) / f"{d.drive_id}.{'mp4' if name == 'mp4v re-encode' else 'mkv'}"
-                rewrite(args.data / "drives" / d.drive_id / info.video, video, name)
-                score_video(video, args.model, Path(tmp) / "out", progress=False, force=True)
-                w = pd.read_parquet(Path(tmp) / "out" / "windows.parquet")
-                events = read_parquet(args.data / "drives" / d.drive_id / "events.parquet")
-                labels = window_labels(w.t_start.to_numpy(), float(w.t_end.iloc[0] - w.t_start.iloc[0]), events,
-                                       float(d.duration_s))
+                rewrite(ds.video_path(d.drive_id), video, name)
+                score_video(video, args.model, out, progress=False, force=True)
+                w = layout.SCORE_WINDOWS.read(out)
+                labels = window_labels(w.t_start.to_numpy(), float(w.t_end.iloc[0] - w.t_start.iloc[0]),
+                                       ds.events(d.drive_id), float(d.duration_s))
                 keep = w.label != "unknown"
                 true += list(np.array(labels)[keep])
                 pred += list(w.label[keep])
-            results[name] = window_metrics(true, pred, CLASSES)["macro_f1"]
+            results[name] = window_metrics(true, pred, layout.CLASSES)["macro_f1"]
             print(f"{name:18s} macro-F1 {results[name]:.3f}  lost {results['none'] - results[name]:+.3f}", flush=True)
     worst = max(results["none"] - v for v in results.values())
     print(f"largest loss {worst:.3f} (target <= 0.05): {'MET' if worst <= 0.05 else 'NOT MET'}")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "data": str(args.data),
             "model": str(args.model), "test_drives": list(test.drive_id)}
     atomic_write_text(args.out, json.dumps({"meta": meta, "macro_f1": results, "largest_loss": worst}, indent=2))
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -73,14 +73,16 @@ def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: flo
     return intrinsics.scaled(s)
 
 
-def video_motion(path, method: Method, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
+def video_motion(path, method: Method | str, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
                  strict_intrinsics: bool = True, info: VideoInfo | None = None, complete: bool = True,
                  progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
-    """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``);
+    """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``) by
+    ``method`` (a Method or a name in METHODS);
     ``info`` is the video's ``probe`` result if the caller already has it. With
     ``complete``, a video that decodes fewer frames than its container lists (truncated)
     is an error; otherwise the frames that decode are used."""
+    method = get_method(method) if isinstance(method, str) else method
     info = info or probe(path, fps)
     k = intrinsics_for(info, intrinsics, strict=strict_intrinsics)
     fit, paper = method.make()

@@ -124,7 +124,8 @@ class ContainerInfo:
 
 
 def container_info(path: str | Path) -> ContainerInfo:
-    """Count the video packets of ``path`` with PyAV (about 30x faster than decoding)."""
+    """Count the video packets of ``path`` with PyAV (30-46x faster than decoding every frame,
+    bench/bench_validate.py)."""
     import av
 
     try:

@@ -64,6 +64,21 @@ def merge_events(windows: pd.DataFrame, defects: tuple[str, ...], label_col: str
     return out
 
 
+def match_events(pred: pd.DataFrame, truth: pd.DataFrame, tolerance_s: float = 0.5) -> list[tuple[int, int]]:
+    """(pred index, truth index) pairs: each predicted event (drive_id, start_s, end_s, label)
+    takes the first free true event (drive_id, label, t_front) of its drive and class whose
+    front-axle time lies within ``tolerance_s`` of its span; each true event matches once."""
+    pairs, used = [], set()
+    for e in pred.itertuples():
+        cand = truth[(truth.drive_id == e.drive_id) & (truth.label == e.label)
+                     & (truth.t_front >= e.start_s - tolerance_s) & (truth.t_front <= e.end_s + tolerance_s)]
+        free = [i for i in cand.index if i not in used]
+        if free:
+            used.add(free[0])
+            pairs.append((e.Index, free[0]))
+    return pairs
+
+
 def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, defects: tuple[str, ...],
                   tolerance_s: float = 0.5) -> dict:
     """Precision, recall, F1 per defect class. truth: drive_id, label, t_front."""
@@ -71,14 +86,6 @@ def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, defects: tuple[str, .
     for c in defects:
         p = pred[pred.label == c]
         t = truth[truth.label == c]
-        used: set[int] = set()
-        tp = 0
-        for e in p.itertuples():
-            cand = t[(t.drive_id == e.drive_id) & (t.t_front >= e.start_s - tolerance_s)
-                     & (t.t_front <= e.end_s + tolerance_s)]
-            free = [i for i in cand.index if i not in used]
-            if free:
-                used.add(free[0])
-                tp += 1
+        tp = len(match_events(p, t, tolerance_s))
         out[c] = _prf(tp, len(p) - tp, len(t) - tp) | {"n_pred": int(len(p)), "n_true": int(len(t))}
     return out

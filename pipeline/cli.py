@@ -21,7 +21,7 @@ from pipeline.executor import ExecutorError
 from pipeline.io import InputError
 from pipeline.layout import package_version
 
-VERBS = ("demo", "generate", "features", "train", "score", "inspect_drive", "validate")
+VERBS = ("demo", "generate", "features", "train", "score", "evaluate", "inspect_drive", "validate")
 QUIET_FLAGS = ("-q", "--quiet")
 
 DESCRIPTION = "roadvib: simulated drives, camera-based road vibration, and a road-defect classifier."
@@ -33,6 +33,7 @@ examples:
   pipeline features --data data --workers 2 --report
   pipeline train --data data --out model
   pipeline score drive.mp4 --model model --out scored
+  pipeline evaluate data --model model --out eval # score every test drive, judged and sliced by factor
   pipeline validate data                         # files, schemas, manifest
   pipeline inspect data/drives/drive_00000       # one PNG of a drive
   pipeline -q features --data data               # no progress bars or tables

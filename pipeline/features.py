@@ -42,6 +42,7 @@ from pipeline.config import ConfigError, from_dict, read_toml, to_dict
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, remove_dead_temps
+from pipeline.outputs import folder_lock
 
 FIDELITY_BAND = (0.5, 8.0)
 MAX_LAG_S = 0.2
@@ -152,7 +153,8 @@ def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveIn
         comps = [band_components(motions[d], fps, mounts[d], calibration.bands) for d in train]
         targets = [imu_target(imus[d], motions[d].t.to_numpy(), fps, span) for d in train]
         calibration = fit_calibration(comps, targets, train, calibration.bands)
-    atomic_write_text(layout.CALIBRATION.at(root, method=method.name), json.dumps(calibration.to_dict(), indent=2))
+    atomic_write_text(layout.CALIBRATION.at(root, method=method.name),
+                      json.dumps({"schema": layout.CALIBRATION.schema, **calibration.to_dict()}, indent=2))
 
     windows, accels = [], {}
     for d in drives.itertuples():
@@ -178,7 +180,8 @@ def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveIn
         cg = fidelity(t, a, fps, imu.t.to_numpy(), imu.acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
         per_drive[did] = {"camera_mount": cam, "cg": cg}
     summary = summarize(per_drive, method)
-    result = {"method": method.name, "units": method.units, "band_hz": list(FIDELITY_BAND),
+    result = {"schema": layout.FIDELITY.schema, "method": method.name, "units": method.units,
+              "band_hz": list(FIDELITY_BAND),
               "max_lag_s": MAX_LAG_S, "test_drives": test, "summary": summary, "per_drive": per_drive,
               "calibration": calibration.to_dict(), "n_windows": int(len(table)),
               "labels": table.label.value_counts().to_dict()}
@@ -213,13 +216,14 @@ def features(root: Path, methods: list[str], cfg: FeaturesConfig = FeaturesConfi
     ds = Dataset.open(root)
     inputs = read_inputs(ds, progress)  # once for all methods, and before hours of video work
     results = {}
-    for name in methods:
-        method = get_method(name)
-        t0 = time.perf_counter()
-        compute_motion(ds, method, cfg.motion, executor, progress)
-        wall = time.perf_counter() - t0
-        results[name] = run_method(ds, method, cfg, inputs, report)
-        results[name]["motion_wall_s"] = wall
+    with folder_lock(ds.root, "--data"):
+        for name in methods:
+            method = get_method(name)
+            t0 = time.perf_counter()
+            compute_motion(ds, method, cfg.motion, executor, progress)
+            wall = time.perf_counter() - t0
+            results[name] = run_method(ds, method, cfg, inputs, report)
+            results[name]["motion_wall_s"] = wall
     return results
 
 
@@ -242,9 +246,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, type=Path, help="dataset folder from `pipeline generate`")
     p.add_argument("--method", default=DEFAULT_METHOD,
                    help=f"{', '.join(METHODS)} or all (default {DEFAULT_METHOD})")
-    p.add_argument("--config", type=Path, help="TOML with [motion], [windows] and calibrate")
+    p.add_argument("--config", type=Path,
+                   help="TOML with [motion], [windows] and calibrate (example: pipeline/configs/features.toml)")
     executor.add_arguments(p)
-    p.add_argument("--report", action="store_true", help="also draw fig3/fig4 PNGs")
+    p.add_argument("--report", action="store_true",
+                   help="also draw the paper's Fig. 3 (a_z timeline) and Fig. 4 (spectrum) for a test drive")
     p.set_defaults(run=run)
 
 

@@ -35,7 +35,7 @@ from pipeline.config import (
 from pipeline.dataset import InfoJson, read_drive_meta, video_fingerprint
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text, remove_dead_temps, temp_path
-from pipeline.outputs import check_out_dir
+from pipeline.outputs import check_out_dir, folder_lock
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,15 +162,16 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Execu
     _check_existing(root, identity)
     plans = plan_drives(cfg, n, seed)
     (root / "drives").mkdir(parents=True, exist_ok=True)
-    for folder in (root / "drives", root / "meta"):
-        remove_dead_temps(folder)
-    todo = [p for p in plans if not drive_is_complete(root, p, identity)]
-    bar = tqdm(total=len(plans), initial=len(plans) - len(todo), unit="drive",
-               desc="generate", disable=not progress)
-    args = [(p, os.path.abspath(root), cfg, identity) for p in todo]
-    run_tasks(run_drive_task, args, executor, root, on_done=lambda _: bar.update())
-    bar.close()
-    return write_manifest(cfg, root, plans, seed)
+    with folder_lock(root, "--out"):
+        for folder in (root / "drives", root / "meta"):
+            remove_dead_temps(folder)
+        todo = [p for p in plans if not drive_is_complete(root, p, identity)]
+        bar = tqdm(total=len(plans), initial=len(plans) - len(todo), unit="drive",
+                   desc="generate", disable=not progress)
+        args = [(p, os.path.abspath(root), cfg, identity) for p in todo]
+        run_tasks(run_drive_task, args, executor, root, on_done=lambda _: bar.update())
+        bar.close()
+        return write_manifest(cfg, root, plans, seed)
 
 
 def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed: int) -> pd.DataFrame:
@@ -230,8 +231,11 @@ def run(args: argparse.Namespace) -> int:
     drives = generate(cfg, args.out, n, seed, ex, progress=not getattr(args, "quiet", False))
     wall = time.perf_counter() - t0
     sim_s = float(drives.duration_s.sum())
-    print(f"{len(drives)} drives, {sim_s:.0f} s simulated, in {args.out} "
-          f"({wall:.0f} s wall); splits: {drives.split.value_counts().to_dict()}")
+    if getattr(args, "quiet", False):
+        return 0
+    splits = drives.split.value_counts()
+    print(f"{len(drives)} drives, {sim_s:.0f} s simulated, in {args.out} ({wall:.0f} s wall); splits: "
+          + ", ".join(f"{s} {splits.get(s, 0)}" for s in layout.SPLITS))
     return 0
 
 

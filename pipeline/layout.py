@@ -155,6 +155,13 @@ SCORE_EVENTS = Artifact("score_events", "events.csv", "", _cols("start_s:f end_s
 SCORE_REPORT = Artifact("score_report", "report.png")
 SCORE_FILES = (SCORE_ACCEL, SCORE_WINDOWS, SCORE_EVENTS, SCORE_REPORT)
 
+# --- an evaluation folder (EVAL): each drive scored as `pipeline score` would, then judged ---
+EVAL_DRIVE = "drives/{drive_id}"  # one score result set per drive
+EVAL_METRICS = Artifact("eval_metrics", "metrics.json", "evaluate/1")
+EVAL_SLICES = Artifact("eval_slices", "slices.csv", "", _cols(
+    "factor:s value:s n_drives:i n_windows:i macro_f1:f event_f1:f bump_f1:f pothole_f1:f "
+    "time_error_median_s:f time_error_p90_s:f false_per_smooth_hour:f unknown_share:f"))
+
 _DRIVE_ID = re.compile(r"^drive_\d{5,}$")
 
 
@@ -196,5 +203,5 @@ def check_finite(df: pd.DataFrame, cols: list[str], where: Path | str, positive:
         bad = ~np.isfinite(v) | ((v <= 0) if positive else False)
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{where}: column {c!r} row {row} is {v[row]!r}; it must be finite"
+            raise InputError(f"{where}: column {c!r} row {row} is {v[row]:g}; it must be finite"
                              + (" and positive" if positive else ""))

@@ -27,7 +27,7 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from pipeline.io import InputError, atomic_path, remove_dead_temps, temp_path
@@ -230,6 +230,20 @@ def _prepare(out: Path, what: str, min_free_bytes: int) -> list[Path]:
             with contextlib.suppress(OSError):
                 probe.unlink()
     return created
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path, what: str = "--out") -> Iterator[None]:
+    """Hold ``folder``'s run lock for the block: a second roadvib run that writes there is
+    refused with one InputError line. The kernel frees the lock if the process dies."""
+    folder = Path(folder)
+    fd = _lock(folder, what)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(folder / LOCK)  # still held: see _lock for why this is safe
+        os.close(fd)
 
 
 def _lock(out: Path, what: str = "--out") -> int:

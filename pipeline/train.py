@@ -37,9 +37,9 @@ from pipeline.card import ModelCard, TrainingData
 from pipeline.config import ConfigError, from_dict, read_toml, to_dict
 from pipeline.dataset import Dataset
 from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256, parquet_metadata, save_png
+from pipeline.judge import EVENT_TOLERANCE_S, true_events
 from pipeline.outputs import ResultSet
 
-EVENT_TOLERANCE_S = 0.5
 CLASSES, DEFECTS = layout.CLASSES, layout.DEFECTS
 
 
@@ -84,17 +84,6 @@ def model_inputs(prefix: str, trace_len: int) -> Inputs:
     """The window columns the camera (prefix "") or IMU ("imu_") network reads."""
     return Inputs(tuple(scalar_feature_names(prefix)), tuple(magnitude_feature_names(prefix)),
                   tuple(tuple(t) for t in trace_feature_names(trace_len, prefix)))
-
-
-def true_events(ds: Dataset, windows: pd.DataFrame) -> pd.DataFrame:
-    """Bump and pothole events of the windowed drives whose front axle crosses inside the
-    span the windows cover."""
-    rows = []
-    for did, g in windows.groupby("drive_id"):
-        ev = ds.events(did)
-        ev = ev[ev.label.isin(DEFECTS) & (ev.t_front >= g.t_start.min()) & (ev.t_front < g.t_end.max())]
-        rows.append(ev.assign(drive_id=did)[["drive_id", "label", "t_front", "x_start", "kind"]])
-    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=["drive_id", "label", "t_front"])
 
 
 def evaluate(model, df: pd.DataFrame, truth: pd.DataFrame, min_windows: int = 1) -> tuple[dict, pd.DataFrame]:

@@ -93,5 +93,6 @@ def run(args: argparse.Namespace) -> int:
     if problems:
         print(f"{args.data}: {len(problems)} problem(s)")
         return 1
-    print(f"{args.data}: valid, {len(Dataset.open(args.data).drives)} drives")
+    if not getattr(args, "quiet", False):
+        print(f"{args.data}: valid, {len(Dataset.open(args.data).drives)} drives")
     return 0

@@ -21,7 +21,7 @@ import pandas as pd
 from sim.road import Road, RoadConfig, generate_road
 from sim.scene import SceneConfig, draw_style, scene_mjcf
 from sim.tyre import ring_envelope, tyre_force
-from sim.vehicle import CORNERS, Camera, VehicleParams, vehicle_mjcf
+from sim.vehicle import CORNERS, Camera, G, VehicleParams, vehicle_mjcf
 
 if TYPE_CHECKING:
     import mujoco
@@ -90,7 +90,7 @@ def build_model(spec: DriveSpec, road: Road, camera: Camera, scene: SceneConfig,
         offscreen=(camera.width, camera.height))
     body, sensors, actuators = vehicle_mjcf(spec.vehicle, camera, x0=START_X_M)
     xml = f"""<mujoco model="roadvib_drive">
-  <option timestep="{1 / sim.physics_hz}" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <option timestep="{1 / sim.physics_hz}" integrator="implicitfast" gravity="0 0 {-G}"/>
   <statistic extent="100" center="0 0 0"/>
   <visual>{visual}
   </visual>

@@ -1,4 +1,6 @@
 import os
+import shutil
+import subprocess
 
 import pytest
 
@@ -26,6 +28,44 @@ def tiny_dataset(tmp_path_factory):
     assert main(["generate", "--out", str(out), "--drives", "3", "--seed", "7",
                  "--config", str(cfg), "--workers", "2"]) == 0
     return out, cfg
+
+
+@pytest.fixture(scope="session")
+def featured_tiny(tiny_dataset, tmp_path_factory):
+    """The tiny dataset with dis features, made once per session. Tests copy it first
+    (the ``featured_data`` fixture) before changing anything."""
+    from pipeline.cli import main
+
+    src, _ = tiny_dataset
+    root = tmp_path_factory.mktemp("featured") / "data"
+    shutil.copytree(src, root)
+    assert main(["-q", "features", "--data", str(root)]) == 0
+    return root
+
+
+@pytest.fixture
+def featured_data(featured_tiny, tmp_path):
+    """A private copy of ``featured_tiny`` that a test may damage."""
+    root = tmp_path / "data"
+    shutil.copytree(featured_tiny, root)
+    return root
+
+
+@pytest.fixture
+def unwritable_dir(tmp_path):
+    """A folder nobody may create files in. Root ignores modes, so as root the folder is made
+    immutable (chattr +i), which the kernel enforces for root too."""
+    d = tmp_path / "locked"
+    d.mkdir()
+    if os.geteuid() == 0:
+        if subprocess.run(["chattr", "+i", str(d)], capture_output=True).returncode:
+            pytest.skip("chattr +i is not supported here")
+        undo = ["chattr", "-i", str(d)]
+    else:
+        d.chmod(0o555)
+        undo = ["chmod", "755", str(d)]
+    yield d
+    subprocess.run(undo, check=True)
 
 
 @pytest.fixture(scope="session")

@@ -17,20 +17,13 @@ from pipeline.cli import main
 
 
 @pytest.fixture(scope="module")
-def featured_copy(tiny_dataset, tmp_path_factory):
-    """The tiny dataset featured once (dis); tests copy it before damaging anything."""
-    src, _ = tiny_dataset
-    root = tmp_path_factory.mktemp("bad") / "data"
-    shutil.copytree(src, root)
-    assert main(["features", "--data", str(root)]) == 0
-    return root
+def featured_copy(featured_tiny):
+    return featured_tiny
 
 
 @pytest.fixture
-def data(featured_copy, tmp_path):
-    root = tmp_path / "data"
-    shutil.copytree(featured_copy, root)
-    return root
+def data(featured_data):
+    return featured_data
 
 
 def outputs(root):
@@ -160,7 +153,8 @@ def test_windows_carry_their_calibration_and_train_insists_on_it(data, tmp_path,
     table = pq.read_table(path)
     meta = dict(table.schema.metadata)
     saved = json.loads(meta[b"calibration"])
-    assert saved == json.loads((data / "features" / "dis" / "calibration.json").read_text())
+    on_disk = json.loads((data / "features" / "dis" / "calibration.json").read_text())
+    assert on_disk.pop("schema") == layout.CALIBRATION.schema and saved == on_disk
     del meta[b"calibration"]
     pq.write_table(table.replace_schema_metadata(meta), path)
     fails_clearly(capsys, ["train", "--data", str(data), "--out", str(tmp_path / "model")],

@@ -39,7 +39,7 @@ def test_help_shows_examples_as_written(capsys):
 def test_every_verb_parser_shows_defaults():
     parser = build_parser()
     verbs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
-    assert set(verbs) == {"demo", "generate", "features", "train", "score", "inspect", "validate"}
+    assert set(verbs) == {"demo", "generate", "features", "train", "score", "evaluate", "inspect", "validate"}
     assert all(p.formatter_class is HelpFormatter for p in verbs.values())
 
 

@@ -8,7 +8,7 @@ from sim.drive import IMU_COLUMNS, TRUTH_COLUMNS, DriveSpec, SimConfig, run_driv
 from sim.modes import flat_road
 from sim.road import RoadConfig, defect_profile, events_frame
 from sim.scene import SceneConfig
-from sim.vehicle import Camera, get_vehicle
+from sim.vehicle import Camera, G, get_vehicle
 
 CLASS_A_ONLY = RoadConfig(rough_fraction=0.0, defect_mix={"bump": 0.0, "hump": 0.0, "pothole": 0.0})
 
@@ -56,9 +56,9 @@ CLASS_A_RMS_BOUND = 0.3  # m/s^2: a car on good asphalt sees a few tenths RMS
 def test_class_a_road_rides_smoothly(vehicle):
     r = drive(seed=2, speed=15.0, duration=12.0, vehicle=vehicle, road_cfg=CLASS_A_ONLY)
     acc = r.imu.acc_z.to_numpy()[100:]
-    rms = np.sqrt(np.mean((acc - 9.81) ** 2))
+    rms = np.sqrt(np.mean((acc - G) ** 2))
     assert 0.02 < rms < CLASS_A_RMS_BOUND
-    assert abs(acc.mean() - 9.81) < 0.05
+    assert abs(acc.mean() - G) < 0.05
 
 
 def test_rough_road_is_rougher_than_smooth():
@@ -89,7 +89,7 @@ def first_peak_time(r, column="acc_z"):
     """Time (s) of the largest |acc - g| while only the front axle is on the defect."""
     tf, tr = r.events.t_front[0], r.events.t_rear[0]
     t = r.imu.t.to_numpy()
-    a = np.abs(r.imu[column].to_numpy() - 9.81)
+    a = np.abs(r.imu[column].to_numpy() - G)
     w = (t > tf - 0.2) & (t < (tf + tr) / 2)
     return t[w][np.argmax(a[w])]
 
@@ -103,7 +103,7 @@ def test_single_bump_peaks_within_one_frame_of_front_axle_time(speed):
     assert tf == pytest.approx((60.0 - 5.0 - get_vehicle("sedan").front_axle_x) / speed, rel=0.02)
     assert abs(first_peak_time(r) - tf) <= 1 / 30
     assert abs(first_peak_time(r, "cam_acc_z") - tf) <= 1 / 30
-    peak = np.abs(r.imu.acc_z - 9.81).max()
+    peak = np.abs(r.imu.acc_z - G).max()
     assert peak > 3.0, "an 8 cm bump is felt"
 
 

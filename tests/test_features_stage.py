@@ -44,7 +44,20 @@ def test_fidelity_and_figures_are_written(featured):
     fdir = featured / "features" / "dis"
     fid = json.loads((fdir / "fidelity.json").read_text())
     s = fid["summary"]["camera_mount"]
-    assert -1 <= s["r"] <= 1 and abs(s["lag_s"]) <= 0.2
+    assert abs(s["lag_s"]) <= 0.2
+    # The summary is recomputed from the files written: the accel trace and the IMU.
+    from features.fidelity import fidelity
+    from pipeline.features import FIDELITY_BAND, MAX_LAG_S
+
+    acc = layout.ACCEL.read(featured, method="dis", drive_id="drive_00002")
+    imu = layout.IMU.read(featured, drive_id="drive_00002")
+    again = fidelity(acc.t.to_numpy(), acc.a_z.to_numpy(), 30.0, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(),
+                     FIDELITY_BAND, MAX_LAG_S)
+    assert again["r"] == pytest.approx(s["r"], abs=1e-12) and again["lag_s"] == pytest.approx(s["lag_s"])
+    # ... and it measures something: the same trace one second late correlates far worse.
+    late = fidelity(acc.t.to_numpy() + 1.0, acc.a_z.to_numpy(), 30.0, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(),
+                    FIDELITY_BAND, MAX_LAG_S)
+    assert late["r"] < s["r"] - 0.1
     assert fid["test_drives"] == ["drive_00002"]
     assert (fdir / "fig3_timeline.png").stat().st_size > 10_000
     assert (fdir / "fig4_spectrum.png").stat().st_size > 10_000

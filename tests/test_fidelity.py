@@ -4,14 +4,15 @@ import numpy as np
 import pytest
 
 from features.fidelity import dominant_frequency, fidelity, peak_frequency
+from sim.vehicle import G
 
 
 def traces(delay_s=0.0, gain=1.0, noise=0.0, seed=0):
     rng = np.random.default_rng(seed)
     t_imu = np.arange(0, 30, 1 / 200)
-    imu = 9.81 + np.sin(2 * np.pi * 1.3 * t_imu) + 0.4 * np.sin(2 * np.pi * 4.1 * t_imu + 1)
+    imu = G + np.sin(2 * np.pi * 1.3 * t_imu) + 0.4 * np.sin(2 * np.pi * 4.1 * t_imu + 1)
     t = (np.arange(int(30 * 30)) + 0.5) / 30
-    cam = gain * (np.interp(t - delay_s, t_imu, imu) - 9.81) + noise * rng.standard_normal(t.size)
+    cam = gain * (np.interp(t - delay_s, t_imu, imu) - G) + noise * rng.standard_normal(t.size)
     return t, cam, t_imu, imu
 
 

@@ -78,21 +78,6 @@ def test_an_out_that_is_a_file_is_refused_by_name(tmp_path):
     assert f.read_text() == "mine"
 
 
-@pytest.fixture
-def unwritable_dir(tmp_path):
-    """A folder nobody may create files in. Root ignores modes, so as root the folder is made
-    immutable (chattr +i), which the kernel enforces for root too."""
-    d = tmp_path / "locked"
-    d.mkdir()
-    if os.geteuid() == 0:
-        if subprocess.run(["chattr", "+i", str(d)], capture_output=True).returncode:
-            pytest.skip("chattr +i is not supported here")
-        undo = ["chattr", "-i", str(d)]
-    else:
-        d.chmod(0o555)
-        undo = ["chmod", "755", str(d)]
-    yield d
-    subprocess.run(undo, check=True)
 
 
 def test_an_unwritable_out_is_refused_and_nothing_is_created(unwritable_dir):

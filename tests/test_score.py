@@ -48,7 +48,10 @@ def test_training_writes_model_metrics_and_confusion(trained):
     m = json.loads((model / "metrics.json").read_text())
     for who in ("camera", "imu"):
         assert set(m[who]["window"]["per_class"]) == {"smooth", "rough", "bump", "pothole"}
-        assert 0 <= m[who]["window"]["macro_f1"] <= 1 and "bump" in m[who]["event"]
+        # Bumps on smooth road, 2 held-out drives: both models find every bump (measured 1.00 and
+        # window macro-F1 0.96 here); a model that learned nothing would score about 0.25.
+        assert m[who]["event"]["bump"]["f1"] >= 0.8, m[who]["event"]
+        assert m[who]["window"]["macro_f1"] >= 0.7, m[who]["window"]
         assert len(m[who]["window"]["confusion"]) == 4
     assert (model / "model.pt").is_file() and (model / "imu_model.pt").is_file()
     assert (model / "confusion.png").stat().st_size > 10_000

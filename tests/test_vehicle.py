@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sim.modes import free_decay, vehicle_modes
-from sim.vehicle import CORNERS, VEHICLES, get_vehicle
+from sim.vehicle import CORNERS, VEHICLES, G, get_vehicle
 
 
 @pytest.mark.parametrize("name", sorted(VEHICLES))
@@ -32,8 +32,8 @@ def test_car_at_rest_stays_at_equilibrium_and_reads_plus_g():
 
     spec = DriveSpec(vehicle=get_vehicle("suv"), speed_mps=0.0, duration_s=2.0, seed=0)
     r = run_drive(spec, Camera(), SimConfig(), RoadConfig(), SceneConfig(), road=flat_road())
-    np.testing.assert_allclose(r.imu.acc_z, 9.81, atol=0.02)
-    np.testing.assert_allclose(r.imu.cam_acc_z, 9.81, atol=0.02)
+    np.testing.assert_allclose(r.imu.acc_z, G, atol=0.02)
+    np.testing.assert_allclose(r.imu.cam_acc_z, G, atol=0.02)
     np.testing.assert_allclose(r.imu[["acc_x", "acc_y", "gyro_x", "gyro_y"]], 0.0, atol=0.02)
     for c in CORNERS:
         assert abs(r.truth[f"travel_{c}"]).max() < 1e-3

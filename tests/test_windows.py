@@ -6,6 +6,7 @@ import pytest
 
 from features.spectral import spectral_features, time_features, wk_gain
 from features.windows import WindowConfig, drive_windows, window_labels, window_starts
+from sim.vehicle import G
 
 FS = 30.0
 
@@ -104,7 +105,7 @@ def test_drive_windows_give_both_camera_and_imu_columns():
     cam = pd.DataFrame({"t": t_cam, "a_z": np.sin(2 * np.pi * 2 * t_cam), "pitch_rate": 0.01 * np.ones(300),
                         "roll_rate": np.zeros(300), "speed": 12.0})
     t_imu = np.arange(2000) / 200.0
-    imu = pd.DataFrame({"t": t_imu, "cam_acc_z": 9.81 + np.sin(2 * np.pi * 2 * t_imu), "gyro_x": 0.0, "gyro_y": 0.0})
+    imu = pd.DataFrame({"t": t_imu, "cam_acc_z": G + np.sin(2 * np.pi * 2 * t_imu), "gyro_x": 0.0, "gyro_y": 0.0})
     ev = events([["bump", 5.1, 5.4, np.nan]]).assign(x_start=0.0)
     odo = pd.DataFrame({"t": t_cam, "speed": 11.0})
     w = drive_windows(cam, FS, imu, ev, "d0", "test", 10.0, WindowConfig(), odometry=odo)

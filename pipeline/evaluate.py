@@ -1,0 +1,151 @@
+"""`pipeline evaluate DATA --model MODEL [--split S] --out DIR`: a model judged on a dataset.
+
+Every drive's video of the split is scored through exactly the code of `pipeline score`
+(never through cached features) into ``DIR/drives/<drive_id>/`` and judged against the
+drive's ``events.parquet`` (``pipeline.judge``). ``DIR/metrics.json`` holds the overall
+figures and the same figures sliced by every factor the manifest records (speed bin,
+vehicle, camera, fps, size, codec, surface, overlay, traffic ...); ``DIR/slices.csv`` is that
+table flat. Scoring resumes per drive and runs on the local pool or Dask like the other
+stages.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from features.windows import window_labels
+from pipeline import executor, layout
+from pipeline.dataset import Dataset
+from pipeline.executor import IN_PROCESS, Executor, run_tasks
+from pipeline.io import InputError, atomic_write_text
+from pipeline.judge import judge, true_events
+from pipeline.outputs import check_out_dir, folder_lock
+from pipeline.scoring import load_model, score_video
+
+#: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
+FACTORS = {
+    "speed_mps": ("speed_mps", (0, 8, 12, 16, 20, 25, 30, 40)),
+    "vehicle": ("vehicle", None), "lens": ("lens", None), "fps": ("fps", None), "size": ("size", None),
+    "cam_height_m": ("cam_height_m", (0, 1.1, 1.4, 1.7, 2.0, 3.0)), "codec": ("codec", None),
+    "crf": ("crf", (0, 20, 26, 32, 60)), "surface": ("surface", None), "overlay": ("overlay", None),
+    "traffic": ("traffic", None), "noise": ("noise_sigma", (0, 1, 3, 6, 100)), "dusk": ("dusk", None),
+}
+
+
+def evaluate_task(video: str, model_dir: str, out: str) -> str:
+    """Score one drive's video into its own result set (runs in a worker)."""
+    score_video(Path(video), Path(model_dir), Path(out), progress=False)
+    return out
+
+
+def drive_table(ds: Dataset, did: str, out: Path, length_s: float) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(windows with true and predicted labels, reported events) of one scored drive."""
+    where = Path(out) / layout.EVAL_DRIVE.format(drive_id=did)
+    w = layout.SCORE_WINDOWS.read(where)
+    events = ds.events(did)
+    duration = float(ds.row(did).duration_s)
+    w = w.assign(drive_id=did, pred=w.label,
+                 label=window_labels(w.t_start.to_numpy(), length_s, events, duration))
+    reported = pd.read_csv(layout.SCORE_EVENTS.at(where)).assign(drive_id=did)
+    return w, reported
+
+
+def slice_values(drives: pd.DataFrame) -> dict[str, pd.Series]:
+    """Each factor's value per drive (binned where it is numeric), for the factors present."""
+    d = drives.assign(size=drives.width.astype(str) + "x" + drives.height.astype(str))
+    out = {}
+    for name, (col, bins) in FACTORS.items():
+        if col not in d:
+            continue
+        v = d[col]
+        if bins is not None:
+            v = pd.cut(v.astype(float), bins, right=False).astype(str)
+        out[name] = pd.Series(v.astype(str).to_numpy(), index=d.drive_id)
+    return out
+
+
+def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
+    w, e, te = m["window"], m["event"], m["time_error_s"]
+    return {"factor": factor, "value": value, "n_drives": n_drives, "n_windows": m["n_windows"],
+            "macro_f1": w["macro_f1"], "event_f1": e["any"]["f1"], "bump_f1": e["bump"]["f1"],
+            "pothole_f1": e["pothole"]["f1"], "time_error_median_s": te["median"], "time_error_p90_s": te["p90"],
+            "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"]}
+
+
+def evaluate(root: Path, model_dir: Path, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
+             progress: bool = True) -> dict:
+    """Score the split's drives (resuming) and judge them; returns what metrics.json holds."""
+    ds = Dataset.open(root)
+    model = load_model(model_dir)  # refuses a bad model before any video work
+    ids = ds.ids(split) if split != "all" else ds.ids()
+    if not ids:
+        raise InputError(f"{root}: no drives in split {split!r}")
+    check_out_dir(out)
+    for did in ids:
+        ds.check_video(did)
+    args = [(str(ds.video_path(did)), os.path.abspath(model_dir),
+             os.path.abspath(Path(out) / layout.EVAL_DRIVE.format(drive_id=did))) for did in ids]
+    with folder_lock(out), tqdm(total=len(ids), unit="drive", desc="evaluate", disable=not progress) as bar:
+        run_tasks(evaluate_task, args, ex, root, on_done=lambda _: bar.update())
+    wcfg = model.card.windows
+    tables = {did: drive_table(ds, did, out, wcfg.length_s) for did in ids}
+    windows = pd.concat([t[0] for t in tables.values()], ignore_index=True)
+    events = pd.concat([t[1] for t in tables.values()], ignore_index=True)
+    truth = true_events(ds, windows)
+    result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
+              "model": str(Path(model_dir).resolve()), "n_drives": len(ids),
+              "overall": judge(windows, events, truth, wcfg.hop_s), "slices": {}}
+    rows = [flat_row("all", "all", len(ids), result["overall"])]
+    for factor, values in slice_values(ds.drives[ds.drives.drive_id.isin(ids)]).items():
+        result["slices"][factor] = {}
+        for value, group in values.groupby(values):
+            sel = set(group.index)
+            m = judge(windows[windows.drive_id.isin(sel)], events[events.drive_id.isin(sel)],
+                      truth[truth.drive_id.isin(sel)], wcfg.hop_s)
+            result["slices"][factor][value] = m
+            rows.append(flat_row(factor, value, len(sel), m))
+    atomic_write_text(layout.EVAL_METRICS.at(out), json.dumps(result, indent=2, default=_plain))
+    atomic_write_text(layout.EVAL_SLICES.at(out), pd.DataFrame(rows).to_csv(index=False, float_format="%.4f"))
+    return result
+
+
+def _plain(v):
+    return v.item() if isinstance(v, np.generic) else str(v)
+
+
+def print_slices(out: Path) -> None:
+    t = pd.read_csv(layout.EVAL_SLICES.at(out))
+    print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} "
+          f"{'t err p50':>9} {'false/h':>7} {'unknown':>7}")
+    for r in t.itertuples():
+        def f(v, spec):
+            return "-" if pd.isna(v) else format(v, spec)
+        print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {f(r.macro_f1, '8.3f')} {f(r.event_f1, '8.3f')} "
+              f"{f(r.bump_f1, '5.2f')} {f(r.pothole_f1, '7.2f')} {f(r.time_error_median_s, '9.2f')} "
+              f"{f(r.false_per_smooth_hour, '7.1f')} {f(r.unknown_share, '7.0%')}")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="score a dataset's videos as `score` does and judge them, sliced by factor")
+    p.add_argument("data", type=Path, help="dataset folder from `pipeline generate`")
+    p.add_argument("--model", required=True, type=Path, help="model folder from `pipeline train`")
+    p.add_argument("--split", default="test", choices=(*layout.SPLITS, "all"), help="which drives to judge")
+    p.add_argument("--out", required=True, type=Path, help="folder for per-drive scores, metrics.json, slices.csv")
+    executor.add_arguments(p)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    ex = executor.from_args(args)
+    evaluate(args.data, args.model, args.out, args.split, ex, progress=not args.quiet)
+    if not args.quiet:
+        print_slices(args.out)
+        print(f"metrics.json and slices.csv in {args.out}")
+    return 0

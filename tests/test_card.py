@@ -1,0 +1,106 @@
+"""The model card: score rebuilds the estimator exactly as training had it."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from pipeline import layout
+from pipeline.card import ModelCard
+from pipeline.cli import main
+from pipeline.io import InputError
+
+ONE_CAR = """
+[drive]
+duration_s = 6.0
+vehicles = ["sedan"]
+[camera]
+width = 160
+height = 120
+"""
+# Every [motion] and [windows] value off its default.
+FEATURES = """
+calibrate = true
+[motion]
+grid_step_px = 12
+s_min = 0.08
+s_max = 0.30
+huber_px = 0.5
+irls_passes = 4
+margin_px = 12
+[windows]
+length_s = 1.5
+hop_s = 0.75
+trace_len = 32
+"""
+FAST = "[train]\nepochs = 2\nensemble = 1\n"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("card")
+    for name, text in (("s.toml", ONE_CAR), ("f.toml", FEATURES), ("t.toml", FAST)):
+        (root / name).write_text(text)
+    data, model = root / "data", root / "model"
+    assert main(["generate", "--out", str(data), "--drives", "3", "--seed", "5", "--config", str(root / "s.toml"),
+                 "--workers", "2"]) == 0
+    assert main(["features", "--data", str(data), "--config", str(root / "f.toml")]) == 0
+    assert main(["train", "--data", str(data), "--out", str(model), "--config", str(root / "t.toml")]) == 0
+    return data, model
+
+
+def test_score_rebuilds_a_non_default_estimator_from_the_card(trained, tmp_path):
+    data, model = trained
+    card = ModelCard.from_dict(torch.load(model / "model.pt", weights_only=True)["card"], "model.pt")
+    assert card.motion.grid_step_px == 12 and card.windows.length_s == 1.5 and card.windows.trace_len == 32
+    test = pd.read_parquet(layout.DRIVES.at(data)).query("split == 'test'").drive_id.iloc[0]
+    out = tmp_path / "scored"
+    assert main(["score", str(layout.drive_dir(data, test) / "video.mp4"), "--model", str(model),
+                 "--out", str(out)]) == 0
+    scored = pd.read_parquet(layout.SCORE_ACCEL.at(out))
+    featured = layout.ACCEL.read(data, method="dis", drive_id=test)
+    # The same video through the same settings: the same acceleration, sample for sample.
+    np.testing.assert_allclose(scored.a_z, featured.a_z, rtol=1e-9, atol=1e-12)
+    windows = pd.read_parquet(layout.SCORE_WINDOWS.at(out))
+    assert np.allclose(windows.t_end - windows.t_start, 1.5) and np.allclose(np.diff(windows.t_start), 0.75)
+
+
+def test_the_default_estimator_would_differ(trained, tmp_path):
+    """The control for the test above: with the default motion settings the trace changes,
+    so equality there really shows that score used the card's."""
+    from features.extract import get_method, video_motion
+    from features.motion import MotionConfig, acceleration
+
+    data, model = trained
+    card = ModelCard.from_dict(torch.load(model / "model.pt", weights_only=True)["card"], "model.pt")
+    test = pd.read_parquet(layout.DRIVES.at(data)).query("split == 'test'").drive_id.iloc[0]
+    motion, info, k = video_motion(layout.drive_dir(data, test) / "video.mp4", get_method("dis"),
+                                   intrinsics=card.intrinsics, mount=card.mount, cfg=MotionConfig())
+    default = acceleration(motion, info.fps, card.mount, card.calibration_obj(), fy=k.fy)
+    featured = layout.ACCEL.read(data, method="dis", drive_id=test)
+    assert np.max(np.abs(default.a_z - featured.a_z)) > 1e-3
+
+
+def test_card_round_trip_and_refusals(trained):
+    _, model = trained
+    payload = torch.load(model / "model.pt", weights_only=True)
+    card = ModelCard.from_dict(payload["card"], "m")
+    assert ModelCard.from_dict(json.loads(json.dumps(card.to_dict())), "m") == card
+    assert card.training_data.identity == json.loads((model.parent / "data" / "meta" / "info.json").read_text())[
+        "config_hash"] + "-5"
+    bad = json.loads(json.dumps(card.to_dict()))
+    bad["motion"]["grid_step_px"] = -3
+    with pytest.raises(InputError, match=r"m: invalid model card: motion.grid_step_px: -3 is outside"):
+        ModelCard.from_dict(bad, "m")
+    bad = json.loads(json.dumps(card.to_dict()))
+    del bad["windows"]
+    with pytest.raises(InputError, match="windows: missing required field"):
+        ModelCard.from_dict(bad, "m")
+    bad = json.loads(json.dumps(card.to_dict()))
+    bad["calibration"]["gain_pitch"] = [1.0]
+    with pytest.raises(InputError, match="calibration needs"):
+        ModelCard.from_dict(bad, "m")
+    with pytest.raises(InputError, match="no model card"):
+        ModelCard.from_dict(None, "m")
