@@ -80,29 +80,32 @@ def flow_fps(frames: list[np.ndarray], method: str, params: dict, region: str) -
 
 
 def evaluate(ds: Dataset, drives, method: Method, cfg: MotionConfig) -> dict:
-    """Calibrate on train drives, r against the camera-mount IMU on the others."""
-    k, fps = ds.info.intrinsics(), float(ds.info.fps)
+    """Calibrate on train drives, r against the camera-mount IMU on the others (each drive
+    with its own camera and frame rate)."""
     rows, wall, sim_s = {}, 0.0, 0.0
     for d in drives.itertuples():
         t0 = time.perf_counter()
-        motion, _, _ = video_motion(ds.video_path(d.drive_id), method, intrinsics=k, mount=mount_of(d), cfg=cfg)
+        motion, _, _ = video_motion(ds.video_path(d.drive_id), method, intrinsics=ds.intrinsics(d.drive_id),
+                                    mount=mount_of(d), cfg=cfg)
         wall += time.perf_counter() - t0
         sim_s += d.duration_s
         rows[d.drive_id] = (d, motion, read_imu(ds.root, d.drive_id))
     train = [v for v in rows.values() if v[0].split == "train"]
     cal = Calibration()
     if method.flow is not None:
-        span = (cal.bands[0][0], nyquist_cap(cal.bands[-1][1], fps))
-        cal = fit_calibration([band_components(m, fps, mount_of(d), cal.bands) for d, m, _ in train],
-                              [imu_target(imu, m.t.to_numpy(), fps, span) for d, m, imu in train],
+        def span(fps: float) -> tuple[float, float]:
+            return cal.bands[0][0], nyquist_cap(cal.bands[-1][1], fps)
+
+        cal = fit_calibration([band_components(m, d.fps, mount_of(d), cal.bands) for d, m, _ in train],
+                              [imu_target(imu, m.t.to_numpy(), d.fps, span(d.fps)) for d, m, imu in train],
                               [d.drive_id for d, _, _ in train])
     rs, ferr = [], []
     for d, m, imu in rows.values():
         if d.split == "train":
             continue
-        acc = acceleration(m, fps, mount_of(d), cal, fy=k.fy)
+        acc = acceleration(m, d.fps, mount_of(d), cal, fy=ds.intrinsics(d.drive_id).fy)
         a = acc.a_z if method.flow is not None else acc.a_z_px
-        f = fidelity(acc.t.to_numpy(), a.to_numpy(), fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy())
+        f = fidelity(acc.t.to_numpy(), a.to_numpy(), d.fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy())
         rs.append(f["r"])
         ferr.append(f["f_err_hz"])
     return {"r": float(np.mean(rs)), "r_min": float(np.min(rs)), "f_err_hz": float(np.mean(ferr)),

@@ -45,7 +45,44 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--sizes", default="320x240,640x480")
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/generate.json")
     p.add_argument("--threads", default="1", help="LP_NUM_THREADS for llvmpipe")
+    p.add_argument("--variety-sizes", default="320x240,640x360,1280x720",
+                   help="sizes of the varied-drive rows (the generate task with [variety], [imaging] and scene on)")
     return p.parse_args()
+
+
+def run_task(args, width: int | None, height: int | None, varied: bool, duration: float) -> dict:
+    """One drive through ``pipeline generate``'s own task, default scenario (variety on) with
+    its camera forced to ``width`` x ``height`` at 30 fps, or the plain presets (sedan
+    12 m/s, no effects, lossless h264, plain scene) when not ``varied``."""
+    import dataclasses
+
+    from pipeline.config import GenerateConfig, from_dict, to_dict
+    from pipeline.generate import plan_drives, run_drive_task
+    from sim.scene import plain
+
+    cfg = GenerateConfig()
+    if not varied:
+        data = to_dict(cfg)
+        data["variety"]["enabled"] = data["imaging"]["enabled"] = False
+        data["camera"].update(width=width, height=height, fps=30)
+        data["drive"].update(vehicles=["sedan"], speed_mps=[12.0, 12.0])
+        cfg = dataclasses.replace(from_dict(GenerateConfig, data), scene=plain(cfg.scene))
+    cfg = dataclasses.replace(cfg, drive=dataclasses.replace(cfg.drive, duration_s=duration)).check()
+    plan = plan_drives(cfg, 1, args.seed)[0]
+    if varied:
+        cam = dataclasses.replace(plan.draw.camera, width=width, height=height, fps=30)
+        plan = dataclasses.replace(plan, draw=dataclasses.replace(plan.draw, camera=cam))
+    with tempfile.TemporaryDirectory() as tmp:
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        row = run_drive_task(plan, tmp, cfg, "bench")
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        meta = json.loads((Path(tmp) / "drives" / plan.drive_id / "drive.json").read_text())
+    t = meta["timings_s"]
+    return {"size": f"{width}x{height}", "kind": "varied" if varied else "plain preset", "duration_s": duration,
+            "n_frames": row["n_frames"], "codec": row["codec"], "surface": row.get("surface", "-"),
+            "wall_s": wall, "cpu_s": cpu, "rtf_wall": duration / wall, "rtf_per_core": duration / cpu,
+            "render_ms_per_frame": 1e3 * t["render"] / row["n_frames"],
+            "sink_ms_per_frame": 1e3 * t["encode"] / row["n_frames"], "video_mb": row["video_bytes"] / 1e6}
 
 
 def run_one(args, width: int, height: int, codec: str | None) -> dict:
@@ -101,6 +138,17 @@ def print_table(rows: list[dict]) -> None:
               f"{r['video_mb']:6.2f} {fmt(r['render_fps'], '8.1f'):>8}")
 
 
+def print_task_table(rows: list[dict]) -> None:
+    print("\nthe generate task, 30 fps (varied: [variety], [imaging] and scene variety on; codec per drive)")
+    head = (f"{'size':>9} {'kind':>13} {'sim s':>6} {'codec':>9} {'surface':>15} {'RTF/core':>8} "
+            f"{'render ms/f':>11} {'sink ms/f':>9} {'MB':>6}")
+    print(head)
+    for r in rows:
+        print(f"{r['size']:>9} {r['kind']:>13} {r['duration_s']:6.0f} {r['codec']:>9} {r['surface']:>15} "
+              f"{r['rtf_per_core']:8.2f} {r['render_ms_per_frame']:11.2f} {r['sink_ms_per_frame']:9.2f} "
+              f"{r['video_mb']:6.2f}")
+
+
 def main() -> None:
     args = parse_args()
     os.environ["LP_NUM_THREADS"] = args.threads  # before sim/mujoco create a GL context
@@ -115,6 +163,15 @@ def main() -> None:
     print(f"drive: sedan 12 m/s, {args.duration:g} s simulated, seed {args.seed}, 30 fps, "
           f"LP_NUM_THREADS={args.threads}, nproc={os.cpu_count()}, MUJOCO_GL={sim.MUJOCO_GL}")
     print_table(rows)
+
+    vsizes = [tuple(int(n) for n in s.split("x")) for s in args.variety_sizes.split(",") if s]
+    task_rows = [run_task(args, 320, 240, False, args.duration)]
+    task_rows += [run_task(args, w, h, True, args.duration) for w, h in vsizes]
+    task_rows.append(run_task(args, 320, 240, True, 3 * args.duration))  # does render cost grow with length?
+    print_task_table(task_rows)
+    base = task_rows[0]["rtf_per_core"]
+    for r in task_rows[1:]:
+        r["rtf_vs_plain"] = r["rtf_per_core"] / base
 
     from sim.video import DEFAULT_CODEC
 
@@ -133,7 +190,7 @@ def main() -> None:
             "fps": 30, "target_rtf_per_core": TARGET_RTF}
     from pipeline.io import atomic_write_text
 
-    atomic_write_text(args.out, json.dumps({"meta": meta, "rows": rows}, indent=2))
+    atomic_write_text(args.out, json.dumps({"meta": meta, "rows": rows, "generate_task_rows": task_rows}, indent=2))
     print(f"wrote {args.out}")
 
 

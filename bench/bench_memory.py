@@ -43,7 +43,8 @@ def simulated_video(work: Path, minutes: float, size: tuple[int, int]) -> Path:
     data = work / f"sim-{size[0]}x{size[1]}-{minutes:g}min"
     cfg = work / f"sim-{size[0]}x{size[1]}.toml"
     cfg.parent.mkdir(parents=True, exist_ok=True)
-    cfg.write_text(f"[camera]\nwidth = {size[0]}\nheight = {size[1]}\n")
+    cfg.write_text(f"[camera]\nwidth = {size[0]}\nheight = {size[1]}\n[variety]\nenabled = false\n"
+                   "[imaging]\nenabled = false\n")
     subprocess.run([sys.executable, "-m", "pipeline", "generate", "--out", str(data), "--drives", "1",
                     "--seed", "11", "--config", str(cfg), "--duration", str(60 * minutes)], check=True)
     ds = Dataset.open(data)

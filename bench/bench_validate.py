@@ -69,7 +69,7 @@ def time_counter(count, videos: list[Path]) -> tuple[float, list[int]]:
 
 def generate(out: Path, drives: int, duration: float, size: tuple[int, int]) -> None:
     cfg = out.parent / "scenario.toml"
-    cfg.write_text(f"[camera]\nwidth = {size[0]}\nheight = {size[1]}\n")
+    cfg.write_text(f"[camera]\nwidth = {size[0]}\nheight = {size[1]}\n[variety]\nenabled = false\n")
     cmd = [sys.executable, "-m", "pipeline", "--quiet", "generate", "--out", str(out), "--drives", str(drives),
            "--seed", "3", "--duration", str(duration), "--config", str(cfg)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -98,14 +98,15 @@ def measure(root: Path, reps: int) -> dict:
         validate_s.append(time.perf_counter() - t0)
         if problems:
             raise SystemExit(f"{root}: validate found problems:\n" + "\n".join(problems))
-    return {"videos": len(videos), "frames": sum(expected), "width": int(ds.info.width),
-            "height": int(ds.info.height), "fps": int(ds.info.fps),
+    return {"videos": len(videos), "frames": sum(expected), "sizes": sorted(set(ds.drives.width.astype(str) + "x"
+                                                                           + ds.drives.height.astype(str))),
+            "fps": sorted(set(ds.drives.fps.astype(float))),
             "video_bytes": int(ds.drives.video_bytes.sum()), "times_s": times, "validate_s": validate_s}
 
 
 def print_table(res: dict) -> None:
     n, frames = res["videos"], res["frames"]
-    print(f"{n} videos, {frames} frames, {res['width']}x{res['height']} at {res['fps']} Hz, "
+    print(f"{n} videos, {frames} frames, {', '.join(res['sizes'])} at {res['fps']} Hz, "
           f"{res['video_bytes'] / 1e6:.1f} MB; {len(res['validate_s'])} repetitions")
     print(f"{'counter':>20} {'median s':>9} {'min s':>7} {'ms/video':>9} {'frames/s':>10}")
     rows = {**res["times_s"], "validate(root)": res["validate_s"]}

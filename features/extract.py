@@ -8,9 +8,12 @@ on real ones.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import cv2
+import numpy as np
 import pandas as pd
 
 from features.flow import Farneback, make_flow
@@ -73,6 +76,22 @@ def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: flo
     return intrinsics.scaled(s)
 
 
+def working_intrinsics(k: Intrinsics, cfg: MotionConfig) -> Intrinsics:
+    """The pinhole the flow and the motion fit run on: ``k`` without its lens distortion
+    (frames are undistorted first), shrunk to at most ``cfg.max_height_px`` rows."""
+    pinhole = dataclasses.replace(k, k1=0.0, k2=0.0)
+    return pinhole.scaled(cfg.max_height_px / k.height) if k.height > cfg.max_height_px else pinhole
+
+
+def undistorter(k: Intrinsics) -> Callable[[np.ndarray], np.ndarray]:
+    """A function mapping a frame of a lens with radial distortion (k.k1, k.k2) to the
+    pinhole image of the same intrinsics (one remap, ~0.4 ms at 320x240)."""
+    cam = np.array([[k.fx, 0.0, k.cx - 0.5], [0.0, k.fy, k.cy - 0.5], [0.0, 0.0, 1.0]])  # OpenCV: centre of px 0
+    maps = cv2.initUndistortRectifyMap(cam, np.array([k.k1, k.k2, 0.0, 0.0]), None, cam, (k.width, k.height),
+                                       cv2.CV_16SC2)
+    return lambda frame: cv2.remap(frame, *maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def video_motion(path, method: Method | str, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
                  strict_intrinsics: bool = True, info: VideoInfo | None = None, complete: bool = True,
@@ -86,12 +105,16 @@ def video_motion(path, method: Method | str, *, intrinsics: Intrinsics | None = 
     info = info or probe(path, fps)
     k = intrinsics_for(info, intrinsics, strict=strict_intrinsics)
     fit, paper = method.make()
-    motion = estimate_motion(gray_frames(path), info.fps, k, mount, cfg, flow=fit, paper_flow=paper,
-                             progress=progress)
+    frames = gray_frames(path) if not (k.k1 or k.k2) else map(undistorter(k), gray_frames(path))
+    pinhole = working_intrinsics(k, cfg)
+    if pinhole.height != k.height:  # the working resolution: the flow runs on a shrunk copy
+        size = (pinhole.width, pinhole.height)
+        frames = (cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames)
+    motion = estimate_motion(frames, info.fps, pinhole, mount, cfg, flow=fit, paper_flow=paper, progress=progress)
     n_read = len(motion) + 1
     if n_read < min_frames:
         raise VideoError(f"{path}: {n_read} frames; at least {min_frames} are needed")
     if complete and info.n_frames and n_read < info.n_frames:
         raise VideoError(f"{path}: only {n_read} of the {info.n_frames} frames the container lists "
                          "decode; the file is truncated or corrupt")
-    return motion, info, k
+    return motion, info, pinhole

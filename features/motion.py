@@ -37,14 +37,15 @@ from features.signal import band_derivative, nyquist_cap
 from features.video import VideoError
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "3"
+MOTION_MODEL_VERSION = "4"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr"]
 
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics in px for frames of width x height px."""
+    """Pinhole intrinsics in px for frames of width x height px, and the lens's radial
+    distortion (OpenCV's k1, k2 at this focal length; 0 for a pinhole)."""
 
     fx: float
     fy: float
@@ -52,6 +53,8 @@ class Intrinsics:
     cy: float
     width: int
     height: int
+    k1: float = 0.0
+    k2: float = 0.0
 
     @classmethod
     def from_fov(cls, width: int, height: int, fovy_deg: float) -> Intrinsics:
@@ -61,7 +64,7 @@ class Intrinsics:
 
     def scaled(self, s: float) -> Intrinsics:
         return Intrinsics(self.fx * s, self.fy * s, self.cx * s, self.cy * s,
-                          int(round(self.width * s)), int(round(self.height * s)))
+                          int(round(self.width * s)), int(round(self.height * s)), self.k1, self.k2)
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,9 @@ class MotionConfig:
     huber_px: float = field(default=0.3, metadata={"range": (0.01, 10.0)})
     irls_passes: int = field(default=5, metadata={"range": (1, 20)})
     margin_px: int = field(default=16, metadata={"range": (0, 256)})
+    # Working resolution: taller videos are shrunk to this many rows (px) before the flow, so
+    # 720p and 1080p cost about what 360p does.
+    max_height_px: int = field(default=360, metadata={"range": (48, 4320)})
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:
@@ -318,6 +324,9 @@ def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
     cols = []
     for lo, hi in bands:
         hi = nyquist_cap(hi, fps)
+        if lo >= hi:  # the band lies above this frame rate's Nyquist frequency: nothing to see
+            cols += [np.zeros(len(pitch_rate)), np.zeros(len(pitch_rate))]
+            continue
         cols.append(-mount.lever_m * band_derivative(pitch_rate, fps, lo, hi))
         cols.append(band_derivative(heave_rate, fps, lo, hi))
     return np.column_stack(cols)

@@ -98,13 +98,24 @@ def pair_problems(motion: pd.DataFrame, cfg: QualityConfig = QualityConfig()) ->
     tex = motion.texture.to_numpy(dtype=float)
     corr = motion.match_corr.to_numpy(dtype=float)
     no_texture = ~(tex >= cfg.min_texture)
-    return pd.DataFrame({"no_texture": no_texture,
-                         "incoherent": ~no_texture & (corr < cfg.min_match_corr)})
+    # A pair whose tracks were all lost has no match_corr: incoherent, unless the method fits
+    # no flow at all (the paper's: no pitch anywhere), whose missing match_corr is not judged.
+    fitted = np.isfinite(motion.pitch.to_numpy(dtype=float)).any() if "pitch" in motion else True
+    incoherent = (corr < cfg.min_match_corr) | (fitted & ~np.isfinite(corr))
+    return pd.DataFrame({"no_texture": no_texture, "incoherent": ~no_texture & incoherent})
 
 
 def usable_pairs(motion: pd.DataFrame, cfg: QualityConfig = QualityConfig()) -> np.ndarray:
     """Bool per frame pair (row of ``motion``): the pair carries usable optical flow."""
     return ~pair_problems(motion, cfg).any(axis=1).to_numpy()
+
+
+def mask_unusable(acc: pd.DataFrame, motion: pd.DataFrame, cfg: QualityConfig = QualityConfig()) -> pd.DataFrame:
+    """``acc`` (one row per pair of ``motion``) with a ``usable`` column and ``a_z`` blanked
+    (NaN) where the pair has no usable flow: training's and scoring's windows are both made
+    from this trace, so neither reads numbers the other would not."""
+    usable = usable_pairs(motion, cfg)
+    return acc.assign(usable=usable, a_z=acc.a_z.where(usable))
 
 
 def window_usable(t_pairs: np.ndarray, usable: np.ndarray, starts: np.ndarray, length_s: float,

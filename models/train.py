@@ -28,6 +28,9 @@ class TrainConfig:
     dropout: float = field(default=0.2, metadata={"range": (0.0, 0.9)})
     seed: int = field(default=0, metadata={"range": (0, 2**31 - 1)})
     ensemble: int = field(default=5, metadata={"range": (1, 50)})  # members, seeds seed..seed+n-1
+    # torch intra-op threads. This net is small: on 2 busy cores one thread trained 2.8x faster
+    # than two (2 epochs of 1034 windows: 4.8 s against 13.5 s).
+    threads: int = field(default=1, metadata={"range": (1, 64)})
 
 
 @dataclass
@@ -68,6 +71,7 @@ def train(train_df: pd.DataFrame, val_df: pd.DataFrame, inputs: Inputs, classes:
     average them. ``progress`` is called with 1 after every epoch of every member."""
     if len(train_df) == 0:
         raise ValueError("no training windows")
+    torch.set_num_threads(cfg.threads)
     norm = Normaliser.fit(train_df, inputs)
     members = [_train_one(train_df, val_df, norm, classes, cfg, cfg.seed + k, progress) for k in range(cfg.ensemble)]
     model = Ensemble([m for m, _, _ in members])

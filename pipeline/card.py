@@ -30,7 +30,7 @@ class TrainingData:
     identity: str  # layout.dataset_identity of the dataset
     n_drives: int
     n_train_windows: int
-    fps: float  # Hz of the training videos
+    fps: float  # median frame rate (Hz) of the training videos
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,8 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from sim.drive import SimConfig
+from sim.imaging import ImagingConfig
 from sim.road import RoadConfig
 from sim.scene import SceneConfig
+from sim.variety import DriveVariety
 from sim.vehicle import VEHICLES, Camera
 from sim.video import CODECS, DEFAULT_CODEC
 
@@ -30,18 +32,24 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class DriveConfig:
-    """Each drive draws a vehicle and a speed (m/s) uniformly from these."""
+    """Drive length (s). With ``[variety] enabled = false`` each drive draws one of the preset
+    ``vehicles`` and a speed (m/s) uniformly from ``speed_mps`` (the presets' camera is
+    ``[camera]``); with variety on, ``[variety]`` draws the car, camera and speed instead."""
 
     # At least 6 s: the fidelity comparison needs 4 s after trimming the filter edges.
     duration_s: float = dataclasses.field(default=30.0, metadata={"range": (6.0, 3600.0)})
-    speed_mps: tuple[float, float] = dataclasses.field(default=(8.0, 20.0), metadata={"range": (5.0, 25.0)})
+    speed_mps: tuple[float, float] = dataclasses.field(default=(8.0, 20.0), metadata={"range": (3.0, 35.0)})
     vehicles: tuple[str, ...] = dataclasses.field(
         default=("sedan", "suv", "compact"), metadata={"choices": tuple(sorted(VEHICLES))})
 
 
 @dataclasses.dataclass(frozen=True)
 class VideoConfig:
+    """The codec of drives that ``[imaging]`` leaves lossless, and the most pixels a frame is
+    rendered at (larger outputs are rendered at this many and resized: render cost stays flat)."""
+
     codec: str = dataclasses.field(default=DEFAULT_CODEC, metadata={"choices": tuple(CODECS)})
+    max_render_pixels: int = dataclasses.field(default=640 * 360, metadata={"range": (64 * 48, 3840 * 2160)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,14 +69,32 @@ class GenerateConfig:
     scene: SceneConfig = dataclasses.field(default_factory=SceneConfig)
     video: VideoConfig = dataclasses.field(default_factory=VideoConfig)
     split: SplitConfig = dataclasses.field(default_factory=SplitConfig)
+    variety: DriveVariety = dataclasses.field(default_factory=DriveVariety)
+    imaging: ImagingConfig = dataclasses.field(default_factory=ImagingConfig)
 
     def check(self) -> GenerateConfig:
         """Cross-field rules that no single field can express."""
-        fps, imu, phys = self.camera.fps, self.sim.imu_hz, self.sim.physics_hz
-        if phys % fps or phys % imu:
-            raise ConfigError(
-                f"sim.physics_hz: {phys} must be a multiple of camera.fps ({fps}) and of "
-                f"sim.imu_hz ({imu})")
+        imu, phys = self.sim.imu_hz, self.sim.physics_hz
+        rates = [self.camera.fps]
+        if self.variety.enabled:
+            rates = [int(k) for k, w in self.variety.camera.fps_weights.items() if w > 0]
+            try:
+                self.variety.check()
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        for fps in rates:
+            if phys % fps or phys % imu:
+                raise ConfigError(
+                    f"sim.physics_hz: {phys} must be a multiple of every camera frame rate ({fps}) and of "
+                    f"sim.imu_hz ({imu})")
+        lossy = self.imaging.enabled and self.imaging.lossy_prob > 0
+        if lossy and not self.variety.enabled and (self.camera.width % 2 or self.camera.height % 2):
+            raise ConfigError(f"camera.width: {self.camera.width}x{self.camera.height} px is odd; lossy H.264 "
+                              "([imaging] lossy_prob > 0) needs even sizes")
+        if lossy and CODECS[self.video.codec][0] != ".mp4":
+            raise ConfigError(f"video.codec: {self.video.codec} writes {CODECS[self.video.codec][0]} files, but "
+                              "[imaging] encodes some drives as lossy H.264 (.mp4); choose an .mp4 codec or set "
+                              "imaging.lossy_prob = 0")
         return self
 
 

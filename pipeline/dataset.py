@@ -2,7 +2,7 @@
 
 ``Dataset.open(root)`` reads the typed ``info.json`` and the manifest and refuses bad
 content with one InputError naming the file: wrong types, unknown splits, duplicate or
-malformed drive ids, non-finite mounts, a frame rate that disagrees with the manifest.
+malformed drive ids, non-finite mounts or intrinsics, frame rates or sizes out of range.
 Per drive, ``check_video`` compares the video with the fingerprint recorded at generate
 (frames, size, frame rate, bytes, SHA-256), so a swapped, cut or re-encoded video is found,
 and ``events`` refuses unknown labels.
@@ -28,18 +28,11 @@ from pipeline.io import InputError, atomic_write_text, file_sha256
 @dataclasses.dataclass(frozen=True)
 class InfoJson:
     """What a dataset is. ``format_version`` is the layout's (a reader refuses another
-    major); ``codebase_version`` is the roadvib version that wrote it."""
+    major); ``codebase_version`` is the roadvib version that wrote it. Cameras vary per
+    drive: their size, rate and intrinsics are in the manifest."""
 
     format_version: str
     codebase_version: str
-    fps: int = dataclasses.field(metadata={"range": (1, 1000)})  # Hz
-    width: int = dataclasses.field(metadata={"range": (64, 8192)})  # px
-    height: int = dataclasses.field(metadata={"range": (48, 8192)})  # px
-    fx: float = dataclasses.field(metadata={"range": (1.0, 1e5)})  # px
-    fy: float = dataclasses.field(metadata={"range": (1.0, 1e5)})  # px
-    cx: float = dataclasses.field(metadata={"range": (0.0, 8192.0)})  # px
-    cy: float = dataclasses.field(metadata={"range": (0.0, 8192.0)})  # px
-    fovy_deg: float = dataclasses.field(metadata={"range": (1.0, 179.0)})
     imu_hz: int = dataclasses.field(metadata={"range": (1, 100000)})
     classes: tuple[str, ...]
     video: str
@@ -51,9 +44,6 @@ class InfoJson:
     @property
     def identity(self) -> str:
         return layout.dataset_identity(self.config_hash, self.seed)
-
-    def intrinsics(self) -> Intrinsics:
-        return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height)
 
     def save(self, root: Path) -> None:
         atomic_write_text(layout.INFO.at(root), json.dumps(to_dict(self), indent=2))
@@ -108,12 +98,14 @@ def check_manifest(drives: pd.DataFrame, info: InfoJson, where: Path) -> pd.Data
     if splits:
         raise InputError(f"{where}: unknown split(s) {', '.join(map(str, splits))}; "
                          f"allowed: {', '.join(layout.SPLITS)}")
-    layout.check_finite(drives, ["cam_height_m", "duration_s", "speed_mps", "fps", "n_frames"], where, positive=True)
-    layout.check_finite(drives, ["cam_tilt_deg", "cam_lever_m"], where)
-    wrong_fps = drives[~np.isclose(drives.fps.to_numpy(float), info.fps)]
-    if len(wrong_fps):
-        d = wrong_fps.iloc[0]
-        raise InputError(f"{where}: {d.drive_id} was recorded at {d.fps:g} Hz, {layout.INFO.path} says {info.fps} Hz")
+    layout.check_finite(drives, ["cam_height_m", "duration_s", "speed_mps", "fps", "n_frames", "fx", "fy",
+                                 "width", "height"], where, positive=True)
+    layout.check_finite(drives, ["cam_tilt_deg", "cam_lever_m", "cx", "cy", "k1", "k2"], where)
+    bad = drives[(drives.fps < 1) | (drives.fps > 1000) | (drives.width < 64) | (drives.height < 48)]
+    if len(bad):
+        d = bad.iloc[0]
+        raise InputError(f"{where}: {d.drive_id}: {d.width}x{d.height} px at {d.fps:g} Hz is not a camera roadvib "
+                         "reads (at least 64x48 px, 1-1000 Hz)")
     return drives.reset_index(drop=True)
 
 
@@ -144,13 +136,29 @@ class Dataset:
         return layout.drive_dir(self.root, did)
 
     def video_path(self, did: str) -> Path:
-        return layout.VIDEO.at(self.root, drive_id=did, video=self.info.video)
+        return layout.VIDEO.at(self.root, drive_id=did, video=str(self.row(did).video))
 
     def features_dir(self, method: str) -> Path:
         return layout.features_dir(self.root, method)
 
     def mount(self, did: str) -> Mount:
         return mount_of(self.row(did))
+
+    def intrinsics(self, did: str) -> Intrinsics:
+        """The drive's camera: pinhole intrinsics at the image centre (px) and its radial k1, k2."""
+        return intrinsics_of(self.row(did))
+
+    def fps(self, did: str) -> float:
+        return float(self.row(did).fps)
+
+    def typical_camera(self) -> Intrinsics:
+        """A camera of the dataset's commonest frame size: its pinhole drive of the median focal
+        length (a lens-free one if there is any), for videos of that size whose camera is unknown."""
+        size = self.drives.groupby(["width", "height"]).size().idxmax()
+        same = self.drives[(self.drives.width == size[0]) & (self.drives.height == size[1])]
+        pinhole = same[(same.k1 == 0) & (same.k2 == 0)]
+        pick = (pinhole if len(pinhole) else same).sort_values("fy")
+        return intrinsics_of(pick.iloc[len(pick) // 2])
 
     def median_mount(self) -> Mount:
         m = self.drives[["cam_height_m", "cam_tilt_deg", "cam_lever_m"]].median()
@@ -175,6 +183,12 @@ def read_drive_meta(root: Path, did: str) -> dict | None:
     return meta if isinstance(meta, dict) and meta.get("schema") == layout.DRIVE_META.schema else None
 
 
+def intrinsics_of(row) -> Intrinsics:
+    """Intrinsics from a manifest row (fx, fy, cx, cy, width, height, k1, k2)."""
+    return Intrinsics(float(row.fx), float(row.fy), float(row.cx), float(row.cy), int(row.width), int(row.height),
+                      k1=float(row.k1), k2=float(row.k2))
+
+
 def mount_of(row) -> Mount:
     """A camera mount from a manifest row (or any object with the cam_* fields)."""
     return Mount(height_m=float(row.cam_height_m), tilt_deg=float(row.cam_tilt_deg), lever_m=float(row.cam_lever_m))
@@ -195,7 +209,7 @@ def check_video(path: Path, row: pd.Series) -> None:
         c = container_info(path)
     except VideoError as exc:
         raise InputError(str(exc)) from None
-    if c.n_frames != row.n_frames:
+    if c.n_frames != row.video_frames or c.n_frames != row.n_frames:
         raise InputError(f"{path}: {c.n_frames} frames, the manifest says {row.n_frames} (cut or replaced?)")
     if (c.width, c.height) != (row.width, row.height):
         raise InputError(f"{path}: {c.width}x{c.height} px, the manifest says {row.width}x{row.height}")

@@ -1,7 +1,8 @@
 """`pipeline evaluate DATA --model MODEL [--split S] --out DIR`: a model judged on a dataset.
 
 Every drive's video of the split is scored through exactly the code of `pipeline score`
-(never through cached features) into ``DIR/drives/<drive_id>/`` and judged against the
+(never through cached features), with the drive's recorded camera (intrinsics, lens, mount)
+as a user would describe it, into ``DIR/drives/<drive_id>/`` and judged against the
 drive's ``events.parquet`` (``pipeline.judge``). ``DIR/metrics.json`` holds the overall
 figures and the same figures sliced by every factor the manifest records (speed bin,
 vehicle, camera, fps, size, codec, surface, overlay, traffic ...); ``DIR/slices.csv`` is that
@@ -27,21 +28,23 @@ from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text
 from pipeline.judge import judge, true_events
 from pipeline.outputs import check_out_dir, folder_lock
-from pipeline.scoring import load_model, score_video
+from pipeline.scoring import CameraSpec, load_model, score_video
 
 #: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
 FACTORS = {
     "speed_mps": ("speed_mps", (0, 8, 12, 16, 20, 25, 30, 40)),
-    "vehicle": ("vehicle", None), "lens": ("lens", None), "fps": ("fps", None), "size": ("size", None),
+    "vehicle": ("vehicle", None), "held_out": ("held_out", None), "bounce_hz": ("bounce_hz", (0, 1.1, 1.4, 1.8, 5)),
+    "mass_kg": ("mass_kg", (0, 1500, 2000, 2500, 5000)), "lens": ("lens", None), "fps": ("fps", None),
+    "size": ("size", None),
     "cam_height_m": ("cam_height_m", (0, 1.1, 1.4, 1.7, 2.0, 3.0)), "codec": ("codec", None),
     "crf": ("crf", (0, 20, 26, 32, 60)), "surface": ("surface", None), "overlay": ("overlay", None),
     "traffic": ("traffic", None), "noise": ("noise_sigma", (0, 1, 3, 6, 100)), "dusk": ("dusk", None),
 }
 
 
-def evaluate_task(video: str, model_dir: str, out: str) -> str:
-    """Score one drive's video into its own result set (runs in a worker)."""
-    score_video(Path(video), Path(model_dir), Path(out), progress=False)
+def evaluate_task(video: str, model_dir: str, out: str, camera: CameraSpec, force: bool) -> str:
+    """Score one drive's video, with its known camera, into its own result set (runs in a worker)."""
+    score_video(Path(video), Path(model_dir), Path(out), progress=False, force=force, camera=camera)
     return out
 
 
@@ -80,20 +83,31 @@ def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
 
 
 def evaluate(root: Path, model_dir: Path, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
-             progress: bool = True) -> dict:
-    """Score the split's drives (resuming) and judge them; returns what metrics.json holds."""
+             progress: bool = True, force: bool = False) -> dict:
+    """Score the split's drives (resuming; ``force`` rescores drives that hold another model's
+    results) and judge them; returns what metrics.json holds."""
     ds = Dataset.open(root)
     model = load_model(model_dir)  # refuses a bad model before any video work
     ids = ds.ids(split) if split != "all" else ds.ids()
     if not ids:
         raise InputError(f"{root}: no drives in split {split!r}")
-    check_out_dir(out)
     for did in ids:
         ds.check_video(did)
+    check_out_dir(out)
     args = [(str(ds.video_path(did)), os.path.abspath(model_dir),
-             os.path.abspath(Path(out) / layout.EVAL_DRIVE.format(drive_id=did))) for did in ids]
-    with folder_lock(out), tqdm(total=len(ids), unit="drive", desc="evaluate", disable=not progress) as bar:
-        run_tasks(evaluate_task, args, ex, root, on_done=lambda _: bar.update())
+             os.path.abspath(Path(out) / layout.EVAL_DRIVE.format(drive_id=did)),
+             CameraSpec(ds.intrinsics(did), ds.mount(did)), force) for did in ids]
+    with folder_lock(out):
+        with tqdm(total=len(ids), unit="drive", desc="evaluate", disable=not progress) as bar:
+            run_tasks(evaluate_task, args, ex, root, on_done=lambda _: bar.update())
+        result, rows = judge_all(ds, ids, out, model, split, model_dir)
+        atomic_write_text(layout.EVAL_METRICS.at(out), json.dumps(result, indent=2, default=_plain))
+        atomic_write_text(layout.EVAL_SLICES.at(out), pd.DataFrame(rows).to_csv(index=False, float_format="%.4f"))
+    return result
+
+
+def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_dir: Path) -> tuple[dict, list[dict]]:
+    """metrics.json's content and slices.csv's rows from the scored drives."""
     wcfg = model.card.windows
     tables = {did: drive_table(ds, did, out, wcfg.length_s) for did in ids}
     windows = pd.concat([t[0] for t in tables.values()], ignore_index=True)
@@ -111,9 +125,7 @@ def evaluate(root: Path, model_dir: Path, out: Path, split: str = "test", ex: Ex
                       truth[truth.drive_id.isin(sel)], wcfg.hop_s)
             result["slices"][factor][value] = m
             rows.append(flat_row(factor, value, len(sel), m))
-    atomic_write_text(layout.EVAL_METRICS.at(out), json.dumps(result, indent=2, default=_plain))
-    atomic_write_text(layout.EVAL_SLICES.at(out), pd.DataFrame(rows).to_csv(index=False, float_format="%.4f"))
-    return result
+    return result, rows
 
 
 def _plain(v):
@@ -139,12 +151,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="test", choices=(*layout.SPLITS, "all"), help="which drives to judge")
     p.add_argument("--out", required=True, type=Path, help="folder for per-drive scores, metrics.json, slices.csv")
     executor.add_arguments(p)
+    p.add_argument("--force", action="store_true", help="rescore drives whose results in --out came from other inputs")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     ex = executor.from_args(args)
-    evaluate(args.data, args.model, args.out, args.split, ex, progress=not args.quiet)
+    evaluate(args.data, args.model, args.out, args.split, ex, progress=not args.quiet, force=args.force)
     if not args.quiet:
         print_slices(args.out)
         print(f"metrics.json and slices.csv in {args.out}")

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from features.extract import DEFAULT_METHOD, METHODS, Method, get_method, video_motion
+from features.extract import DEFAULT_METHOD, METHODS, Method, get_method, video_motion, working_intrinsics
 from features.fidelity import fidelity
 from features.motion import (
     MOTION_MODEL_VERSION,
@@ -35,6 +35,7 @@ from features.motion import (
     band_components,
     fit_calibration,
 )
+from features.quality import QualityConfig, mask_unusable, window_usable
 from features.signal import dynamic_acc, fill_gaps, nyquist_cap
 from features.windows import WindowConfig, drive_windows
 from pipeline import executor, layout
@@ -53,6 +54,7 @@ MAX_IMU_GAP_S = 0.05  # s between good IMU samples that is interpolated (9 lost 
 class FeaturesConfig:
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     windows: WindowConfig = dataclasses.field(default_factory=WindowConfig)
+    quality: QualityConfig = dataclasses.field(default_factory=QualityConfig)
     calibrate: bool = True
 
 
@@ -83,7 +85,7 @@ def compute_motion(ds: Dataset, method: Method, cfg: MotionConfig, executor: Exe
         path = layout.MOTION.at(ds.root, method=method.name, drive_id=d.drive_id)
         if parquet_metadata(path).get("identity") != identity:
             args.append((os.path.abspath(ds.root), d.drive_id, str(ds.video_path(d.drive_id)), method.name, cfg,
-                         ds.info.intrinsics(), ds.mount(d.drive_id), identity))
+                         ds.intrinsics(d.drive_id), ds.mount(d.drive_id), identity))
     bar = tqdm(total=len(ds.drives), initial=len(ds.drives) - len(args), unit="drive",
                desc=f"features {method.name}", disable=not progress)
     run_tasks(motion_task, args, executor, ds.root, on_done=lambda _: bar.update())
@@ -137,10 +139,11 @@ def read_inputs(ds: Dataset, progress: bool = True) -> DriveInputs:
 
 
 def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveInputs, report: bool) -> dict:
-    """Calibration, acceleration, windows and fidelity for one method (motion computed)."""
+    """Calibration, acceleration, windows and fidelity for one method (motion computed).
+    Each drive has its own camera: its frame rate and focal length come from the manifest."""
     root, info, drives = ds.root, ds.info, ds.drives
     fdir = ds.features_dir(method.name)
-    fps = float(info.fps)
+    fps = {d: ds.fps(d) for d in drives.drive_id}
     imus, events, truths = inputs.imus, inputs.events, inputs.truths
     # Every input is read (and checked) before anything is written.
     motions = {d: layout.MOTION.read(root, method=method.name, drive_id=d) for d in drives.drive_id}
@@ -149,35 +152,36 @@ def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveIn
     calibration = Calibration()
     train = ds.ids("train")
     if method.flow is not None and cfg.calibrate and train:
-        span = (calibration.bands[0][0], nyquist_cap(calibration.bands[-1][1], fps))
-        comps = [band_components(motions[d], fps, mounts[d], calibration.bands) for d in train]
-        targets = [imu_target(imus[d], motions[d].t.to_numpy(), fps, span) for d in train]
+        comps = [band_components(motions[d], fps[d], mounts[d], calibration.bands) for d in train]
+        targets = [imu_target(imus[d], motions[d].t.to_numpy(), fps[d],
+                              (calibration.bands[0][0], nyquist_cap(calibration.bands[-1][1], fps[d]))) for d in train]
         calibration = fit_calibration(comps, targets, train, calibration.bands)
     atomic_write_text(layout.CALIBRATION.at(root, method=method.name),
                       json.dumps({"schema": layout.CALIBRATION.schema, **calibration.to_dict()}, indent=2))
 
     windows, accels = [], {}
     for d in drives.itertuples():
-        acc = acceleration(motions[d.drive_id], fps, mounts[d.drive_id], calibration, fy=info.fy)
+        acc = acceleration(motions[d.drive_id], fps[d.drive_id], mounts[d.drive_id], calibration,
+                           fy=working_intrinsics(ds.intrinsics(d.drive_id), cfg.motion).fy)
         accels[d.drive_id] = acc
         layout.ACCEL.write(acc, root, {"units": method.units}, method=method.name, drive_id=d.drive_id)
-        windows.append(drive_windows(acc, fps, imus[d.drive_id], events[d.drive_id], d.drive_id, d.split,
-                                     float(d.duration_s), cfg.windows, odometry=truths[d.drive_id]))
+        windows.append(usable_windows(acc, motions[d.drive_id], fps[d.drive_id], imus[d.drive_id],
+                                      events[d.drive_id], d, cfg, truths[d.drive_id]))
     table = pd.concat(windows, ignore_index=True)
     # Everything the windows were made with travels with them: train copies it into the model card.
     layout.WINDOWS.write(table, root, {
         "method": method.name, "units": method.units, "window": json.dumps(to_dict(cfg.windows)),
         "motion": json.dumps(to_dict(cfg.motion)), "calibration": json.dumps(calibration.to_dict()),
-        "intrinsics": json.dumps(dataclasses.asdict(info.intrinsics())), "dataset": info.identity,
-        "fps": repr(fps)}, method=method.name)
+        "quality": json.dumps(to_dict(cfg.quality)),
+        "dataset": info.identity}, method=method.name)
 
     test = ds.ids("test")
     per_drive = {}
     for did in test:
         acc, imu = accels[did], imus[did]
         t, a = acc.t.to_numpy(), acc.a_z.to_numpy()
-        cam = fidelity(t, a, fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
-        cg = fidelity(t, a, fps, imu.t.to_numpy(), imu.acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
+        cam = fidelity(t, a, fps[did], imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
+        cg = fidelity(t, a, fps[did], imu.t.to_numpy(), imu.acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S)
         per_drive[did] = {"camera_mount": cam, "cg": cg}
     summary = summarize(per_drive, method)
     result = {"schema": layout.FIDELITY.schema, "method": method.name, "units": method.units,
@@ -189,9 +193,21 @@ def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveIn
     if report and test:
         from pipeline.report import fidelity_figures
 
-        fidelity_figures(fdir, method, accels[test[0]], imus[test[0]], events[test[0]], test[0], fps,
+        fidelity_figures(fdir, method, accels[test[0]], imus[test[0]], events[test[0]], test[0], fps[test[0]],
                          per_drive[test[0]], FIDELITY_BAND)
     return result
+
+
+def usable_windows(acc: pd.DataFrame, motion: pd.DataFrame, fps: float, imu: pd.DataFrame, events: pd.DataFrame,
+                   drive, cfg: FeaturesConfig, odometry: pd.DataFrame) -> pd.DataFrame:
+    """A drive's windows from its acceleration blanked where the flow is unusable, keeping
+    only the windows `pipeline score` would classify (the rest it calls unknown)."""
+    masked = mask_unusable(acc, motion, cfg.quality)
+    w = drive_windows(masked, fps, imu, events, drive.drive_id, drive.split, float(drive.duration_s), cfg.windows,
+                      odometry=odometry)
+    keep = window_usable(masked.t.to_numpy(), masked.usable.to_numpy(), w.t_start.to_numpy(), cfg.windows.length_s,
+                         cfg.quality.min_share)
+    return w[keep].reset_index(drop=True)
 
 
 def summarize(per_drive: dict, method: Method) -> dict:

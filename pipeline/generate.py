@@ -36,6 +36,8 @@ from pipeline.dataset import InfoJson, read_drive_meta, video_fingerprint
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text, remove_dead_temps, temp_path
 from pipeline.outputs import check_out_dir, folder_lock
+from sim.imaging import IMAGING_OFF, ImagingDraw, sample_imaging
+from sim.variety import DriveDraw
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,10 +48,12 @@ class DrivePlan:
     index: int
     drive_id: str
     seed: int
-    vehicle: str
+    vehicle: str  # a preset's name, or "sampled" for a car drawn by [variety]
     speed_mps: float
     duration_s: float
     split: str
+    draw: DriveDraw | None = None  # the car, camera and speed drawn by [variety] (None: presets)
+    imaging: ImagingDraw = IMAGING_OFF  # the post-render effects and codec quality drawn by [imaging]
 
 
 def split_pattern(val: float, test: float, n: int = 20) -> list[str]:
@@ -64,16 +68,29 @@ def split_pattern(val: float, test: float, n: int = 20) -> list[str]:
 
 
 def plan_drives(cfg: GenerateConfig, n: int, seed: int) -> list[DrivePlan]:
+    """Drive i's plan from (seed, i) alone. Its streams: 0 preset choice, 1 drive seed (road,
+    scene, render), 2 [variety], 3 [imaging]; new streams keep the earlier ones' draws."""
     pattern = split_pattern(cfg.split.val_fraction, cfg.split.test_fraction)
     plans = []
     for i in range(n):
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, 0)))
+        def stream(k: int, i: int = i) -> np.random.Generator:
+            return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, k)))
+
+        rng = stream(0)
         drive_seed = int(np.random.SeedSequence(seed, spawn_key=(i, 1)).generate_state(1)[0])
-        plans.append(DrivePlan(
-            index=i, drive_id=layout.drive_id(i), seed=drive_seed,
-            vehicle=str(rng.choice(cfg.drive.vehicles)),
-            speed_mps=round(float(rng.uniform(*cfg.drive.speed_mps)), 3),
-            duration_s=cfg.drive.duration_s, split=pattern[i % len(pattern)]))
+        split = pattern[i % len(pattern)]
+        vehicle = str(rng.choice(cfg.drive.vehicles))
+        speed = round(float(rng.uniform(*cfg.drive.speed_mps)), 3)
+        draw = None
+        if cfg.variety.enabled:
+            draw = cfg.variety.sample(stream(2), cfg.variety.inside_holdout(split))
+            vehicle, speed = "sampled", draw.speed_mps
+        imaging = sample_imaging(cfg.imaging, stream(3))
+        if draw is not None and draw.camera.wide:  # the wide lens is the camera's: it replaces [imaging]'s
+            imaging = dataclasses.replace(imaging, barrel=draw.camera.barrel, k2_share=draw.camera.k2_share)
+        plans.append(DrivePlan(index=i, drive_id=layout.drive_id(i), seed=drive_seed, vehicle=vehicle,
+                               speed_mps=speed, duration_s=cfg.drive.duration_s, split=split, draw=draw,
+                               imaging=imaging))
     return plans
 
 
@@ -96,11 +113,27 @@ def drive_is_complete(root: Path, plan: DrivePlan, identity: str) -> bool:
         return False
 
 
+def drive_setup(plan: DrivePlan, cfg: GenerateConfig):
+    """(vehicle, output camera, frame effects) of a plan: the presets and ``[camera]``, or
+    the [variety] draw; the effects say at what size and field of view to render."""
+    from sim.imaging import FrameEffects
+    from sim.vehicle import derive_vehicle, get_vehicle
+
+    if plan.draw is None:
+        vehicle, camera = get_vehicle(plan.vehicle), cfg.camera
+    else:
+        vehicle, camera = derive_vehicle(plan.draw.vehicle, plan.draw.camera), plan.draw.camera.camera()
+    rng = np.random.default_rng(np.random.SeedSequence(plan.seed, spawn_key=(7,)))
+    effects = FrameEffects(plan.imaging, camera.width, camera.height, camera.fps, rng, fovy_deg=camera.fovy_deg,
+                           max_pixels=cfg.video.max_render_pixels)
+    return vehicle, camera, effects
+
+
 def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: str) -> dict:
     """Simulate, render and write one drive (runs in a worker process)."""
     import sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
     from sim.drive import DriveSpec, run_drive
-    from sim.vehicle import get_vehicle
+    from sim.vehicle import Camera
     from sim.video import VideoWriter, video_name
 
     root = Path(root)
@@ -108,19 +141,25 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
     tmp = temp_path(final)
     tmp.mkdir()
     try:
-        spec = DriveSpec(vehicle=get_vehicle(plan.vehicle), speed_mps=plan.speed_mps,
-                         duration_s=plan.duration_s, seed=plan.seed)
-        cam = cfg.camera
-        video = video_name(cfg.video.codec)
+        vehicle, cam, effects = drive_setup(plan, cfg)
+        spec = DriveSpec(vehicle=vehicle, speed_mps=plan.speed_mps, duration_s=plan.duration_s, seed=plan.seed)
+        (rw, rh), render_fovy = effects.render_wh, effects.render_fovy_deg
+        render_cam = Camera(width=rw, height=rh, fps=cam.fps, fovy_deg=render_fovy)
+        lossy = plan.imaging.crf > 0
+        codec = "h264lossy" if lossy else cfg.video.codec
+        video = video_name(codec)
         t0 = time.perf_counter()
-        with VideoWriter(tmp / video, cam.fps, cam.width, cam.height, cfg.video.codec) as writer:
-            result = run_drive(spec, cam, cfg.sim, cfg.road, cfg.scene, frame_sink=writer.write)
+        with VideoWriter(tmp / video, cam.fps, cam.width, cam.height, codec,
+                         **({"crf": plan.imaging.crf, "preset": plan.imaging.preset} if lossy else {})) as writer:
+            counter = iter(range(1 << 62))
+            result = run_drive(spec, render_cam, cfg.sim, cfg.road, cfg.scene,
+                               frame_sink=lambda rgb: writer.write(effects.apply(rgb, next(counter))))
         road = pd.DataFrame({"x": result.road.x, "z_left": result.road.z[0], "z_right": result.road.z[1]})
         tables = {"imu": result.imu, "truth": result.truth, "events": result.events,
                   "segments": result.segments, "road": road.astype("float32")}
         for t in layout.DRIVE_TABLES:  # the temp folder stands in for drives/<id> until the rename
             t.write_to(tables[t.name], tmp / Path(t.path).name)
-        row = {**dataclasses.asdict(plan), "n_frames": result.n_frames,
+        row = {**drive_record(plan, vehicle, cam, effects, codec, result), "n_frames": result.n_frames,
                "n_events": int(len(result.events)), "video": video, **video_fingerprint(tmp / video)}
         meta = {"schema": layout.DRIVE_META.schema, **row, "identity": identity, "timings_s": result.timings,
                 "wall_s": time.perf_counter() - t0}
@@ -134,8 +173,42 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
     return row
 
 
+def drive_record(plan: DrivePlan, vehicle, cam, effects, codec: str, result) -> dict:
+    """A drive's sampled values, flat, for drives.parquet and drive.json: the plan, the car,
+    the camera (intrinsics at the image centre in px, the lens applied: OpenCV radial k1, k2),
+    its mount (m, deg), the main image effects (every one is in ``plan.imaging``), the codec
+    and the scene."""
+    k = Intrinsics.from_fov(cam.width, cam.height, cam.fovy_deg)
+    im = plan.imaging
+    overlay = "+".join(name for name, on in (("hood", im.hood), ("stamp", im.stamp)) if on) or "none"
+    draw = plan.draw.to_record() if plan.draw is not None else {}
+    return {
+        **draw,  # every value [variety] drew; the columns below are measured on the built car and camera
+        "drive_id": plan.drive_id, "split": plan.split, "seed": plan.seed, "vehicle": plan.vehicle,
+        "speed_mps": plan.speed_mps, "duration_s": plan.duration_s,
+        "fps": float(cam.fps), "width": cam.width, "height": cam.height, "fovy_deg": float(cam.fovy_deg),
+        "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "k1": float(effects.k1), "k2": float(effects.k2),
+        "barrel": float(im.barrel), "k2_share": float(im.k2_share),  # the lens applied, whoever drew it
+        "lens": "wide" if plan.draw is not None and plan.draw.camera.wide else ("mild" if im.barrel else "pinhole"),
+        # The camera mount, for turning image motion into metres.
+        "cam_height_m": vehicle.origin_height_m + vehicle.camera_pos[2], "cam_tilt_deg": vehicle.camera_pitch_deg,
+        "cam_roll_deg": vehicle.camera_roll_deg, "cam_yaw_deg": vehicle.camera_yaw_deg,
+        "cam_lever_m": vehicle.camera_pos[0] - vehicle.sprung_com()[0],
+        "mass_kg": float(vehicle.mass_kg), "bounce_hz": float(draw.get("bounce_hz", np.mean(vehicle.ride_hz))),
+        "damping_ratio": float(draw.get("damping_ratio", vehicle.damping_ratio)),
+        "wheelbase_m": float(vehicle.wheelbase), "track_m": float(vehicle.track_m),
+        "tyre_stiffness": float(vehicle.tyre_stiffness), "held_out": bool(draw.get("held_out", False)),
+        "noise_sigma": float(im.noise_sigma), "exposure_s": float(im.exposure_s), "gain": float(im.gain),
+        "contrast": float(im.contrast), "gamma": float(im.gamma), "ae_drift": float(im.ae_drift),
+        "vignetting": float(im.vignetting), "overlay": overlay,
+        "codec": codec, "crf": int(im.crf), "preset": im.preset or "-",
+        **result.scene,
+    }
+
+
 def _check_existing(root: Path, identity: str) -> None:
-    check_out_dir(root)
+    """Refuse a folder holding something else: another dataset (by its info.json, or, if a
+    killed run left no manifest yet, by any drive's drive.json), or files that are no dataset."""
     info = layout.INFO.at(root)
     if info.exists():
         try:
@@ -144,13 +217,17 @@ def _check_existing(root: Path, identity: str) -> None:
                 raise ValueError
         except (ValueError, UnicodeDecodeError):
             raise InputError(f"{info}: corrupt; move it away to rebuild the manifest") from None
-        old = f"{data.get('config_hash')}-{data.get('seed')}"
-        if old != identity:
+        if layout.dataset_identity(data.get("config_hash"), data.get("seed")) != identity:
             raise InputError(
                 f"{root} holds a dataset made with other settings (config {data.get('config_hash')}, "
                 f"seed {data.get('seed')}); choose another --out or remove it")
-    elif root.exists() and any(root.iterdir()) and not (root / "drives").is_dir():
+    elif root.is_dir() and any(root.iterdir()) and not (root / "drives").is_dir():
         raise InputError(f"{root} exists and is not a roadvib dataset; choose another --out")
+    for meta_path in sorted((root / "drives").glob("drive_*/drive.json")) if root.is_dir() else []:
+        meta = read_drive_meta(root, meta_path.parent.name)
+        if meta is not None and meta.get("identity") != identity:
+            raise InputError(f"{meta_path.parent}: made with other settings by an earlier, unfinished run; "
+                             "rerun that command to finish it, or choose another --out")
 
 
 def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Executor = IN_PROCESS,
@@ -159,8 +236,12 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Execu
     is where the drives run."""
     root = Path(root)
     identity = dataset_identity(cfg, seed)
+    try:
+        plans = plan_drives(cfg, n, seed)  # before anything is written: a draw can fail on the ranges
+    except ValueError as exc:
+        raise ConfigError(f"variety: {exc}") from None
     _check_existing(root, identity)
-    plans = plan_drives(cfg, n, seed)
+    check_out_dir(root)
     (root / "drives").mkdir(parents=True, exist_ok=True)
     with folder_lock(root, "--out"):
         for folder in (root / "drives", root / "meta"):
@@ -175,34 +256,19 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Execu
 
 
 def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed: int) -> pd.DataFrame:
-    """``drives.parquet`` (with each video's fingerprint) and then ``info.json``, from the
-    finished drive folders."""
-    from sim.vehicle import get_vehicle
-
+    """``drives.parquet`` (every drive's sampled values and its video's fingerprint, from
+    its ``drive.json``) and then ``info.json``, from the finished drive folders."""
     rows = []
     for p in plans:
         meta = read_drive_meta(root, p.drive_id)
         if meta is None:
             raise InputError(f"{layout.DRIVE_META.at(root, drive_id=p.drive_id)}: missing or unreadable after its "
                              "drive finished; rerun the same command")
-        v = get_vehicle(p.vehicle)
-        rows.append({"drive_id": p.drive_id, "split": p.split, "seed": p.seed,
-                     "vehicle": p.vehicle, "speed_mps": p.speed_mps,
-                     "duration_s": p.duration_s, "n_frames": meta["n_frames"],
-                     "n_events": meta["n_events"],
-                     # The camera mount, for turning image motion into metres.
-                     "cam_height_m": v.origin_height_m + v.camera_pos[2],
-                     "cam_tilt_deg": v.camera_pitch_deg,
-                     "cam_lever_m": v.camera_pos[0] - v.sprung_com()[0],
-                     **{k: meta[k] for k in ("fps", "width", "height", "video", "video_frames", "video_bytes",
-                                             "video_sha256")}})
+        rows.append({k: v for k, v in meta.items() if k not in ("schema", "identity", "timings_s", "wall_s")})
     drives = pd.DataFrame(rows)
     layout.DRIVES.write(drives, root)
-    cam = cfg.camera
-    k = Intrinsics.from_fov(cam.width, cam.height, cam.fovy_deg)  # MuJoCo: square pixels about the centre
     InfoJson(
-        format_version=layout.DATASET_FORMAT, codebase_version=layout.package_version(), fps=cam.fps,
-        width=cam.width, height=cam.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, fovy_deg=cam.fovy_deg,
+        format_version=layout.DATASET_FORMAT, codebase_version=layout.package_version(),
         imu_hz=cfg.sim.imu_hz, classes=layout.CLASSES, video=rows[0]["video"],
         seed=seed, n_drives=len(plans), config_hash=config_hash(cfg), config=to_dict(cfg),
     ).save(root)

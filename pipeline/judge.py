@@ -1,5 +1,5 @@
-"""Judging detections against a dataset's exact labels: the metrics of `pipeline train`
-and `pipeline evaluate`, defined once.
+"""Judging detections against a dataset's exact labels (`pipeline evaluate`; `pipeline
+train` uses the same event rules and true events).
 
 - Window metrics: per-class precision, recall and F1, macro-F1 (windows scored ``unknown``
   are counted apart, as ``unknown_share``, not as a class).
@@ -22,7 +22,7 @@ from pipeline import layout
 from pipeline.dataset import Dataset
 
 EVENT_TOLERANCE_S = 0.5
-UNKNOWN = "unknown"
+UNKNOWN = layout.UNKNOWN
 BLIND = "defect"  # every defect class as one, for class-blind event metrics
 
 

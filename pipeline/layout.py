@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from features.motion import MOTION_COLUMNS
-from features.windows import FEATURE_SCHEMA_VERSION, scalar_feature_names
+from features.windows import DEFECT_LABELS, FEATURE_SCHEMA_VERSION, scalar_feature_names
 from pipeline.io import InputError, read_parquet, write_parquet
 
 #: The dataset layout's version: a reader refuses another major version.
@@ -34,7 +34,9 @@ DATASET_FORMAT = "2.0"
 CLASSES = ("smooth", "rough", "bump", "pothole")
 #: Event labels in ``events.parquet``; every one but smooth (smooth is the absence of events).
 EVENT_LABELS = CLASSES[1:]
-DEFECTS = ("bump", "pothole")
+DEFECTS = DEFECT_LABELS
+#: The label of a window whose optical flow is unusable (score and evaluate).
+UNKNOWN = "unknown"
 SPLITS = ("train", "val", "test")
 #: Plot colour of each class (smooth windows are left blank).
 CLASS_COLOURS = {"smooth": "white", "rough": "tab:olive", "bump": "tab:orange", "pothole": "tab:purple",
@@ -106,9 +108,15 @@ def _cols(spec: str) -> tuple[tuple[str, str], ...]:
 
 # --- a dataset (DATA) ---
 INFO = Artifact("info", "meta/info.json", DATASET_FORMAT)
+#: Every drive's sampled values (plan, camera, mount, car, image effects, codec, scene) and
+#: its video's fingerprint; see pipeline.generate.drive_record.
 DRIVES = Artifact("drives", "meta/drives.parquet", "drives/2", _cols(
     "drive_id:s split:s seed:i vehicle:s speed_mps:f duration_s:f n_frames:i n_events:i "
-    "cam_height_m:f cam_tilt_deg:f cam_lever_m:f fps:f width:i height:i "
+    "fps:f width:i height:i fovy_deg:f fx:f fy:f cx:f cy:f k1:f k2:f lens:s "
+    "cam_height_m:f cam_tilt_deg:f cam_roll_deg:f cam_yaw_deg:f cam_lever_m:f "
+    "mass_kg:f bounce_hz:f damping_ratio:f wheelbase_m:f track_m:f tyre_stiffness:f held_out:b "
+    "noise_sigma:f exposure_s:f gain:f contrast:f gamma:f ae_drift:f vignetting:f overlay:s "
+    "codec:s crf:i preset:s surface:s "
     "video:s video_frames:i video_bytes:i video_sha256:s"))
 DRIVE_DIR = "drives/{drive_id}"
 DRIVE_META = Artifact("drive_meta", "drives/{drive_id}/drive.json", "drive/1")

@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 
 from features.extract import get_method, video_motion
-from features.motion import acceleration
-from features.quality import quality_summary, usable_pairs, window_usable
+from features.motion import Intrinsics, Mount, acceleration
+from features.quality import mask_unusable, quality_summary, window_usable
 from features.video import VideoError, VideoInfo, probe
 from features.windows import camera_windows, window_starts
 from models import checkpoint
@@ -29,8 +29,17 @@ from pipeline.card import ModelCard
 from pipeline.io import InputError, atomic_write_text, file_sha256
 from pipeline.outputs import ResultSet
 
-UNKNOWN = "unknown"
+UNKNOWN = layout.UNKNOWN
 OUTPUTS = tuple(Path(a.path).name for a in layout.SCORE_FILES)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraSpec:
+    """A known camera for a video: its intrinsics (px) and mount, used instead of the model
+    card's training camera (``pipeline evaluate`` knows each drive's)."""
+
+    intrinsics: Intrinsics
+    mount: Mount
 
 
 @dataclasses.dataclass
@@ -62,18 +71,19 @@ def _check_length(video: Path, info: VideoInfo, card: ModelCard) -> None:
         raise VideoError(f"{video}: {info.n_frames} frames at {info.fps:g} Hz is shorter than one {length:g} s window")
 
 
-def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool) -> tuple[pd.DataFrame, pd.DataFrame,
-                                                                                   list[str]]:
+def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool,
+             camera: CameraSpec | None = None) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
     """(motion, acceleration, warnings) of the video, exactly as the card's training did.
     A video of another frame shape comes from another camera: a pinhole of the default
     field of view then stands in for the training camera's intrinsics."""
+    intrinsics, mount = (card.intrinsics, card.mount) if camera is None else (camera.intrinsics, camera.mount)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=max(info.n_frames - 1, 0) or None, unit="frame", desc="score")
     try:
-        motion, info, k = video_motion(video, get_method(card.method), intrinsics=card.intrinsics, mount=card.mount,
+        motion, info, k = video_motion(video, get_method(card.method), intrinsics=intrinsics, mount=mount,
                                        fps=info.fps, cfg=card.motion, strict_intrinsics=False, info=info,
                                        complete=False, progress=bar.update if bar is not None else None)
     finally:
@@ -83,8 +93,8 @@ def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool) -> t
     if info.n_frames and len(motion) + 1 < info.n_frames:
         warnings.append(f"{video}: only {len(motion) + 1} of the {info.n_frames} frames the container lists "
                         "decode (truncated?); scored what decodes")
-    acc = acceleration(motion, info.fps, card.mount, card.calibration_obj(), fy=k.fy)
-    acc["usable"] = usable_pairs(motion, card.quality)
+    acc = acceleration(motion, info.fps, mount, card.calibration_obj(), fy=k.fy)
+    acc = mask_unusable(acc, motion, card.quality)
     if (line := quality_summary(motion, acc["usable"].to_numpy(), card.quality)) is not None:
         warnings.append(f"{video}: {line}")
     return motion, acc, warnings
@@ -99,7 +109,7 @@ def classify(model: LoadedModel, acc: pd.DataFrame, fps: float, duration_s: floa
     if len(starts) == 0:
         raise VideoError(f"{name}: {duration_s:.2f} s is shorter than one {wcfg.length_s:g} s window")
     usable = window_usable(acc.t.to_numpy(), acc.usable.to_numpy(), starts, wcfg.length_s, card.quality.min_share)
-    feats = camera_windows(acc.assign(a_z=acc.a_z.where(acc.usable)), fps, starts, wcfg)
+    feats = camera_windows(acc, fps, starts, wcfg)
     # A window with too few finite samples has an empty feature row; with none anywhere, no columns.
     ok = (feats["rms"].notna().to_numpy() if "rms" in feats else np.zeros(len(starts), bool)) & usable
     probs = np.full((len(starts), len(card.classes)), np.nan)
@@ -116,7 +126,7 @@ def classify(model: LoadedModel, acc: pd.DataFrame, fps: float, duration_s: floa
 
 
 def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = None, progress: bool = True,
-                force: bool = False) -> dict:
+                force: bool = False, camera: CameraSpec | None = None) -> dict:
     """Score ``video`` into ``out``; a truncated video is scored as far as it decodes
     (``warnings`` says so). The model, the video and the output folder are all checked
     before the video is streamed."""
@@ -125,12 +135,13 @@ def score_video(video: Path, model_dir: Path, out: Path, fps: float | None = Non
     info = probe(video, fps)
     _check_length(video, info, model.card)
     identity = json.dumps({"video": file_sha256(video), "model": file_sha256(model.path), "fps": fps,
+                           "camera": None if camera is None else dataclasses.asdict(camera),
                            "version": layout.package_version()}, sort_keys=True)
     with ResultSet(out, OUTPUTS, identity, force) as rs:
         if rs.complete:
             return {"video": str(video), "complete": True, "out": str(out)}
         t0 = time.perf_counter()
-        motion, acc, warnings = estimate(video, info, model.card, progress)
+        motion, acc, warnings = estimate(video, info, model.card, progress, camera)
         duration = (len(motion) + 1) / info.fps
         windows, events = classify(model, acc, info.fps, duration, video.stem)
         wall = time.perf_counter() - t0

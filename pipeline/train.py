@@ -19,7 +19,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from features.extract import DEFAULT_METHOD, METHODS
-from features.motion import Intrinsics, MotionConfig
+from features.motion import MotionConfig
 from features.quality import QualityConfig
 from features.windows import (
     FEATURE_SCHEMA_VERSION,
@@ -64,7 +64,7 @@ def load_windows(ds: Dataset, method: str) -> WindowTable:
     if not meta:
         raise InputError(f"{path}: missing or unreadable (run `pipeline features --data {ds.root} --method {method}`)")
     df = layout.WINDOWS.read(ds.root, method=method)
-    missing = [k for k in ("window", "motion", "calibration", "intrinsics", "dataset") if k not in meta]
+    missing = [k for k in ("window", "motion", "quality", "calibration", "dataset") if k not in meta]
     if missing:
         raise InputError(f"{path}: no {', '.join(missing)} in its metadata (made by an older roadvib); "
                          "rerun `pipeline features`")
@@ -141,13 +141,14 @@ def make_card(ds: Dataset, wt: WindowTable, method: str, inputs_from: str, input
     return ModelCard(
         card_version=layout.MODEL.schema, roadvib_version=layout.package_version(), inputs_from=inputs_from,
         method=method, units=meta.get("units", ""), feature_schema=FEATURE_SCHEMA_VERSION,
-        intrinsics=from_dict(Intrinsics, json.loads(meta["intrinsics"])), mount=ds.median_mount(),
+        intrinsics=ds.typical_camera(), mount=ds.median_mount(),
         motion=from_dict(MotionConfig, json.loads(meta["motion"])), windows=wt.window_config,
-        quality=QualityConfig(), calibration=json.loads(meta["calibration"]), classes=CLASSES, defects=DEFECTS,
+        quality=from_dict(QualityConfig, json.loads(meta["quality"])), calibration=json.loads(meta["calibration"]),
+        classes=CLASSES, defects=DEFECTS,
         scalars=inputs.scalars, log_scalars=inputs.log_scalars, traces=inputs.traces,
         min_event_windows=min_windows, event_tolerance_s=EVENT_TOLERANCE_S,
         training_data=TrainingData(root=str(ds.root.resolve()), identity=ds.info.identity, n_drives=len(ds.drives),
-                                   n_train_windows=n_train, fps=float(ds.info.fps)))
+                                   n_train_windows=n_train, fps=float(ds.drives.fps.median())))
 
 
 def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainConfig = TrainConfig(),

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from sim.road import Road, RoadConfig, generate_road
-from sim.scene import SceneConfig, draw_style, scene_mjcf
+from sim.scene import SceneConfig, SceneStyle, Traffic, draw_style, scene_mjcf
 from sim.tyre import ring_envelope, tyre_force
 from sim.vehicle import CORNERS, Camera, G, VehicleParams, vehicle_mjcf
 
@@ -66,6 +66,18 @@ class DriveResult:
     road: Road
     timings: dict[str, float]
     n_frames: int
+    scene: dict = field(default_factory=dict)  # the scene's sampled values (``scene_record``)
+
+
+def scene_record(style: SceneStyle) -> dict:
+    """The flat, JSON-able record of a drive's scene: surface (slab length m), light, shadows,
+    traffic and parked cars (densities per km, counts), and a traffic class for slicing."""
+    n = style.n_moving
+    return {"surface": style.surface, "slab_m": style.slab_m, "dusk": style.dusk, "shadows": style.shadows,
+            "n_shadows": style.n_shadows, "light_elevation_deg": style.light_elevation_deg,
+            "traffic_ahead_per_km": style.traffic_ahead_per_km,
+            "traffic_oncoming_per_km": style.traffic_oncoming_per_km, "n_moving": n, "n_parked": style.n_parked,
+            "traffic": "none" if n == 0 else ("light" if n < 6 else "dense"), "roadside_density": style.density}
 
 
 def road_for(spec: DriveSpec, sim: SimConfig, road_cfg: RoadConfig, rng: np.random.Generator) -> Road:
@@ -82,30 +94,38 @@ def road_for(spec: DriveSpec, sim: SimConfig, road_cfg: RoadConfig, rng: np.rand
 
 def build_model(spec: DriveSpec, road: Road, camera: Camera, scene: SceneConfig,
                 sim: SimConfig, rng: np.random.Generator) -> mujoco.MjModel:
+    return build_scene_model(spec, road, camera, scene, sim, rng)[0]
+
+
+def build_scene_model(spec: DriveSpec, road: Road, camera: Camera, scene: SceneConfig,
+                      sim: SimConfig, rng: np.random.Generator) -> tuple[mujoco.MjModel, SceneStyle]:
+    """The drive's MuJoCo model and the scene style drawn for it (counts filled in)."""
     import mujoco
 
     style = draw_style(scene, rng)
-    visual, asset, world, assets = scene_mjcf(
+    parts = scene_mjcf(
         float(road.x[-1]), road.events, spec.vehicle.track_m, style, scene, rng,
         offscreen=(camera.width, camera.height))
     body, sensors, actuators = vehicle_mjcf(spec.vehicle, camera, x0=START_X_M)
     xml = f"""<mujoco model="roadvib_drive">
   <option timestep="{1 / sim.physics_hz}" integrator="implicitfast" gravity="0 0 {-G}"/>
   <statistic extent="100" center="0 0 0"/>
-  <visual>{visual}
+  <visual>{parts.visual}
   </visual>
   <default><geom contype="0" conaffinity="0"/></default>
-  <asset>{asset}</asset>
+  <asset>{parts.asset}</asset>
   <worldbody>
-    {world}
+    {parts.world}
     {body}
+    {parts.bodies}
   </worldbody>
+  {parts.custom}
   <actuator>{actuators}
   </actuator>
   <sensor>{sensors}
   </sensor>
 </mujoco>"""
-    return mujoco.MjModel.from_xml_string(xml, assets=assets)
+    return mujoco.MjModel.from_xml_string(xml, assets=parts.assets), parts.style
 
 
 def _euler(quat: np.ndarray) -> tuple[float, float, float]:
@@ -199,7 +219,7 @@ def run_drive(
                            for s in np.random.SeedSequence(spec.seed).spawn(2))
     if road is None:
         road = road_for(spec, sim, road_cfg, road_rng)
-    model = build_model(spec, road, camera, scene, sim, scene_rng)
+    model, style = build_scene_model(spec, road, camera, scene, sim, scene_rng)
     data = mujoco.MjData(model)
     car = _Car(model, spec.vehicle, road, sim)
     car.settle(model, data, spec.speed_mps)
@@ -210,7 +230,9 @@ def run_drive(
     finally:
         if view is not None:
             view.close()
-    return _package(spec, road, rec.imu, rec.truth, rec.x_trace, rec.timings, len(rec.truth))
+    result = _package(spec, road, rec.imu, rec.truth, rec.x_trace, rec.timings, len(rec.truth))
+    result.scene = scene_record(style)
+    return result
 
 
 @dataclass
@@ -242,11 +264,18 @@ class _FrameSource:
 
     def __init__(self, model: mujoco.MjModel, camera: Camera, scene: SceneConfig,
                  sink: Callable[[np.ndarray], None]):
-        from sim.render import CulledView, make_renderer
+        from sim.render import HIDDEN_GROUP, CulledView, make_renderer
 
         self.renderer = make_renderer(model, camera.height, camera.width, fog=scene.fog)
         self.view = CulledView(model, self.renderer, "front", ahead_m=scene.draw_distance_m)
         self.sink = sink
+        self.model, self.traffic, self.hidden = model, Traffic.from_model(model), HIDDEN_GROUP
+
+    def move_traffic(self, data: mujoco.MjData) -> None:
+        """Put the moving vehicles (mocap bodies; visual only) where they are at this
+        step, before its kinematics runs."""
+        if self.traffic is not None:
+            self.traffic.place(self.model, data, data.time, data.qpos[0], self.hidden)
 
     def emit(self, data: mujoco.MjData, timings: dict[str, float]) -> None:
         clock = time.perf_counter
@@ -273,6 +302,8 @@ def _simulate(model: mujoco.MjModel, data: mujoco.MjData, car: _Car, target_spee
     clock = time.perf_counter
     k_imu = k_frame = 0
     for step in range(rec.n_steps):
+        if view is not None and step % rec.per_frame == 0:
+            view.move_traffic(data)
         t0 = clock()
         mujoco.mj_step1(model, data)
         car.apply_forces(data, target_speed, dt)

@@ -7,15 +7,22 @@ spin hinge. Tyre forces are applied by the drive runner (see ``sim.tyre``).
 
 Springs and dampers are derived from target ride frequencies: the ride rate per corner
 is k_r = m_corner (2 pi f)^2, the spring is k_s = k_r k_t / (k_t - k_r) in series with the
-tyre k_t, and the damper gives the stated body damping ratio.
+tyre k_t, and the damper gives the stated body damping ratio. Sampled cars (``sim.variety``)
+are built by ``derive_vehicle``, which tunes each axle's quarter car instead.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from sim.mjcf import el
+
+if TYPE_CHECKING:
+    from sim.variety import CameraDraw, VehicleDraw
 
 G = 9.81  # m/s^2
 
@@ -42,6 +49,8 @@ class VehicleParams:
     origin_height_m: float  # height of the vehicle origin above the road at rest
     camera_pos: tuple[float, float, float]
     camera_pitch_deg: float  # downward tilt of the camera's optical axis
+    camera_roll_deg: float = 0.0  # about the optical axis, right-handed about forward: right side down
+    camera_yaw_deg: float = 0.0  # about the body's vertical axis: > 0 looks left
     imu_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     travel_m: float = 0.075
     body_size: tuple[float, float, float] = (4.9, 1.86, 1.0)  # visual box (m)
@@ -139,6 +148,107 @@ def get_vehicle(name: str) -> VehicleParams:
     return VEHICLES[name]
 
 
+TYRE_DAMPING_S = 6e-4  # tyre damping (N s/m) per unit tyre stiffness (N/m), as in the presets
+
+
+def quarter_car_body(ms: float, mu: float, ks: np.ndarray | float, cs: np.ndarray | float,
+                     kt: float, ct: float) -> tuple[np.ndarray, np.ndarray]:
+    """Body mode of a quarter car (sprung ms and unsprung mu kg, suspension ks N/m and cs N s/m,
+    tyre kt N/m, ct N s/m): undamped natural frequency (Hz) and damping ratio, element-wise
+    over ks and cs."""
+    ks, cs = np.broadcast_arrays(np.atleast_1d(np.asarray(ks, float)), np.atleast_1d(np.asarray(cs, float)))
+    a = np.zeros((ks.size, 4, 4))
+    a[:, 0, 2] = a[:, 1, 3] = 1.0
+    a[:, 2] = np.stack([-ks / ms, ks / ms, -cs / ms, cs / ms], axis=1)
+    a[:, 3] = np.stack([ks / mu, -(ks + kt) / mu, cs / mu, -(cs + ct) / mu], axis=1)
+    lam = np.linalg.eigvals(a)
+    pair = np.take_along_axis(lam, np.argsort(np.abs(lam), axis=1)[:, :2], axis=1)  # the slower pair
+    wn = np.sqrt(np.abs(np.prod(pair, axis=1).real))
+    return wn / (2 * np.pi), -pair.sum(axis=1).real / (2 * wn)
+
+
+def series_spring(ms: float, kt: float, hz: float) -> float:
+    """The presets' rule: the spring (N/m) whose series rate with the tyre gives ``hz``."""
+    kr = ms * (2 * math.pi * hz) ** 2
+    return kr * kt / (kt - kr)
+
+
+def max_body_damping(ms: float, mu: float, ks: float, kt: float, ct: float) -> float:
+    """The largest body damping ratio any damper gives the quarter car."""
+    c = 2 * math.sqrt(ks * ms) * np.geomspace(0.02, 20.0, 64)
+    return float(quarter_car_body(ms, mu, ks, c, kt, ct)[1].max())
+
+
+def _damper_for(ms: float, mu: float, ks: float, kt: float, ct: float, zeta: float) -> float:
+    """Damper (N s/m) giving the quarter car's body the damping ratio ``zeta``; NaN if none
+    does (past a peak a stiffer damper locks the body onto the tyre and damps less)."""
+    c = 2 * math.sqrt(ks * ms) * np.geomspace(0.02, 20.0, 64)
+    for _ in range(2):  # a coarse grid, then a fine one around the answer
+        z = quarter_car_body(ms, mu, ks, c, kt, ct)[1]
+        top = int(np.argmax(z))
+        if z[top] < zeta:
+            return math.nan
+        rising = np.maximum.accumulate(z[: top + 1])
+        best = float(np.exp(np.interp(zeta, rising, np.log(c[: top + 1]))))
+        c = best * np.geomspace(0.97, 1.03, 16)
+    return best
+
+
+def tune_corner(ms: float, mu: float, kt: float, ct: float, hz: float, zeta: float) -> tuple[float, float]:
+    """Spring and damper (N/m, N s/m) giving the quarter car's body an undamped frequency of
+    ``hz`` and a damping ratio of ``zeta``; NaNs if no damper reaches ``zeta``. The presets'
+    rule (ride rate in series with the tyre, damper on the ride rate) ignores that the damper
+    sees only the suspension's share of the body motion and that it stiffens the mode."""
+    ks = series_spring(ms, kt, hz)
+    for _ in range(6):
+        cs = _damper_for(ms, mu, ks, kt, ct, zeta)
+        if not math.isfinite(cs):
+            return math.nan, math.nan
+        f = float(quarter_car_body(ms, mu, ks, cs, kt, ct)[0][0])
+        if abs(f / hz - 1) < 1e-4:
+            break
+        ks *= (hz / f) ** 2
+    return ks, cs
+
+
+def derive_vehicle(draw: VehicleDraw, camera: CameraDraw | None = None, name: str = "sampled") -> VehicleParams:
+    """The car of a ``sim.variety`` draw with its camera mounted (none: a level camera at the
+    origin).
+
+    The origin (IMU) is above the car's centre of mass, ``clearance_m`` above the wheel
+    centres; the camera sits ``camera.height_m`` above the road at rest and ``camera.lever_m``
+    ahead of the sprung CoM. Spring and damper of each axle are tuned (``tune_corner``) so that
+    its quarter car's body has the drawn ride frequency and damping ratio; the returned params'
+    ride_hz and damping_ratio are the presets'-rule inputs that give those springs and dampers.
+    Raises ValueError if no damper reaches the damping ratio."""
+    origin_h = draw.wheel_radius_m + draw.clearance_m
+    wb, front = draw.wheelbase_m, draw.front_weight
+    mount = {} if camera is None else dict(
+        camera_pitch_deg=camera.tilt_deg, camera_roll_deg=camera.roll_deg, camera_yaw_deg=camera.yaw_deg)
+    v = VehicleParams(
+        name=name, mass_kg=draw.mass_kg, com=(0.0, draw.cg_height_m - origin_h), inertia_kgm2=draw.inertia_kgm2,
+        front_axle_x=(1 - front) * wb, rear_axle_x=-front * wb, track_m=draw.track_m,
+        wheel_radius_m=draw.wheel_radius_m, unsprung_kg=draw.unsprung_kg, tyre_stiffness=draw.tyre_stiffness,
+        tyre_damping=TYRE_DAMPING_S * draw.tyre_stiffness, ride_hz=draw.ride_hz,
+        damping_ratio=draw.damping_ratio, origin_height_m=origin_h, camera_pos=(0.0, 0.0, 0.0),
+        camera_pitch_deg=0.0, body_size=draw.body_size, color=draw.color,
+    )
+    # Tune each axle's quarter car, then express the result in the presets' parameters: the
+    # ride frequency whose series rate gives that spring, and one damper ratio (the axles' mean).
+    ride, ratio = [], []
+    for corner, hz in zip(("fl", "rl"), draw.ride_hz, strict=True):
+        load = v.static_corner_load(corner)
+        ks, cs = tune_corner(load, v.unsprung_kg, v.tyre_stiffness, v.tyre_damping, hz, draw.damping_ratio)
+        if not math.isfinite(ks):
+            raise ValueError(f"vehicle: no damper gives body damping {draw.damping_ratio} with this tyre and spring")
+        kr = ks * v.tyre_stiffness / (ks + v.tyre_stiffness)
+        ride.append(math.sqrt(kr / load) / (2 * math.pi))
+        ratio.append(cs / (2 * math.sqrt(kr * load)))
+    cam = (0.0, 0.0, 0.0) if camera is None else (
+        v.sprung_com()[0] + camera.lever_m, 0.0, camera.height_m - origin_h)
+    return replace(v, ride_hz=tuple(ride), damping_ratio=sum(ratio) / 2, camera_pos=cam, **mount)
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole camera: image size (px), frame rate (Hz), vertical field of view (deg)."""
@@ -149,23 +259,43 @@ class Camera:
     fovy_deg: float = field(default=60.0, metadata={"range": (10.0, 150.0)})
 
 
+def _wheel_inertia(unsprung_kg: float, r: float) -> tuple[float, float, float]:
+    """Wheel inertia (kg m^2), spin axis twice the others, such that MuJoCo's A + B >= C
+    still holds after the MJCF's 6-digit rounding."""
+    i = float(f"{0.3 * unsprung_kg * r**2:.6g}")
+    spin = float(f"{2 * i:.6g}")
+    if spin > 2 * i:  # rounded up: step down one unit in the sixth digit
+        spin -= 10.0 ** (math.floor(math.log10(spin)) - 5)
+    return (i, spin, i)
+
+
+def camera_axes(v: VehicleParams) -> tuple[float, ...]:
+    """MuJoCo ``xyaxes`` of the front camera in the body frame: image right, image up.
+
+    The mount is R = Rz(yaw) Ry(pitch) Rx(roll) applied to a level camera looking along +x
+    (MuJoCo cameras look along their -z with +y up, so right = -y, up = +z): yaw turns it
+    left, pitch > 0 tilts it down, roll then turns it about its own optical axis."""
+    p, r, y = (math.radians(a) for a in (v.camera_pitch_deg, v.camera_roll_deg, v.camera_yaw_deg))
+    sp, cp, sr, cr, sy, cy = math.sin(p), math.cos(p), math.sin(r), math.cos(r), math.sin(y), math.cos(y)
+    right = (sy * cr - cy * sp * sr, -(sy * sp * sr + cy * cr), -cp * sr)
+    up = (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr)
+    return tuple(a + 0.0 for a in (*right, *up))  # + 0.0 turns -0.0 into 0.0: identical MJCF text
+
+
 def vehicle_mjcf(v: VehicleParams, camera: Camera, x0: float = 0.0) -> tuple[str, str, str]:
     """MJCF of the car at x0 (m): its <body>, its <sensor> entries and its <actuator>
     entries, as three XML strings to place in a model."""
     sprung = v.sprung_kg
     com_x, com_z = v.sprung_com()
-    pitch = math.radians(v.camera_pitch_deg)
-    # MuJoCo cameras look along their -z with +y up: x_cam = right (-y), y_cam tilted up.
-    cam_axes = (0, -1, 0, math.sin(pitch), 0, math.cos(pitch))
     bx, by, bz = v.body_size
     r = v.wheel_radius_m
-    i_wheel = 0.3 * v.unsprung_kg * r**2
+    i_wheel = _wheel_inertia(v.unsprung_kg, r)
     corners = [
         el("body",
            el("joint", name=f"susp_{c}", type="slide", axis=(0, 0, 1), stiffness=v.spring_rate(c),
               springref=v.spring_ref(c), damping=v.damper_rate(c), range=(-v.travel_m, v.travel_m),
               limited=True, solreflimit=(0.01, 1)),
-           el("inertial", pos=(0, 0, 0), mass=float(v.unsprung_kg), diaginertia=(i_wheel, 2 * i_wheel, i_wheel)),
+           el("inertial", pos=(0, 0, 0), mass=float(v.unsprung_kg), diaginertia=i_wheel),
            el("site", name=f"hub_{c}", pos=(0, 0, 0)),
            el("body",
               el("joint", name=f"spin_{c}", type="hinge", axis=(0, 1, 0), damping=0.1),
@@ -183,7 +313,7 @@ def vehicle_mjcf(v: VehicleParams, camera: Camera, x0: float = 0.0) -> tuple[str
         el("geom", type="box", size=(bx / 2, by / 2, bz / 4), pos=(0, 0, -bz / 8), rgba=(*v.color, 1), group=1),
         el("site", name="imu", pos=v.imu_pos),
         el("site", name="cam_mount", pos=v.camera_pos),
-        el("camera", name="front", pos=v.camera_pos, xyaxes=cam_axes, fovy=camera.fovy_deg),
+        el("camera", name="front", pos=v.camera_pos, xyaxes=camera_axes(v), fovy=camera.fovy_deg),
         *corners,
         name="chassis", pos=(x0, 0, v.origin_height_m),
     )

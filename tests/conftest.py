@@ -6,13 +6,27 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+#: The fixed presets of before [variety]: preset cars, the [camera], no image effects, the plain scene.
+PRESETS = """
+[variety]
+enabled = false
+[imaging]
+enabled = false
+[scene]
+surfaces = ["fine_asphalt"]
+shadow_share = 0.0
+traffic_ahead_per_km = [0.0, 0.0]
+traffic_oncoming_per_km = [0.0, 0.0]
+parked_per_km = [0.0, 0.0]
+dusk_share = 0.0
+"""
 TINY = """
 [drive]
 duration_s = 6.0
 [camera]
 width = 160
 height = 120
-"""
+""" + PRESETS
 
 
 @pytest.fixture(scope="session")

@@ -62,7 +62,7 @@ def test_a_damaged_dataset_file_stops_features_and_keeps_the_old_outputs(data, c
 @pytest.mark.parametrize("index_first, needle", [
     # Both are caught by the fingerprint check before any flow is computed.
     (False, "drive_00001/video.mp4: not a readable video"),  # the index was cut off
-    (True, "drive_00001/video.mp4: 114 frames, the manifest says 180"),
+    (True, "frames, the manifest says 180 (cut or replaced?)"),  # how many survive depends on the encoding
 ])
 def test_a_truncated_dataset_video_is_refused_not_half_used(data, tmp_path, capsys, index_first, needle):
     video = layout.drive_dir(data, "drive_00001") / "video.mp4"

@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from conftest import PRESETS
 
 from pipeline import layout
 from pipeline.card import ModelCard
@@ -19,7 +20,7 @@ vehicles = ["sedan"]
 [camera]
 width = 160
 height = 120
-"""
+""" + PRESETS
 # Every [motion] and [windows] value off its default.
 FEATURES = """
 calibrate = true

@@ -26,14 +26,15 @@ def run_cli(tmp_path, capsys, *args, toml=None):
 @pytest.mark.parametrize(
     "args, toml, field, allowed",
     [
-        ((), "[drive]\nspeed_mps = [-3.0, 10.0]\n", "drive.speed_mps[0]", "[5, 25]"),
-        ((), "[drive]\nspeed_mps = [30.0, 40.0]\n", "drive.speed_mps[0]", "[5, 25]"),
+        ((), "[drive]\nspeed_mps = [-3.0, 10.0]\n", "drive.speed_mps[0]", "[3, 35]"),
+        ((), "[drive]\nspeed_mps = [30.0, 40.0]\n", "drive.speed_mps[1]", "[3, 35]"),
         (("--drives", "0"), None, "--drives", "[1, 100000]"),
         (("--drives", "-2"), None, "--drives", "[1, 100000]"),
         ((), '[drive]\nvehicles = ["sedan", "tank"]\n', "drive.vehicles[1]", "compact, sedan, suv"),
         ((), "[drive]\ncolour = 3\n", "drive.colour", "duration_s, speed_mps, vehicles"),
         ((), "[wheather]\nfog = true\n", "wheather", "drive, camera"),
-        ((), "[camera]\nfps = 7\n", "sim.physics_hz", "multiple of camera.fps"),
+        ((), "[variety]\nenabled = false\n[camera]\nfps = 7\n", "sim.physics_hz", "camera frame rate (7)"),
+        ((), '[variety.camera]\nfps_weights = { "7" = 1.0 }\n', "variety.camera.fps_weights.7", "unknown key"),
         ((), "[camera]\nwidth = 'wide'\n", "camera.width", "expected an integer"),
         ((), "[drive\n", "--config", "not valid TOML"),
         (("--workers", "0"), None, "--workers", "[1, 256]"),

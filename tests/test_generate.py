@@ -27,12 +27,12 @@ def test_layout_and_manifest(dataset):
     out, _ = dataset
     info = InfoJson.load(out)
     assert info.format_version == layout.DATASET_FORMAT and info.codebase_version == layout.package_version()
-    assert (info.width, info.height, info.fps) == (160, 120, 30)
-    assert info.fy == pytest.approx(60.0 / np.tan(np.radians(30.0)))
+    drives = pd.read_parquet(layout.DRIVES.at(out))
+    assert (drives.width == 160).all() and (drives.height == 120).all() and (drives.fps == 30).all()
+    assert np.allclose(drives.fy, 60.0 / np.tan(np.radians(30.0)))
     assert info.classes == layout.CLASSES
     drives = pd.read_parquet(layout.DRIVES.at(out))
-    assert list(drives.columns[:7]) == ["drive_id", "split", "seed", "vehicle", "speed_mps",
-                                        "duration_s", "n_frames"]
+    assert {c for c, _ in layout.DRIVES.columns} <= set(drives.columns)
     assert sorted(drives.split) == ["test", "train", "val"]
     assert (drives.n_frames == 180).all()
     for did in drives.drive_id:

@@ -137,8 +137,14 @@ def test_window_usable_counts_the_share_of_usable_pairs():
         window_usable(t, usable[:3], starts, 5.0, 0.8)
 
 
+def test_a_fitted_pair_whose_tracks_were_all_lost_is_unusable():
+    mo = pd.DataFrame({"texture": [2.0, 2.0], "match_corr": [np.nan, 0.95], "pitch": [np.nan, 0.001]})
+    np.testing.assert_array_equal(usable_pairs(mo), [False, True])
+
+
 def test_without_fitted_flow_only_texture_is_judged():
-    mo = pd.DataFrame({"texture": [0.0, 2.0, 2.0], "match_corr": [np.nan, np.nan, 0.1]})
+    # The paper's method fits no flow (no pitch anywhere): its match_corr is not judged.
+    mo = pd.DataFrame({"texture": [0.0, 2.0, 2.0], "match_corr": [np.nan, np.nan, 0.1], "pitch": np.nan})
     np.testing.assert_array_equal(usable_pairs(mo), [False, True, False])
     assert quality_summary(mo.iloc[1:2], usable_pairs(mo.iloc[1:2])) is None
     msg = quality_summary(mo, usable_pairs(mo))

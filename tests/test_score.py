@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import remux_index_first
+from conftest import PRESETS, remux_index_first
 
 from pipeline import layout
 from pipeline.cli import main
@@ -28,7 +28,7 @@ defect_gap_s = [3.5, 4.5]
 [split]
 val_fraction = 0.2
 test_fraction = 0.2
-"""
+""" + PRESETS
 
 
 @pytest.fixture(scope="module")

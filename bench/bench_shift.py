@@ -1,0 +1,117 @@
+"""A model judged under distribution shift: a fixed suite of held-out datasets, each moving
+one factor beyond the default scenario's ranges (the ones `pipeline demo` trains on).
+
+    python bench/bench_shift.py MODEL [--drives 6] [--duration 20] [--workers 2]
+
+Each dataset is made with `pipeline generate` (its own seed, resumable, under --root) and
+judged with `pipeline evaluate --split all` (every drive scored as `pipeline score` would,
+with the drive's recorded camera). Prints a table, worst shift last, and writes
+bench/results/shift.json. A model counts by its worst shift, not its best.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline import layout  # noqa: E402
+from pipeline.cli import main as pipeline  # noqa: E402
+from pipeline.io import atomic_write_text  # noqa: E402
+from pipeline.scoring import load_model  # noqa: E402
+
+ALL_TO_TEST = "[split]\nval_fraction = 0.0\ntest_fraction = 0.5\n"
+#: name -> (what moves, beyond which default, TOML). Defaults: pipeline/configs/scenario.toml.
+SUITE = {
+    "in_distribution": ("nothing", "-", ""),
+    "faster": ("speed 31-35 m/s", "5-30", "[variety]\nspeed_mps = [31.0, 35.0]\n"),
+    "slower": ("speed 3-4.5 m/s", "5-30", "[variety]\nspeed_mps = [3.0, 4.5]\n"),
+    "unseen_vehicle": ("bounce 1.85-2.4 Hz, damping 0.5-0.65", "0.9-1.8 Hz, 0.15-0.45",
+                       "[variety.vehicle]\nbounce_hz = [1.85, 2.4]\ndamping_ratio = [0.5, 0.65]\n"
+                       "tyre_stiffness = [400000.0, 500000.0]\n"),
+    "unseen_camera": ("12/20/50 Hz, fovy 76-90 deg, wide lenses 140-160 deg", "10-60 Hz set, 35-75 deg, 100-140 deg",
+                      '[variety.camera]\nfps_weights = { "12" = 1.0, "20" = 1.0, "50" = 1.0 }\n'
+                      "fovy_deg = [76.0, 90.0]\nwide_share = 0.5\nwide_hfov_deg = [140.0, 160.0]\n"),
+    "low_bitrate": ("H.264 CRF 40-48", "CRF 18-35", "[imaging]\nlossy_prob = 1.0\ncrf = [40.0, 48.0]\n"),
+    "mostly_rough": ("90% rough road, ISO classes D-E", "40%, B-E",
+                     '[road]\nrough_fraction = 0.9\nrough_classes = ["D", "E"]\n'),
+    "heavy_noise": ("sensor noise 10-16 grey levels", "0.5-6", "[imaging]\nnoise_sigma = [10.0, 16.0]\n"),
+    "hood_overlay": ("hood 20-30% of the frame and a timestamp on every drive", "hood 5-18% on half",
+                     "[imaging]\nhood_prob = 1.0\nhood_share = [0.2, 0.3]\nstamp_prob = 1.0\nstamp_box_prob = 1.0\n"),
+    "dense_traffic": ("traffic 30-40 ahead, 40-55 oncoming per km", "0-12, 0-15",
+                      "[scene]\ntraffic_ahead_per_km = [30.0, 40.0]\ntraffic_oncoming_per_km = [40.0, 55.0]\n"
+                      "parked_per_km = [40.0, 60.0]\n"),
+}
+
+
+def run_suite(model: Path, root: Path, drives: int, duration: float, workers: int, names: list[str]) -> dict:
+    rows = {}
+    for name in names:
+        k = list(SUITE).index(name)  # the dataset's seed does not depend on which others run
+        moved, default, toml = SUITE[name]
+        folder = root / name
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "scenario.toml").write_text(toml + ALL_TO_TEST)
+        t0 = time.perf_counter()
+        w = ["--workers", str(workers)]
+        if pipeline(["-q", "generate", "--out", str(folder / "data"), "--drives", str(drives), "--seed",
+                     str(1000 + k), "--duration", str(duration), "--config", str(folder / "scenario.toml"), *w]):
+            raise SystemExit(f"generate failed for {name}")
+        t1 = time.perf_counter()
+        if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
+                     "--out", str(folder / "eval"), "--force", *w]):  # --force: another model's scores are redone
+            raise SystemExit(f"evaluate failed for {name}")
+        m = json.loads(layout.EVAL_METRICS.at(folder / "eval").read_text())["overall"]
+        rows[name] = {"moved": moved, "training_range": default, "drives": drives, "duration_s": duration,
+                      "macro_f1": m["window"]["macro_f1"], "event_f1": m["event"]["any"]["f1"],
+                      "bump_f1": m["event"]["bump"]["f1"], "pothole_f1": m["event"]["pothole"]["f1"],
+                      "time_error_median_s": m["time_error_s"]["median"], "time_error_p90_s": m["time_error_s"]["p90"],
+                      "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"],
+                      "n_true_events": m["n_true_events"], "n_pred_events": m["n_pred_events"],
+                      "generate_s": t1 - t0, "evaluate_s": time.perf_counter() - t1}
+        print(f"{name}: event F1 {rows[name]['event_f1']:.2f}", flush=True)
+    return rows
+
+
+def fmt(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def print_table(rows: dict) -> None:
+    print(f"\n{'dataset':>16} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} {'t err p50':>9} "
+          f"{'false/h':>7} {'unknown':>7}  moved")
+    for name, r in rows.items():
+        print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:8.3f} {r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
+              f"{fmt(r['time_error_median_s'], '9.2f')} {fmt(r['false_per_smooth_hour'], '7.0f')} "
+              f"{r['unknown_share']:7.0%}  {r['moved']}")
+    worst = min(rows, key=lambda n: rows[n]["event_f1"])
+    print(f"worst shift: {worst} (event F1 {rows[worst]['event_f1']:.3f})")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("model", type=Path, help="model folder from `pipeline train`")
+    p.add_argument("--drives", type=int, default=6, help="drives per dataset")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds per drive")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--root", type=Path, default=ROOT / "runs" / "shift", help="where the datasets are made")
+    p.add_argument("--only", nargs="*", choices=tuple(SUITE), help="a subset of the suite")
+    p.add_argument("--out", type=Path, default=ROOT / "bench/results/shift.json")
+    args = p.parse_args()
+    names = args.only or list(SUITE)
+    rows = run_suite(args.model, args.root, args.drives, args.duration, args.workers, names)
+    print_table(rows)
+    trained_on = dataclasses.asdict(load_model(args.model).card.training_data)
+    atomic_write_text(args.out, json.dumps({"model": str(args.model.resolve()), "trained_on": trained_on,
+                                            "suite": rows}, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
