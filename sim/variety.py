@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.imaging import lens_coefficients
 from sim.vehicle import TYRE_DAMPING_S, Camera, max_body_damping, series_spring
 
 MAX_TRIES = 10_000
@@ -226,7 +227,7 @@ def wide_lens(width: int, height: int, hfov_deg: float, barrel: float, k2_share:
     ru_corner = math.tan(math.radians(hfov_deg) / 2) / t  # corner's undistorted radius (focal units)
     focal = half_diag / ((1 - barrel) * ru_corner)
     fovy = math.degrees(2 * math.atan((height / 2) / focal))
-    return fovy, a / ru_corner**2, -k2_share * a / ru_corner**4
+    return (fovy, *lens_coefficients(barrel, k2_share, width, height, fovy))  # the coefficients imaging applies
 
 
 @dataclass(frozen=True)
