@@ -32,8 +32,8 @@ SUITE = {
     "in_distribution": ("nothing", "-", ""),
     "faster": ("speed 31-35 m/s", "5-30", "[variety]\nspeed_mps = [31.0, 35.0]\n"),
     "slower": ("speed 3-4.5 m/s", "5-30", "[variety]\nspeed_mps = [3.0, 4.5]\n"),
-    "unseen_vehicle": ("bounce 1.85-2.4 Hz, damping 0.5-0.65", "0.9-1.8 Hz, 0.15-0.45",
-                       "[variety.vehicle]\nbounce_hz = [1.85, 2.4]\ndamping_ratio = [0.5, 0.65]\n"
+    "unseen_vehicle": ("mass 2900-3600 kg, bounce 1.85-2.3 Hz", "1000-2800 kg, 0.9-1.8 Hz",
+                       "[variety.vehicle]\nmass_kg = [2900.0, 3600.0]\nbounce_hz = [1.85, 2.3]\n"
                        "tyre_stiffness = [400000.0, 500000.0]\n"),
     "unseen_camera": ("12/20/50 Hz, fovy 76-90 deg, wide lenses 140-160 deg", "10-60 Hz set, 35-75 deg, 100-140 deg",
                       '[variety.camera]\nfps_weights = { "12" = 1.0, "20" = 1.0, "50" = 1.0 }\n'
@@ -64,10 +64,13 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
                      str(1000 + k), "--duration", str(duration), "--config", str(folder / "scenario.toml"), *w]):
             raise SystemExit(f"generate failed for {name}")
         t1 = time.perf_counter()
-        if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
-                     "--out", str(folder / "eval"), "--force", *w]):  # --force: another model's scores are redone
-            raise SystemExit(f"evaluate failed for {name}")
-        m = json.loads(layout.EVAL_METRICS.at(folder / "eval").read_text())["overall"]
+        done = layout.EVAL_METRICS.at(folder / "eval")
+        if not (done.is_file() and json.loads(done.read_text()).get("model") == str(model.resolve())):
+            # --force: scores another model left there are redone
+            if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
+                         "--out", str(folder / "eval"), "--force", *w]):
+                raise SystemExit(f"evaluate failed for {name}")
+        m = json.loads(done.read_text())["overall"]
         rows[name] = {"moved": moved, "training_range": default, "drives": drives, "duration_s": duration,
                       "macro_f1": m["window"]["macro_f1"], "event_f1": m["event"]["any"]["f1"],
                       "bump_f1": m["event"]["bump"]["f1"], "pothole_f1": m["event"]["pothole"]["f1"],

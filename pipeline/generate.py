@@ -113,6 +113,18 @@ def drive_is_complete(root: Path, plan: DrivePlan, identity: str) -> bool:
         return False
 
 
+def check_buildable(plans: list[DrivePlan]) -> None:
+    """A ValueError naming the first drive whose drawn car cannot be built (about 5 ms a car)."""
+    from sim.vehicle import derive_vehicle
+
+    for p in plans:
+        if p.draw is not None:
+            try:
+                derive_vehicle(p.draw.vehicle, p.draw.camera)
+            except ValueError as exc:
+                raise ValueError(f"{p.drive_id}: {exc}; narrow [variety.vehicle]") from None
+
+
 def drive_setup(plan: DrivePlan, cfg: GenerateConfig):
     """(vehicle, output camera, frame effects) of a plan: the presets and ``[camera]``, or
     the [variety] draw; the effects say at what size and field of view to render."""
@@ -236,8 +248,9 @@ def generate(cfg: GenerateConfig, root: Path, n: int, seed: int, executor: Execu
     is where the drives run."""
     root = Path(root)
     identity = dataset_identity(cfg, seed)
-    try:
-        plans = plan_drives(cfg, n, seed)  # before anything is written: a draw can fail on the ranges
+    try:  # before anything is written: a draw, or the car it describes, can fail on the ranges
+        plans = plan_drives(cfg, n, seed)
+        check_buildable(plans)
     except ValueError as exc:
         raise ConfigError(f"variety: {exc}") from None
     _check_existing(root, identity)

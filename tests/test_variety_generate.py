@@ -70,3 +70,13 @@ def test_presets_stay_available(tiny_dataset):
     d = pd.read_parquet(layout.DRIVES.at(out))
     assert set(d.vehicle) <= {"sedan", "suv", "compact"}
     assert (d.width == 160).all() and (d.fps == 30).all() and (d.codec == "h264").all() and (d.k1 == 0).all()
+
+
+def test_ranges_no_car_can_meet_are_one_line_before_anything_is_written(tmp_path, capsys):
+    (tmp_path / "c.toml").write_text("[variety.vehicle]\nbounce_hz = [2.6, 3.0]\ntyre_stiffness = [80000.0, 90000.0]\n"
+                                     "min_tyre_ratio = 10.0\n")
+    out = tmp_path / "data"
+    assert main(["generate", "--out", str(out), "--drives", "2", "--config", str(tmp_path / "c.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: variety: ") and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
