@@ -38,10 +38,9 @@ from features.extract import METHODS, Method, video_motion  # noqa: E402
 from features.fidelity import fidelity  # noqa: E402
 from features.flow import make_flow  # noqa: E402
 from features.motion import (  # noqa: E402
-    Calibration, Intrinsics, MotionConfig, Mount, acceleration, band_components, fit_calibration, road_rows)
-from features.signal import nyquist_cap  # noqa: E402
+    Calibration, Intrinsics, MotionConfig, Mount, acceleration, road_rows)
 from pipeline.dataset import Dataset, mount_of  # noqa: E402
-from pipeline.features import imu_target, read_imu  # noqa: E402  (the features stage's own IMU target)
+from pipeline.features import calibrate, read_imu  # noqa: E402  (the features stage's own calibration)
 from pipeline.io import atomic_write_text  # noqa: E402
 
 TARGET_RTF = {"320x240": 4.0, "640x480": 1.0}
@@ -93,12 +92,7 @@ def evaluate(ds: Dataset, drives, method: Method, cfg: MotionConfig) -> dict:
     train = [v for v in rows.values() if v[0].split == "train"]
     cal = Calibration()
     if method.flow is not None:
-        def span(fps: float) -> tuple[float, float]:
-            return cal.bands[0][0], nyquist_cap(cal.bands[-1][1], fps)
-
-        cal = fit_calibration([band_components(m, d.fps, mount_of(d), cal.bands) for d, m, _ in train],
-                              [imu_target(imu, m.t.to_numpy(), d.fps, span(d.fps)) for d, m, imu in train],
-                              [d.drive_id for d, _, _ in train])
+        cal = calibrate({d.drive_id: (m, imu, d.fps, mount_of(d)) for d, m, imu in train})
     rs, ferr = [], []
     for d, m, imu in rows.values():
         if d.split == "train":

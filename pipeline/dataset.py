@@ -11,6 +11,7 @@ and ``events`` refuses unknown labels.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -129,8 +130,12 @@ class Dataset:
         d = self.drives if split is None else self.drives[self.drives.split == split]
         return d.drive_id.tolist()
 
+    @functools.cached_property
+    def _by_id(self) -> pd.DataFrame:
+        return self.drives.set_index("drive_id")
+
     def row(self, did: str) -> pd.Series:
-        return self.drives.set_index("drive_id").loc[did]
+        return self._by_id.loc[did]
 
     def drive_dir(self, did: str) -> Path:
         return layout.drive_dir(self.root, did)

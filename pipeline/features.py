@@ -116,6 +116,17 @@ def imu_target(imu: pd.DataFrame, t: np.ndarray, fps: float, band: tuple[float, 
     return dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
 
 
+def calibrate(drives: dict[str, tuple[pd.DataFrame, pd.DataFrame, float, Mount]]) -> Calibration:
+    """Band gains fitted on drives (id -> motion, IMU, fps (Hz), mount) against each one's
+    camera-mount IMU, band-passed to the calibration bands below its Nyquist frequency."""
+    bands = Calibration().bands
+    comps, targets = [], []
+    for motion, imu, fps, mount in drives.values():
+        comps.append(band_components(motion, fps, mount, bands))
+        targets.append(imu_target(imu, motion.t.to_numpy(), fps, (bands[0][0], nyquist_cap(bands[-1][1], fps))))
+    return fit_calibration(comps, targets, list(drives), bands)
+
+
 @dataclasses.dataclass(frozen=True)
 class DriveInputs:
     """What every method reads besides its motion, per drive id: the checked IMU, the
@@ -152,10 +163,7 @@ def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveIn
     calibration = Calibration()
     train = ds.ids("train")
     if method.flow is not None and cfg.calibrate and train:
-        comps = [band_components(motions[d], fps[d], mounts[d], calibration.bands) for d in train]
-        targets = [imu_target(imus[d], motions[d].t.to_numpy(), fps[d],
-                              (calibration.bands[0][0], nyquist_cap(calibration.bands[-1][1], fps[d]))) for d in train]
-        calibration = fit_calibration(comps, targets, train, calibration.bands)
+        calibration = calibrate({d: (motions[d], imus[d], fps[d], mounts[d]) for d in train})
     atomic_write_text(layout.CALIBRATION.at(root, method=method.name),
                       json.dumps({"schema": layout.CALIBRATION.schema, **calibration.to_dict()}, indent=2))
 

@@ -22,7 +22,6 @@ from pipeline import layout
 from pipeline.dataset import Dataset
 
 EVENT_TOLERANCE_S = 0.5
-UNKNOWN = layout.UNKNOWN
 BLIND = "defect"  # every defect class as one, for class-blind event metrics
 
 
@@ -44,8 +43,8 @@ def judge(windows: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame, hop_
     label, t_front."""
     events = events.reset_index(drop=True)
     truth = truth.reset_index(drop=True)
-    known = windows[windows.pred != UNKNOWN]
-    out = {"n_windows": int(len(windows)), "unknown_share": float(np.mean(windows.pred == UNKNOWN))
+    known = windows[windows.pred != layout.UNKNOWN]
+    out = {"n_windows": int(len(windows)), "unknown_share": float(np.mean(windows.pred == layout.UNKNOWN))
            if len(windows) else 0.0,
            "window": window_metrics(list(known.label), list(known.pred), layout.CLASSES),
            "event": event_metrics(events, truth, layout.DEFECTS, EVENT_TOLERANCE_S),

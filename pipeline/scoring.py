@@ -29,7 +29,6 @@ from pipeline.card import ModelCard
 from pipeline.io import InputError, atomic_write_text, file_sha256
 from pipeline.outputs import ResultSet
 
-UNKNOWN = layout.UNKNOWN
 OUTPUTS = tuple(Path(a.path).name for a in layout.SCORE_FILES)
 
 
@@ -116,7 +115,8 @@ def classify(model: LoadedModel, acc: pd.DataFrame, fps: float, duration_s: floa
     if ok.any():
         probs[ok] = predict_proba(model.net, model.normaliser, feats[ok])
     windows = pd.DataFrame({"t_start": starts, "t_end": starts + wcfg.length_s})
-    windows["label"] = [card.classes[int(np.argmax(p))] if good else UNKNOWN for p, good in zip(probs, ok, strict=True)]
+    windows["label"] = [card.classes[int(np.argmax(p))] if good else layout.UNKNOWN
+                        for p, good in zip(probs, ok, strict=True)]
     for i, c in enumerate(card.classes):
         windows[f"p_{c}"] = probs[:, i]
     windows["confidence"] = np.where(ok, np.nanmax(np.where(ok[:, None], probs, 0.0), axis=1), np.nan)
