@@ -139,6 +139,10 @@ def main() -> None:
         ("dis, ROI s<=0.25", METHODS["dis"], MotionConfig(s_max=0.25)),
         ("dis, ROI s<=0.5", METHODS["dis"], MotionConfig(s_max=0.5)),
         ("dis, grid 4 px", METHODS["dis"], MotionConfig(grid_step_px=4)),
+        ("dis, motion model 4 (no prediction, masks or smoother)", METHODS["dis"],
+         MotionConfig(predict=False, mask_persistent=False, smoother=False)),
+        ("dis, prediction only", METHODS["dis"], MotionConfig(mask_persistent=False, smoother=False)),
+        ("dis, no smoother", METHODS["dis"], MotionConfig(smoother=False)),
     ]
     fid_rows = []
     print(f"\nfidelity vs speed: {len(drives)} drives of {args.data}, r against cam_acc_z, 0.5-8 Hz")

@@ -17,7 +17,8 @@ import numpy as np
 import pandas as pd
 
 from features.flow import Farneback, make_flow
-from features.motion import Intrinsics, MotionConfig, Mount, estimate_motion
+from features.motion import Intrinsics, MotionConfig, Mount
+from features.road_tracker import estimate_motion
 from features.video import VideoError, VideoInfo, gray_frames, probe
 
 DEFAULT_FOVY_DEG = 60.0
@@ -96,7 +97,7 @@ def video_motion(path, method: Method | str, *, intrinsics: Intrinsics | None = 
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
                  strict_intrinsics: bool = True, info: VideoInfo | None = None, complete: bool = True,
                  progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
-    """Camera motion of the video at ``path`` (see ``features.motion.estimate_motion``) by
+    """Camera motion of the video at ``path`` (see ``features.road_tracker.estimate_motion``) by
     ``method`` (a Method or a name in METHODS);
     ``info`` is the video's ``probe`` result if the caller already has it. With
     ``complete``, a video that decodes fewer frames than its container lists (truncated)

@@ -1,9 +1,12 @@
 """Optical flow between two grayscale frames, four methods behind one contract.
 
-``method(prev, nxt, points) -> (N, 2)`` returns the flow (dx, dy) in px at ``points``
-(an (N, 2) array of x, y pixel coordinates) moving from ``prev`` to ``nxt``. Frames are
-2-D arrays of the same shape, uint8 or float32 (0-255). Dense methods (farneback, hs,
-dis) also expose ``dense(prev, nxt) -> (H, W, 2)``; ``lk`` tracks only the points.
+``method(prev, nxt, points, init=None) -> (N, 2)`` returns the flow (dx, dy) in px at
+``points`` (an (N, 2) array of x, y pixel coordinates) moving from ``prev`` to ``nxt``.
+Frames are 2-D arrays of the same shape, uint8 or float32 (0-255). ``init`` is an
+optional (H, W, 2) float32 first guess of the dense flow (px): every method starts its
+search there, so a large but predictable motion costs no more than a small one. Dense
+methods (farneback, hs, dis) also expose ``dense(prev, nxt, init=None) -> (H, W, 2)``;
+``lk`` tracks only the points.
 """
 
 from __future__ import annotations
@@ -48,11 +51,21 @@ class DenseFlow:
 
     name = "dense"
 
-    def dense(self, prev: np.ndarray, nxt: np.ndarray) -> np.ndarray:  # pragma: no cover
-        raise NotImplementedError
+    def dense(self, prev: np.ndarray, nxt: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError  # pragma: no cover
 
-    def __call__(self, prev: np.ndarray, nxt: np.ndarray, points: np.ndarray) -> np.ndarray:
-        return sample(self.dense(prev, nxt), points)
+    def __call__(self, prev: np.ndarray, nxt: np.ndarray, points: np.ndarray,
+                 init: np.ndarray | None = None) -> np.ndarray:
+        return sample(self.dense(prev, nxt, init), points)
+
+
+def check_init(init: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray | None:
+    """A writable float32 copy of the initial flow, ValueError unless it is (H, W, 2)."""
+    if init is None:
+        return None
+    if init.shape != (*shape, 2):
+        raise ValueError(f"init: expected a {shape[1]}x{shape[0]}x2 flow field, got shape {init.shape}")
+    return np.array(init, dtype=np.float32, order="C")
 
 
 @dataclass
@@ -67,11 +80,13 @@ class Farneback(DenseFlow):
     poly_sigma: float = 1.2
     name = "farneback"
 
-    def dense(self, prev, nxt):
+    def dense(self, prev, nxt, init=None):
         check_pair(prev, nxt)
-        return cv2.calcOpticalFlowFarneback(as_uint8(prev), as_uint8(nxt), None, self.pyr_scale,
+        init = check_init(init, prev.shape)
+        flags = 0 if init is None else cv2.OPTFLOW_USE_INITIAL_FLOW
+        return cv2.calcOpticalFlowFarneback(as_uint8(prev), as_uint8(nxt), init, self.pyr_scale,
                                             self.levels, self.winsize, self.iterations, self.poly_n,
-                                            self.poly_sigma, 0)
+                                            self.poly_sigma, flags)
 
 
 @dataclass
@@ -83,8 +98,9 @@ class DIS(DenseFlow):
     name = "dis"
     _dis: object = field(default=None, init=False, repr=False)
 
-    def dense(self, prev, nxt):
+    def dense(self, prev, nxt, init=None):
         check_pair(prev, nxt)
+        init = check_init(init, prev.shape)
         if self._dis is None:
             presets = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
                        "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -92,7 +108,8 @@ class DIS(DenseFlow):
             self._dis = cv2.DISOpticalFlow_create(presets[self.preset])
             if self.finest_scale is not None:
                 self._dis.setFinestScale(self.finest_scale)
-        return self._dis.calc(as_uint8(prev), as_uint8(nxt), None)
+        a, b = np.ascontiguousarray(as_uint8(prev)), np.ascontiguousarray(as_uint8(nxt))  # DIS needs them so
+        return self._dis.calc(a, b, init)  # a given field is the first guess
 
 
 @dataclass
@@ -103,12 +120,15 @@ class LucasKanade:
     levels: int = 3
     name = "lk"
 
-    def __call__(self, prev, nxt, points):
+    def __call__(self, prev, nxt, points, init=None):
         check_pair(prev, nxt)
+        init = check_init(init, prev.shape)
         p0 = np.asarray(points, dtype=np.float32).reshape(-1, 1, 2)
+        guess = None if init is None else (p0 + sample(init, points).reshape(-1, 1, 2)).astype(np.float32)
         p1, status, _ = cv2.calcOpticalFlowPyrLK(
-            as_uint8(prev), as_uint8(nxt), p0, None, winSize=(self.winsize, self.winsize),
-            maxLevel=self.levels, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+            as_uint8(prev), as_uint8(nxt), p0, guess, winSize=(self.winsize, self.winsize),
+            maxLevel=self.levels, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+            flags=0 if init is None else cv2.OPTFLOW_USE_INITIAL_FLOW)
         flow = (p1 - p0).reshape(-1, 2).astype(np.float64)
         flow[status.ravel() == 0] = np.nan
         return flow
@@ -147,8 +167,9 @@ class HornSchunck(DenseFlow):
             dv = vb - iy * common
         return u + du, v + dv
 
-    def dense(self, prev, nxt):
+    def dense(self, prev, nxt, init=None):
         check_pair(prev, nxt)
+        init = check_init(init, prev.shape)
         a0 = cv2.GaussianBlur(prev.astype(np.float32), (5, 5), 1.0)
         b0 = cv2.GaussianBlur(nxt.astype(np.float32), (5, 5), 1.0)
         pyr = [(a0, b0)]
@@ -159,7 +180,11 @@ class HornSchunck(DenseFlow):
             pyr.append((cv2.pyrDown(a), cv2.pyrDown(b)))
         u = v = None
         for a, b in reversed(pyr):
-            if u is None:
+            if u is None and init is not None:  # the first guess, at the coarsest level's scale
+                s = a.shape[1] / prev.shape[1]
+                u = cv2.resize(init[..., 0], a.shape[::-1], interpolation=cv2.INTER_AREA) * s
+                v = cv2.resize(init[..., 1], a.shape[::-1], interpolation=cv2.INTER_AREA) * s
+            elif u is None:
                 u = np.zeros_like(a)
                 v = np.zeros_like(a)
             else:

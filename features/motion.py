@@ -15,8 +15,9 @@ Two motion models:
     forward dX (m):         translation flow that grows towards the bottom of the image,
 
   solved by robust (Huber) Gauss-Newton on the exact projection of the plane (a
-  linearised model misreads a 0.4 m forward step at 4 m as 3 mm of heave). Pitch rate and heave velocity are then
-  differentiated in the frequency domain within a band, giving the camera mount's
+  linearised model misreads a 0.4 m forward step at 4 m as 3 mm of heave). The
+  streaming, prediction and smoothing around the fit are in ``features.road_tracker``.
+  Pitch rate and heave velocity are then differentiated in the frequency domain within a band, giving the camera mount's
   vertical acceleration in m/s^2 and the pitch rate in rad/s.
 
 Image coordinates are x right, y down (px) about the principal point; the camera is tilted
@@ -26,20 +27,17 @@ down by ``tilt_deg``. Angles are right-handed about the car's axes: pitch > 0 is
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
-from features import quality
 from features.signal import band_derivative, nyquist_cap
-from features.video import VideoError
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "4"
+MOTION_MODEL_VERSION = "6"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
-                  "n_used", "inlier_frac", "texture", "match_corr"]
+                  "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
 
 @dataclass(frozen=True)
@@ -92,6 +90,15 @@ class MotionConfig:
     # Working resolution: taller videos are shrunk to this many rows (px) before the flow, so
     # 720p and 1080p cost about what 360p does.
     max_height_px: int = field(default=360, metadata={"range": (48, 4320)})
+    # Ego-motion prediction: the next frame is warped by the road-plane motion the last pair
+    # implied (its forward step) before the flow, so the flow only measures the change.
+    predict: bool = True
+    # Grid points whose fit residual stays large for long (hood, burned-in text, a parked
+    # car's edge) are left out of the fit; moving outliers are handled per pair.
+    mask_persistent: bool = True
+    # Rauch-Tung-Striebel smoothing of the pitch and heave rates, each pair weighted by its
+    # fit's own uncertainty (see features.smoother).
+    smoother: bool = True
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:
@@ -180,23 +187,51 @@ class RoadPlane:
             self._jac, self._jac_forward = self.jacobian(q), f
         return self._jac
 
+    def homography(self, p: np.ndarray) -> np.ndarray:
+        """The 3x3 homography (px, this frame's image to the next's) that the rigid motion
+        ``p`` gives the road plane (z = 0): x ~ K R [e1 e2 -C] (X, Y, 1) before and after."""
+        pitch, yaw, roll, heave, forward, lateral = p
+        k = np.array([[self.k.fx, 0.0, self.k.cx], [0.0, self.k.fy, self.k.cy], [0.0, 0.0, 1.0]])
+
+        def plane_to_image(r, centre):
+            return k @ r @ np.column_stack([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], -centre])
+
+        before = plane_to_image(self.r_cw, np.array([0.0, 0.0, self.mount.height_m]))
+        body = _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+        after = plane_to_image(self.r_cw @ body.T, np.array([forward, lateral, self.mount.height_m + heave]))
+        return after @ np.linalg.inv(before)
+
 
 def norm_cols(a: np.ndarray) -> np.ndarray:
     n = np.sqrt(np.einsum("ij,ij->j", a, a))
     return np.where(n > 0, n, 1.0)
 
 
-def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[np.ndarray, float, int]:
-    """Robust fit of PARAMS (rad, rad, rad, m, m, m) to the measured flow at the plane's
-    points: Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
+@dataclass(frozen=True)
+class Fit:
+    """One pair's rigid-motion fit: parameters p (PARAMS; rad, rad, rad, m, m, m), their
+    standard errors sd (same units; from the robust residual scale and the reweighted
+    normal equations), the robust residual scale (px), the points with flow, and each
+    point's residual (N,; px, Euclidean, NaN for lost tracks)."""
 
-    Returns the parameters, the robust residual scale (px) and the number of points used.
-    NaN flow (lost tracks) is ignored."""
+    p: np.ndarray
+    sd: np.ndarray
+    resid_px: float
+    n_used: int
+    point_resid: np.ndarray
+
+
+def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> Fit:
+    """Robust fit of PARAMS to the measured flow (N, 2; px) at the plane's points:
+    Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
+    NaN flow (lost tracks, masked points) is ignored."""
+    n = len(plane.points)
     b = np.concatenate([flow[:, 0], flow[:, 1]])
     ok = np.isfinite(b)
     n_used = int(ok.reshape(2, -1).all(axis=0).sum())
     if ok.sum() < 12:
-        return np.full(len(PARAMS), np.nan), np.nan, n_used
+        nan = np.full(len(PARAMS), np.nan)
+        return Fit(nan, nan.copy(), np.nan, n_used, np.full(n, np.nan))
     b = b[ok]
     p = np.zeros(len(PARAMS))
     p[4] = plane.last_forward  # start from the last pair's forward step: the car keeps its speed
@@ -209,7 +244,8 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[n
         scale_cols = norm_cols(j)
         jn = j / scale_cols
         jw = jn * w[:, None]
-        p = p + np.linalg.solve(jw.T @ jn + 1e-9 * np.eye(len(PARAMS)), jw.T @ r) / scale_cols
+        normal = jw.T @ jn + 1e-9 * np.eye(len(PARAMS))
+        p = p + np.linalg.solve(normal, jw.T @ r) / scale_cols
         r = b - plane.flow(p)[ok]
         scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
         if it < 2:  # Huber first, from the least-squares start...
@@ -217,67 +253,14 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> tuple[n
         else:  # ...then Tukey's biweight, which gives a far outlier no weight at all
             w = np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
     plane.last_forward = float(p[4])
-    return p, 1.4826 * float(np.median(np.abs(r))), n_used
-
-
-def inlier_fraction(plane: RoadPlane, flow: np.ndarray, p: np.ndarray, tol_px: float) -> float:
-    """Share of the plane's points whose measured flow (N, 2; px) the motion ``p`` explains
-    to within ``tol_px`` (px, Euclidean). Lost tracks (NaN) and a failed fit count as misses."""
-    if not np.isfinite(p).all():
-        return 0.0
-    model = plane.flow(p)
-    n = len(plane.points)
-    miss = np.hypot(flow[:, 0] - model[:n], flow[:, 1] - model[n:])
-    return float(np.mean(miss < tol_px))
-
-
-def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
-                    cfg: MotionConfig, flow: Callable | None = None, paper_flow: Callable | None = None,
-                    progress: Callable[[int], None] | None = None) -> pd.DataFrame:
-    """Stream frames once and return one row per frame pair (MOTION_COLUMNS).
-
-    t (s) is the midpoint (k + 0.5) / fps of the pair. With ``flow``, pitch, yaw, roll
-    (rad) and heave, forward, lateral (m) are the rigid-motion increments of the pair,
-    fitted on the road band (the flow is computed on that band only); resid_px is the
-    fit's robust residual scale (px), n_used the points with flow, inlier_frac the share
-    of points the fit explains to 3 huber_px, and match_corr the flow's match correlation
-    (``features.quality``). With ``paper_flow``, d_paper is the paper's grid-mean vertical
-    flow (px) over the whole frame. Columns without their flow are NaN. texture (gray
-    levels/px, ``features.quality``) is always measured. Only the previous frame is kept."""
-    y0, y1 = road_rows(k, mount, cfg)
-    road_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
-    full_pts = grid(k.width, k.height, cfg.grid_step_px)
-    if flow is not None and road_pts.shape[0] < 8:
-        raise VideoError(f"the road band (rows {y0:.0f}-{y1:.0f} px) holds too few grid points; "
-                         "check the camera tilt and the frame size")
-    # Flow is computed on the road band only (plus a margin for the flow's support).
-    top = int(max(0, np.floor(y0) - cfg.margin_px))
-    bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
-    crop_pts = road_pts - np.array([0, top], dtype=np.float32)
-    plane = RoadPlane(road_pts, k, mount)
-    n_params = len(PARAMS)
-    band = slice(int(y0) - top, int(math.ceil(y1)) - top)  # the road band's rows in the crop
-    rows, prev, prev_s, prev_tex = [], None, None, np.nan
-    for i, frame in enumerate(frames):
-        if frame.shape != (k.height, k.width):
-            raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
-                             f"are for {k.width}x{k.height}")
-        frame_s = quality.smooth(frame[top:bottom])
-        tex = quality.texture(frame_s[band])
-        if prev is not None:
-            if flow is not None:
-                vec = flow(prev[top:bottom], frame[top:bottom], crop_pts)
-                p, resid, n = fit_motion(plane, vec, cfg)
-                inliers = inlier_fraction(plane, vec, p, 3 * cfg.huber_px)
-                corr = quality.match_corr(prev_s, frame_s, crop_pts, vec)
-            else:
-                p, resid, n, inliers, corr = np.full(n_params, np.nan), np.nan, 0, np.nan, np.nan
-            d = float(np.nanmean(paper_flow(prev, frame, full_pts)[:, 1])) if paper_flow else np.nan
-            rows.append(((i - 0.5) / fps, d, *p, resid, n, inliers, min(prev_tex, tex), corr))
-            if progress:
-                progress(1)
-        prev, prev_s, prev_tex = frame, frame_s, tex
-    return pd.DataFrame(rows, columns=MOTION_COLUMNS)
+    resid = 1.4826 * float(np.median(np.abs(r)))
+    # Standard errors: residual scale over the effective (weighted) information.
+    jw = jn * w[:, None]
+    info = jw.T @ jn + 1e-12 * np.eye(len(PARAMS))
+    sd = max(resid, 1e-3) * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols
+    full = np.full(2 * n, np.nan)
+    full[ok] = r
+    return Fit(p, sd, resid, n_used, np.hypot(full[:n], full[n:]))
 
 
 def paper_acceleration(d: np.ndarray, fps: float) -> np.ndarray:

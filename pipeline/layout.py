@@ -136,7 +136,7 @@ DRIVE_TABLES = (IMU, TRUTH, EVENTS, SEGMENTS, ROAD)
 
 # --- features/<method>/ inside a dataset ---
 FEATURES_DIR = "features/{method}"
-MOTION = Artifact("motion", "features/{method}/motion/{drive_id}.parquet", "motion/2",
+MOTION = Artifact("motion", "features/{method}/motion/{drive_id}.parquet", "motion/3",
                   tuple((c, "i" if c == "n_used" else "f") for c in MOTION_COLUMNS))
 ACCEL = Artifact("accel", "features/{method}/accel/{drive_id}.parquet", "accel/1", _cols(
     "t:f pitch_rate:f roll_rate:f speed:f a_z:f a_z_px:f"))

@@ -38,7 +38,8 @@ PLANE_GRID_M = 50.0  # render grid of the ground planes; a fine grid costs softw
 LANE_Y_M = 2.45  # centre of the lanes beside the ego's: +y same direction, -y oncoming
 SHADOW_Z_M = 0.01  # height of baked shadow patches: clear of the road in a 24-bit depth buffer
 SURFACES = ("fine_asphalt", "coarse_asphalt", "concrete_slabs", "patched_asphalt", "gravel",
-            "wet_asphalt", "dark_asphalt")
+            "wet_asphalt", "dark_asphalt", "pavers")
+PAVER_M = (0.2, 0.1)  # pavers: block length along the road and width across it (m)
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ def _cracks(lum: np.ndarray, rng: np.random.Generator, n: int, px: float, depth:
 def surface_tile_m(style: SceneStyle) -> float:
     """Length (m) of the road texture tile along the road for the drive's surface."""
     return {"concrete_slabs": style.slab_m, "patched_asphalt": 16.0, "gravel": 16.0,
-            "wet_asphalt": 16.0}.get(style.surface, ROAD_TEXTURE_M)
+            "wet_asphalt": 16.0, "pavers": 8.0}.get(style.surface, ROAD_TEXTURE_M)
 
 
 def surface_texture(style: SceneStyle, size: int, rng: np.random.Generator) -> np.ndarray:
@@ -234,6 +235,25 @@ def surface_texture(style: SceneStyle, size: int, rng: np.random.Generator) -> n
         img = _rgb(lum, (grey * 1.15, grey, grey * 0.8))
         verge = np.clip((np.abs(v) - 3.0) / 1.0, 0, 1)[:, None] * (0.5 + 0.5 * _noise(shape, rng, 1.2))
         img = img * (1 - verge[..., None]) + _rgb(lum, (0.25, 0.4, 0.15)) * verge[..., None]
+    elif s == "pavers":
+        # Running bond: PAVER_M blocks, the long side along the road, every other row shifted
+        # by half a block (the tile is a whole number of blocks); each block a little lighter
+        # or darker. Chamfers and sand joints are box-filtered over the pixel: no aliasing.
+        length, width = PAVER_M
+        a = (np.arange(shape[0]) + 0.5)[:, None] / px  # m across from row 0
+        row = np.floor(a / width).astype(int)
+        b = u[None, :] + (row % 2) * length / 2  # m along, per row
+        n = int(round(tile / length))
+        blocks = 1 + 0.08 * np.clip(rng.standard_normal((int(row.max()) + 1, n)), -2.5, 2.5)
+        lum = blocks[row, np.floor(b / length).astype(int) % n] * _grain(shape, rng, 0.45, 0.02)
+        lum *= 1 + 0.2 * (_noise(shape, rng, 1.6) - 0.5)  # dirt and wear over many blocks
+        dist = (np.abs(a - width * np.round(a / width)), np.abs(b - length * np.round(b / length)))
+        for half, depth in ((0.018, 0.12), (0.006, 0.55)):  # chamfer, then the joint
+            inside = [np.clip(np.minimum(d + 0.5 / px, half) - np.maximum(d - 0.5 / px, -half), 0, 1 / px) * px
+                      for d in dist]
+            lum *= 1 - depth * (1 - (1 - inside[0]) * (1 - inside[1]))
+        red = rng.random() < 0.5  # brick red or grey concrete
+        img = _rgb(lum, (grey * 1.3, grey * 0.82, grey * 0.68) if red else (grey * 1.02, grey, grey * 0.96))
     elif s == "wet_asphalt":
         lum = _grain(shape, rng, contrast=0.65, speckle=0.05)
         puddle = np.clip((_noise(shape, rng, 2.0) - 0.55) / 0.1, 0, 1)
@@ -352,6 +372,7 @@ _SURFACE_LOOK = {  # grey range, specular range, shininess range
     "gravel": ((0.35, 0.5), (0.05, 0.05), (0.05, 0.05)),
     "wet_asphalt": ((0.13, 0.2), (0.5, 0.8), (0.6, 0.9)),
     "dark_asphalt": ((0.12, 0.2), (0.15, 0.2), (0.15, 0.25)),
+    "pavers": ((0.4, 0.55), (0.1, 0.15), (0.1, 0.2)),
 }
 
 

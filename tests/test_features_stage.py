@@ -54,10 +54,14 @@ def test_fidelity_and_figures_are_written(featured):
     again = fidelity(acc.t.to_numpy(), acc.a_z.to_numpy(), 30.0, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(),
                      FIDELITY_BAND, MAX_LAG_S)
     assert again["r"] == pytest.approx(s["r"], abs=1e-12) and again["lag_s"] == pytest.approx(s["lag_s"])
-    # ... and it measures something: the same trace one second late correlates far worse.
-    late = fidelity(acc.t.to_numpy() + 1.0, acc.a_z.to_numpy(), 30.0, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(),
-                    FIDELITY_BAND, MAX_LAG_S)
-    assert late["r"] < s["r"] - 0.1
+    # ... and it measures something: on the val drive (the test drive's 6 s at 160x120 is
+    # read poorly, r ~0.1-0.2), the same trace one second late correlates far worse.
+    acc = layout.ACCEL.read(featured, method="dis", drive_id="drive_00001")
+    imu = layout.IMU.read(featured, drive_id="drive_00001")
+    on_time, late = (fidelity(acc.t.to_numpy() + shift, acc.a_z.to_numpy(), 30.0, imu.t.to_numpy(),
+                              imu.cam_acc_z.to_numpy(), FIDELITY_BAND, MAX_LAG_S) for shift in (0.0, 1.0))
+    assert on_time["r"] > 0.6
+    assert late["r"] < on_time["r"] - 0.3
     assert fid["test_drives"] == ["drive_00002"]
     assert (fdir / "fig3_timeline.png").stat().st_size > 10_000
     assert (fdir / "fig4_spectrum.png").stat().st_size > 10_000

@@ -15,13 +15,13 @@ from features.motion import (
     Mount,
     RoadPlane,
     acceleration,
-    estimate_motion,
     fit_calibration,
     fit_motion,
     grid,
     paper_acceleration,
     road_rows,
 )
+from features.road_tracker import estimate_motion
 from features.signal import band_derivative
 
 K = Intrinsics.from_fov(320, 240, 60.0)
@@ -77,7 +77,8 @@ def test_fit_recovers_a_rigid_motion_from_exact_projection(motion):
     # The camera moves: forward along x, left along y, up along z, then rotates.
     cam = np.array([p["forward"], p["lateral"], MOUNT.height_m + p["heave"]])
     after = project(pts_w, cam, camera_rotation(p["pitch"], p["yaw"], p["roll"], tilt))
-    est, resid, n = fit_motion(RoadPlane(px, K, MOUNT), after - px, MotionConfig())
+    fit = fit_motion(RoadPlane(px, K, MOUNT), after - px, MotionConfig())
+    est, n = fit.p, fit.n_used
     names = ["pitch", "yaw", "roll", "heave", "forward", "lateral"]
     tol = {"pitch": 2e-5, "yaw": 2e-5, "roll": 2e-5, "heave": 1e-4, "forward": 0.005, "lateral": 1e-4}
     for name, value in zip(names, est, strict=True):
@@ -95,7 +96,8 @@ def test_fit_ignores_outliers_and_lost_tracks():
     bad = rng.random(len(flow)) < 0.15  # a roadside object: 15% of points move wildly
     flow[bad] += rng.normal(0, 5, (bad.sum(), 2))
     flow[:5] = np.nan
-    est, _, n = fit_motion(RoadPlane(px, K, MOUNT), flow, MotionConfig())
+    fit = fit_motion(RoadPlane(px, K, MOUNT), flow, MotionConfig())
+    est, n = fit.p, fit.n_used
     assert est[0] == pytest.approx(1e-3, rel=0.05)
     assert est[3] == pytest.approx(0.004, rel=0.15)
     assert n == len(px) - 5

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from features.flow import make_flow
-from features.motion import Intrinsics, MotionConfig, Mount, estimate_motion
+from features.motion import Intrinsics, MotionConfig, Mount
 from features.quality import (
     QualityConfig,
     match_corr,
@@ -18,6 +18,7 @@ from features.quality import (
     usable_pairs,
     window_usable,
 )
+from features.road_tracker import estimate_motion
 from features.video import gray_frames
 
 W, H, FPS, N = 160, 120, 30.0, 60

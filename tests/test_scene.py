@@ -260,3 +260,51 @@ def test_culled_view_culls_parked_cars_and_shadows():
     x = model.geom_pos[extra, 0]
     hidden = model.geom_group[extra] == HIDDEN_GROUP
     assert hidden[x > 100 + cfg.draw_distance_m + 20].all() and not hidden[np.abs(x - 150) < 30].any()
+
+
+def test_pavers_repeat_every_block_length_along_the_road_and_their_joints_are_darker():
+    from sim.scene import PAVER_M
+
+    length, width = PAVER_M
+    for seed, size in ((0, 512), (1, 256)):
+        cfg = dataclasses.replace(plain(), surfaces=("pavers",), texture_px=size)
+        style = draw_style(cfg, np.random.default_rng(seed))
+        assert style.surface == "pavers" and style.slab_m == 0.0
+        px = size / ROAD_TEXTURE_M
+        tile_m = surface_tile_m(style)
+        assert (tile_m / length) == pytest.approx(round(tile_m / length))  # a whole number of blocks
+        tile = surface_texture(style, size, np.random.default_rng(seed))
+        assert tile.shape == (size, round(tile_m * px), 3)
+        lum = tile.astype(float).mean(axis=2)
+        # Row-wise circular autocorrelation along the road (the tile repeats seamlessly),
+        # summed over rows and interpolated to 1/8 px: its strongest peak past zero lag is
+        # the block length.
+        x = lum - lum.mean(axis=1, keepdims=True)
+        power = (np.abs(np.fft.rfft(x, axis=1)) ** 2).sum(axis=0)
+        fine = 8
+        acf = np.fft.irfft(power, n=fine * lum.shape[1])
+        lo, hi = int(0.5 * length * px * fine), int(2.5 * length * px * fine)
+        peak = lo + int(np.argmax(acf[lo:hi]))
+        assert peak / fine == pytest.approx(length * px, rel=0.05)
+        assert acf[round(length * px / 2 * fine)] < 0.9 * acf[peak], "half a block along, joints meet block middles"
+        # Running bond: the next row across matches this one shifted by half a block, not unshifted.
+        w, half = round(width * px), round(length * px / 2)
+        assert (x[:-w] * np.roll(x, -half, axis=1)[w:]).sum() > 1.3 * (x[:-w] * x[w:]).sum()
+        # Joints (from the layout: block ends and row edges) are darker than block centres.
+        across = (np.arange(size) + 0.5)[:, None] / px
+        along = (np.arange(tile.shape[1]) + 0.5)[None, :] / px + (np.floor(across / width) % 2) * length / 2
+        d_across = np.broadcast_to(np.abs(across - width * np.round(across / width)), lum.shape)
+        d_along = np.abs(along - length * np.round(along / length))
+        joint = (d_across < 0.5 / px) | (d_along < 0.5 / px)
+        centre = (d_across > 0.3 * width) & (d_along > 0.3 * length)
+        assert lum[joint].mean() < 0.8 * lum[centre].mean()
+        # Each block's own brightness: block-centre means differ from block to block.
+        block = np.floor(along / length) * 1000 + np.floor(across / width)
+        _, which = np.unique(block[centre], return_inverse=True)
+        means = np.bincount(which, lum[centre]) / np.bincount(which)
+        assert means.std() / means.mean() > 0.03
+        # The material maps one tile per tile_m along the road and ROAD_TEXTURE_M across.
+        p = parts_for(cfg, seed)
+        rep = re.search(r'<material name="road" texture="road" texrepeat="([\d.e-]+) ([\d.e-]+)"', p.asset)
+        assert 2 / float(rep.group(1)) == pytest.approx(tile_m, rel=1e-5)
+        assert 2 / float(rep.group(2)) == pytest.approx(ROAD_TEXTURE_M, rel=1e-6)

@@ -1,0 +1,245 @@
+"""The road band streamed through optical flow and the rigid fit, one frame pair at a time.
+
+Per pair (``MotionConfig`` switches each step):
+
+1. **Prediction** (``predict``): the car keeps its speed and heading, so the road plane
+   moves by about the last pair's forward step. That motion's plane homography gives
+   every pixel a first guess the flow starts from, so its search covers only what
+   changed (pitch, heave, speed change): a few px instead of tens at low frame rates or
+   high speed, where block matching would otherwise lock onto a neighbouring paver,
+   slab or lane dash. (Warping the frame instead resamples one image of the pair and
+   costs accuracy: pitch r 0.65 against 0.84 unwarped on a 60 fps drive.) If the fit
+   then differs from the prediction by more than ``REDO_PX`` on
+   the band, the flow is run once more from the fit.
+2. **Persistent outliers** (``mask_persistent``): each grid point's residual against
+   the fit is averaged over ``MASK_TAU_S``. Points whose average stays above
+   ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
+   our speed), or that stay still where the road moves (a hood, a burned-in timestamp),
+   are left out of the fit; they return when they agree again.
+3. **The robust fit** (``features.motion.fit_motion``) with standard errors.
+
+After the stream, pitch and heave rates are smoothed (``smoother``; features.smoother)
+with each pair weighted by its fit's standard error.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+
+import numpy as np
+import pandas as pd
+
+from features import quality
+from features.motion import (
+    MOTION_COLUMNS,
+    PARAMS,
+    Fit,
+    Intrinsics,
+    MotionConfig,
+    Mount,
+    RoadPlane,
+    fit_motion,
+    grid,
+    road_rows,
+)
+from features.smoother import smooth_rate
+from features.video import VideoError
+
+REDO_PX = 1.5  # px: a prediction this far off the fit anywhere on the band is redone
+MASK_TAU_S = 1.0  # s: averaging time of a point's residual
+MASK_FACTOR = 4.0  # a point is masked above this multiple of the median averaged residual...
+MASK_FLOOR_PX = 1.0  # ...and above this many px
+STILL_PX = 0.08  # px per pair: a point whose average flow stays under this is still
+SEARCH_SPEEDS_MPS = (2.0, 5.0, 9.0, 14.0, 20.0, 27.0, 35.0)  # m/s: first guesses when lost
+SEARCH_BELOW = 0.3  # a fit explaining less than this share of the points counts as lost...
+SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often (s)
+_PITCH, _YAW, _HEAVE, _FORWARD, _LATERAL = (PARAMS.index(n) for n in ("pitch", "yaw", "heave", "forward", "lateral"))
+
+
+def predicted_motion(last: np.ndarray | None) -> np.ndarray:
+    """The next pair's expected motion from the last fit: the same forward, lateral and
+    yaw steps; no pitch, roll or heave (they oscillate about zero)."""
+    p = np.zeros(len(PARAMS))
+    if last is not None and np.isfinite(last).all():
+        p[[_FORWARD, _LATERAL, _YAW]] = last[[_FORWARD, _LATERAL, _YAW]]
+    return p
+
+
+def speed_hypothesis(forward_m: float) -> np.ndarray:
+    """A straight forward step of ``forward_m`` (m) and nothing else."""
+    p = np.zeros(len(PARAMS))
+    p[_FORWARD] = forward_m
+    return p
+
+
+def predicted_field(h: np.ndarray, width: int, top: int, bottom: int) -> np.ndarray:
+    """(bottom - top, width, 2) float32 flow (px) that the homography h gives the pixels of
+    the crop rows top..bottom: the first guess handed to the flow."""
+    x = np.arange(width, dtype=np.float32)[None, :]
+    y = np.arange(top, bottom, dtype=np.float32)[:, None]
+    h = h.astype(np.float32)
+    w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    field = np.empty((bottom - top, width, 2), np.float32)
+    field[..., 0] = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w - x
+    field[..., 1] = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w - y
+    return field
+
+
+def through_homography(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N, 2) points (px) mapped by the homography h."""
+    q = np.column_stack([pts, np.ones(len(pts))]) @ h.T
+    return q[:, :2] / q[:, 2:]
+
+
+class PersistentOutliers:
+    """Which grid points to leave out of the fit. Per point, averaged over ``tau_s``: its
+    residual against the fit (px) and its measured flow vector (px). A point is left out
+    while its average residual stays above ``factor`` x the median one and ``floor_px``
+    (a car driving ahead; the average starts at 0, so a first fit that is wrong does not
+    mask the road), or while it stays still (average flow under ``still_px``) as
+    a tenth of the band moves by more than ``floor_px``: a hood or burned-in text, whose
+    points a fit would otherwise explain as a standstill. The flow is averaged as a
+    vector, so a still point's noise averages out while the road's motion does not."""
+
+    def __init__(self, n: int, fps: float, tau_s: float = MASK_TAU_S, factor: float = MASK_FACTOR,
+                 floor_px: float = MASK_FLOOR_PX, still_px: float = STILL_PX):
+        self.resid, self.flow = np.full(n, np.nan), np.full((n, 2), np.nan)
+        self.alpha = min(1.0, 1.0 / (tau_s * fps))
+        self.factor, self.floor, self.still = factor, floor_px, still_px
+
+    def masked(self) -> np.ndarray:
+        if not np.isfinite(self.resid).any():
+            return np.zeros(self.resid.size, bool)
+        limit = max(self.floor, self.factor * float(np.nanmedian(self.resid)))
+        wrong = np.nan_to_num(self.resid, nan=0.0) > limit
+        moved = np.nan_to_num(np.hypot(*self.flow.T), nan=np.inf)
+        road_moves = np.quantile(np.where(np.isfinite(moved), moved, 0.0), 0.9) > self.floor
+        return wrong | (road_moves & (moved < self.still))
+
+    def update(self, resid: np.ndarray, flow: np.ndarray) -> None:
+        """One pair's residuals (N,; px, NaN = lost) and measured flow (N, 2; px)."""
+        r = np.where(np.isfinite(resid), resid, 10 * self.floor)  # a lost track counts as a miss
+        self.resid = np.nan_to_num(self.resid, nan=0.0) + self.alpha * (r - np.nan_to_num(self.resid, nan=0.0))
+        f = np.where(np.isfinite(flow), flow, self.flow)  # a lost track keeps its average
+        self.flow = np.where(np.isfinite(self.flow), self.flow + self.alpha * (f - self.flow), f)
+
+
+class PairMeasurer:
+    """Flow on the road band of a frame pair, then the rigid fit (steps 1-3 above)."""
+
+    def __init__(self, k: Intrinsics, mount: Mount, cfg: MotionConfig, flow: Callable, fps: float):
+        self.cfg, self.flow = cfg, flow
+        y0, y1 = road_rows(k, mount, cfg)
+        self.road_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
+        if self.road_pts.shape[0] < 8:
+            raise VideoError(f"the road band (rows {y0:.0f}-{y1:.0f} px) holds too few grid points; "
+                             "check the camera tilt and the frame size")
+        # Flow is computed on the road band only (plus a margin for the flow's support).
+        self.top = int(max(0, np.floor(y0) - cfg.margin_px))
+        self.bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
+        self.band = slice(int(y0) - self.top, int(math.ceil(y1)) - self.top)  # the band's rows in the crop
+        self.crop_pts = self.road_pts - np.array([0, self.top], dtype=np.float32)
+        self.plane = RoadPlane(self.road_pts, k, mount)
+        self.outliers = PersistentOutliers(len(self.road_pts), fps)
+        self.fps = fps
+        self.last: np.ndarray | None = None  # the last pair's fit
+        self.score = 0.0  # the share of points it explained
+        self.since_search = 0  # pairs since the last search over speeds
+
+    def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray) -> np.ndarray:
+        """(N, 2) displacement (px) of each road point from ``prev`` to ``frame``."""
+        t, b = self.top, self.bottom
+        h = self.plane.homography(p_pred) if self.cfg.predict and p_pred.any() else None
+        if h is None or not np.isfinite(h).all():
+            return self.flow(prev[t:b], frame[t:b], self.crop_pts)
+        return self.flow(prev[t:b], frame[t:b], self.crop_pts, init=predicted_field(h, prev.shape[1], t, b))
+
+    def measure(self, prev: np.ndarray, frame: np.ndarray) -> tuple[Fit, np.ndarray]:
+        """The pair's fit and the measured flow it was fitted to (N, 2; px)."""
+        starts = [predicted_motion(self.last)]
+        self.since_search += 1
+        if self.cfg.predict and (self.last is None or (self.score < SEARCH_BELOW
+                                                       and self.since_search >= SEARCH_EVERY_S * self.fps)):
+            # Lost (the first pair, or a poor fit for a while): try every plausible speed.
+            starts += [speed_hypothesis(v / self.fps) for v in SEARCH_SPEEDS_MPS]
+            self.since_search = 0
+        fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
+        if self.cfg.predict and np.isfinite(fit.p).all():
+            # Only the predictable part counts: pitch and heave are what the flow is for.
+            off = np.abs(self.plane.flow(predicted_motion(fit.p)) - self.plane.flow(starts[0])).max()
+            if off > REDO_PX:  # the prediction was far off (start, speed change): once more from the fit
+                fit, vec, score = max((fit, vec, score), self._trial(prev, frame, fit.p), key=lambda t: t[2])
+        if self.cfg.mask_persistent and np.isfinite(fit.p).all():
+            self.outliers.update(self._misses(fit, vec), vec)
+        self.last = fit.p if np.isfinite(fit.p).all() else None
+        self.score = score
+        return fit, vec
+
+    def _misses(self, fit: Fit, vec: np.ndarray) -> np.ndarray:
+        """Each point's distance (px) between its measured flow and the fit's."""
+        return np.hypot(*(vec - np.column_stack(np.split(self.plane.flow(fit.p), 2))).T)
+
+    def _trial(self, prev: np.ndarray, frame: np.ndarray, p0: np.ndarray) -> tuple[Fit, np.ndarray, float]:
+        """Flow from the first guess p0 and its fit, scored by the share of points it explains."""
+        vec = self._flow(prev, frame, p0)
+        masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(vec), bool)
+        self.plane.last_forward = float(p0[_FORWARD])
+        fit = fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg)
+        if not np.isfinite(fit.p).all():
+            return fit, vec, -1.0
+        return fit, vec, float(np.mean(self._misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))
+
+
+def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
+                    cfg: MotionConfig, flow: Callable | None = None, paper_flow: Callable | None = None,
+                    progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+    """Stream frames once and return one row per frame pair (``MOTION_COLUMNS``).
+
+    t (s) is the midpoint (k + 0.5) / fps of the pair. With ``flow``: pitch, yaw, roll
+    (rad) and heave, forward, lateral (m) are the pair's rigid-motion increments fitted
+    on the road band, pitch and heave smoothed (``cfg.smoother``; the raw fits are
+    pitch_fit, heave_fit and the posterior standard deviations pitch_sd, heave_sd);
+    resid_px is the fit's robust residual scale (px), n_used the points with flow and
+    not masked, inlier_frac the share of points the fit explains to 3 huber_px, and
+    match_corr the flow's match correlation (``features.quality``). With ``paper_flow``,
+    d_paper is the paper's grid-mean vertical flow (px) over the whole frame. Columns
+    without their flow are NaN. texture (gray levels/px) is always measured. Only the
+    previous frame is kept."""
+    y0, y1 = road_rows(k, mount, cfg)
+    full_pts = grid(k.width, k.height, cfg.grid_step_px)
+    pair = PairMeasurer(k, mount, cfg, flow, fps) if flow is not None else None
+    top = int(max(0, np.floor(y0) - cfg.margin_px))
+    bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
+    band = slice(int(y0) - top, int(math.ceil(y1)) - top)
+    crop_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1) - np.array([0, top], dtype=np.float32)
+    nan = np.full(len(PARAMS), np.nan)
+    rows, prev, prev_s, prev_tex = [], None, None, np.nan
+    for i, frame in enumerate(frames):
+        if frame.shape != (k.height, k.width):
+            raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
+                             f"are for {k.width}x{k.height}")
+        frame_s = quality.smooth(frame[top:bottom])
+        tex = quality.texture(frame_s[band])
+        if prev is not None:
+            if pair is not None:
+                fit, vec = pair.measure(prev, frame)
+                model = np.column_stack(np.split(pair.plane.flow(fit.p), 2))
+                inliers = float(np.mean(np.hypot(*(vec - model).T) < 3 * cfg.huber_px))
+                corr = quality.match_corr(prev_s, frame_s, crop_pts, vec)
+                p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
+            else:
+                p, sd, resid, n, inliers, corr = nan, nan, np.nan, 0, np.nan, np.nan
+            d = float(np.nanmean(paper_flow(prev, frame, full_pts)[:, 1])) if paper_flow else np.nan
+            rows.append(((i - 0.5) / fps, d, *p, resid, n, inliers, min(prev_tex, tex), corr,
+                         p[_PITCH], p[_HEAVE], sd[_PITCH], sd[_HEAVE]))
+            if progress:
+                progress(1)
+        prev, prev_s, prev_tex = frame, frame_s, tex
+    motion = pd.DataFrame(rows, columns=MOTION_COLUMNS)
+    if pair is not None and cfg.smoother and len(motion) >= 3:
+        for name in ("pitch", "heave"):
+            rate, rate_sd = smooth_rate(motion[f"{name}_fit"].to_numpy() * fps,
+                                        motion[f"{name}_sd"].to_numpy() * fps, fps)
+            motion[name], motion[f"{name}_sd"] = rate / fps, rate_sd / fps
+    return motion

@@ -1,0 +1,82 @@
+"""The per-pair tracker: the plane homography is exact, the flow starts from a first guess,
+and points that stay wrong or still are learned and left out. (A lost tracker finding a
+large forward step, and a hood over the road band, are checked on rendered pavers in
+test_periodic_surface.py.)"""
+
+import cv2
+import numpy as np
+import pytest
+
+from features.flow import make_flow
+from features.motion import Intrinsics, MotionConfig, Mount, RoadPlane, grid, road_rows
+from features.road_tracker import PersistentOutliers, predicted_field, through_homography
+
+K = Intrinsics.from_fov(320, 240, 50.0)
+MOUNT = Mount(height_m=1.4, tilt_deg=8.0, lever_m=2.0)
+
+
+def road_plane() -> RoadPlane:
+    y0, y1 = road_rows(K, MOUNT, MotionConfig())
+    return RoadPlane(grid(K.width, K.height, 8, y0, y1), K, MOUNT)
+
+
+@pytest.mark.parametrize("p", [[0, 0, 0, 0, 0.7, 0], [3e-3, 1e-3, 2e-3, 0.01, 0.7, 0.02], [-2e-3, 0, 0, -4e-3, 2.5, 0]])
+def test_the_plane_homography_moves_every_road_point_as_the_exact_projection(p):
+    plane = road_plane()
+    p = np.array(p, dtype=float)
+    moved = through_homography(plane.homography(p), plane.points)
+    n = len(plane.points)
+    flow = plane.flow(p)
+    np.testing.assert_allclose(moved - plane.points, np.column_stack([flow[:n], flow[n:]]), atol=1e-6)
+
+
+def random_texture(shape, seed=0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), 1.5)
+    return ((img - img.min()) / np.ptp(img) * 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("method", ["dis", "farneback", "lk", "hs"])
+def test_every_flow_method_starts_from_the_first_guess(method):
+    """A 24 px shift of fine texture: found from a guess 2 px off it."""
+    big = random_texture((260, 400))
+    prev, nxt = big[40:140, 40:340], big[64:164, 40:340]  # content moves up 24 px
+    pts = grid(300, 100, 10, 20, 80) + np.array([0, 0], dtype=np.float32)
+    pts = pts[(pts[:, 0] > 30) & (pts[:, 0] < 270)]
+    guess = np.zeros((100, 300, 2), np.float32)
+    guess[..., 1] = -22.0
+    flow = make_flow(method)
+    got = flow(prev, nxt, pts, init=guess)
+    assert np.nanmedian(np.abs(got[:, 1] + 24.0)) < 0.3
+    with pytest.raises(ValueError, match="init"):
+        flow(prev, nxt, pts, init=guess[:50])
+
+
+def test_predicted_field_is_the_homography_at_every_pixel():
+    plane = road_plane()
+    h = plane.homography(np.array([0, 0, 0, 0, 0.5, 0.0]))
+    field = predicted_field(h, K.width, 150, 200)
+    assert field.shape == (50, K.width, 2)
+    x, y = 100, 170
+    np.testing.assert_allclose(field[y - 150, x], through_homography(h, np.array([[x, y]]))[0] - [x, y], atol=1e-4)
+
+
+def test_a_point_that_stays_wrong_or_still_is_masked_and_comes_back_when_it_agrees():
+    mask = PersistentOutliers(10, fps=30.0, tau_s=1.0)
+    rng = np.random.default_rng(0)
+    road = np.tile([0.0, 3.0], (10, 1))  # px per pair: the road moves down the image
+    resid = np.full(10, 0.2)
+    resid[3] = 6.0  # a car ahead: moves, but not as the road does
+    for _ in range(30):
+        flow = road + rng.normal(0, 0.1, (10, 2))
+        flow[7] = rng.normal(0, 0.1, 2)  # the hood: noise about zero
+        mask.update(resid, flow)
+    assert mask.masked().tolist() == [i in (3, 7) for i in range(10)]
+    mask.update(np.where(np.arange(10) == 5, 6.0, 0.2), road)  # one bad pair: not persistent
+    assert not mask.masked()[5]
+    for _ in range(90):
+        mask.update(np.full(10, 0.2), road)
+    assert not mask.masked().any()
+    for _ in range(90):  # a car at a standstill: nothing moves, nothing is masked for it
+        mask.update(np.full(10, 0.05), rng.normal(0, 0.05, (10, 2)))
+    assert not mask.masked().any()
