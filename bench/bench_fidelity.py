@@ -298,7 +298,8 @@ def json_safe(x):
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--train", type=Path, default=ROOT / "runs/demo/data", help="dataset whose train drives calibrate")
-    p.add_argument("--held-out", type=Path, nargs="+", help="datasets evaluated in full (default: runs/shift/*)")
+    p.add_argument("--held-out", type=Path, nargs="*",
+                   help="datasets evaluated in full (default: runs/shift/*; none if given without a folder)")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), help=f"subset of: {', '.join(VARIANTS)}")
     p.add_argument("--drives", type=int, help="first N drives of each dataset (default all)")
     p.add_argument("--workers", type=int, default=2, help="motion processes (default 2)")

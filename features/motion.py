@@ -90,11 +90,11 @@ class MotionConfig:
     # Working resolution: taller videos are shrunk to this many rows (px) before the flow, so
     # 720p and 1080p cost about what 360p does.
     max_height_px: int = field(default=360, metadata={"range": (48, 4320)})
-    # Ego-motion prediction: the next frame is warped by the road-plane motion the last pair
-    # implied (its forward step) before the flow, so the flow only measures the change.
+    # Ego-motion prediction: each pair's flow starts from the road-plane motion the last pair
+    # implied (forward, lateral, yaw) as a first guess; speeds are searched when lost.
     predict: bool = True
-    # Grid points whose fit residual stays large for long (hood, burned-in text, a parked
-    # car's edge) are left out of the fit; moving outliers are handled per pair.
+    # Grid points that stay still while the road moves (hood, burned-in text), or whose
+    # residual stays large (a car ahead), are left out of the fit (features.road_tracker).
     mask_persistent: bool = True
     # Rauch-Tung-Striebel smoothing of the pitch and heave rates, each pair weighted by its
     # fit's own uncertainty (see features.smoother).

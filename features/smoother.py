@@ -16,7 +16,8 @@ needs a wide band, a smooth stretch a narrow one). The white-jerk prior is broad
 a car's motion, so the likelihood favours a larger scale than the fit's own; the
 posterior standard deviation is therefore conservative (measured: 2-5x the actual error
 on synthetic rates). An innovation beyond ``gate``
-standard deviations is down-weighted (a Huber-like filter), so a pair the fit got
+standard deviations is down-weighted (redescending: its variance is inflated by the
+squared excess, while the likelihood uses Huber's loss), so a pair the fit got
 confidently wrong does not drag its neighbours.
 
 Output: the smoothed rate and its posterior standard deviation per pair (same units).
