@@ -211,27 +211,24 @@ def norm_cols(a: np.ndarray) -> np.ndarray:
 class Fit:
     """One pair's rigid-motion fit: parameters p (PARAMS; rad, rad, rad, m, m, m), their
     standard errors sd (same units; from the robust residual scale and the reweighted
-    normal equations), the robust residual scale (px), the points with flow, and each
-    point's residual (N,; px, Euclidean, NaN for lost tracks)."""
+    normal equations), the robust residual scale (px) and the points with flow."""
 
     p: np.ndarray
     sd: np.ndarray
     resid_px: float
     n_used: int
-    point_resid: np.ndarray
 
 
 def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> Fit:
     """Robust fit of PARAMS to the measured flow (N, 2; px) at the plane's points:
     Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
     NaN flow (lost tracks, masked points) is ignored."""
-    n = len(plane.points)
     b = np.concatenate([flow[:, 0], flow[:, 1]])
     ok = np.isfinite(b)
     n_used = int(ok.reshape(2, -1).all(axis=0).sum())
     if ok.sum() < 12:
         nan = np.full(len(PARAMS), np.nan)
-        return Fit(nan, nan.copy(), np.nan, n_used, np.full(n, np.nan))
+        return Fit(nan, nan.copy(), np.nan, n_used)
     b = b[ok]
     p = np.zeros(len(PARAMS))
     p[4] = plane.last_forward  # start from the last pair's forward step: the car keeps its speed
@@ -258,9 +255,7 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> Fit:
     jw = jn * w[:, None]
     info = jw.T @ jn + 1e-12 * np.eye(len(PARAMS))
     sd = max(resid, 1e-3) * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols
-    full = np.full(2 * n, np.nan)
-    full[ok] = r
-    return Fit(p, sd, resid, n_used, np.hypot(full[:n], full[n:]))
+    return Fit(p, sd, resid, n_used)
 
 
 def paper_acceleration(d: np.ndarray, fps: float) -> np.ndarray:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -125,21 +126,39 @@ class PersistentOutliers:
         self.flow = np.where(np.isfinite(self.flow), self.flow + self.alpha * (f - self.flow), f)
 
 
+@dataclass(frozen=True)
+class RoadBand:
+    """Where the flow runs: the road band's grid points (N, 2; px), the crop of rows
+    top..bottom around it (the band plus a margin for the flow's support), the band's
+    rows within that crop, and the points in crop coordinates."""
+
+    rows_px: tuple[float, float]
+    points: np.ndarray
+    top: int
+    bottom: int
+    band: slice
+    crop_points: np.ndarray
+
+    @classmethod
+    def of(cls, k: Intrinsics, mount: Mount, cfg: MotionConfig) -> RoadBand:
+        y0, y1 = road_rows(k, mount, cfg)
+        points = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
+        top = int(max(0, np.floor(y0) - cfg.margin_px))
+        bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
+        return cls((y0, y1), points, top, bottom, slice(int(y0) - top, int(math.ceil(y1)) - top),
+                   points - np.array([0, top], dtype=np.float32))
+
+
 class PairMeasurer:
     """Flow on the road band of a frame pair, then the rigid fit (steps 1-3 above)."""
 
     def __init__(self, k: Intrinsics, mount: Mount, cfg: MotionConfig, flow: Callable, fps: float):
         self.cfg, self.flow = cfg, flow
-        y0, y1 = road_rows(k, mount, cfg)
-        self.road_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1)
-        if self.road_pts.shape[0] < 8:
-            raise VideoError(f"the road band (rows {y0:.0f}-{y1:.0f} px) holds too few grid points; "
-                             "check the camera tilt and the frame size")
-        # Flow is computed on the road band only (plus a margin for the flow's support).
-        self.top = int(max(0, np.floor(y0) - cfg.margin_px))
-        self.bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
-        self.band = slice(int(y0) - self.top, int(math.ceil(y1)) - self.top)  # the band's rows in the crop
-        self.crop_pts = self.road_pts - np.array([0, self.top], dtype=np.float32)
+        road = RoadBand.of(k, mount, cfg)
+        if road.points.shape[0] < 8:
+            raise VideoError(f"the road band (rows {road.rows_px[0]:.0f}-{road.rows_px[1]:.0f} px) holds too few "
+                             "grid points; check the camera tilt and the frame size")
+        self.road_pts, self.top, self.bottom, self.crop_pts = road.points, road.top, road.bottom, road.crop_points
         self.plane = RoadPlane(self.road_pts, k, mount)
         self.outliers = PersistentOutliers(len(self.road_pts), fps)
         self.fps = fps
@@ -171,12 +190,12 @@ class PairMeasurer:
             if off > REDO_PX:  # the prediction was far off (start, speed change): once more from the fit
                 fit, vec, score = max((fit, vec, score), self._trial(prev, frame, fit.p), key=lambda t: t[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
-            self.outliers.update(self._misses(fit, vec), vec)
+            self.outliers.update(self.misses(fit, vec), vec)
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
         return fit, vec
 
-    def _misses(self, fit: Fit, vec: np.ndarray) -> np.ndarray:
+    def misses(self, fit: Fit, vec: np.ndarray) -> np.ndarray:
         """Each point's distance (px) between its measured flow and the fit's."""
         return np.hypot(*(vec - np.column_stack(np.split(self.plane.flow(fit.p), 2))).T)
 
@@ -188,7 +207,7 @@ class PairMeasurer:
         fit = fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg)
         if not np.isfinite(fit.p).all():
             return fit, vec, -1.0
-        return fit, vec, float(np.mean(self._misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))
+        return fit, vec, float(np.mean(self.misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))
 
 
 def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
@@ -206,13 +225,10 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     d_paper is the paper's grid-mean vertical flow (px) over the whole frame. Columns
     without their flow are NaN. texture (gray levels/px) is always measured. Only the
     previous frame is kept."""
-    y0, y1 = road_rows(k, mount, cfg)
+    road = RoadBand.of(k, mount, cfg)
+    top, bottom = road.top, road.bottom
     full_pts = grid(k.width, k.height, cfg.grid_step_px)
     pair = PairMeasurer(k, mount, cfg, flow, fps) if flow is not None else None
-    top = int(max(0, np.floor(y0) - cfg.margin_px))
-    bottom = int(min(k.height, np.ceil(y1) + cfg.margin_px))
-    band = slice(int(y0) - top, int(math.ceil(y1)) - top)
-    crop_pts = grid(k.width, k.height, cfg.grid_step_px, y0, y1) - np.array([0, top], dtype=np.float32)
     nan = np.full(len(PARAMS), np.nan)
     rows, prev, prev_s, prev_tex = [], None, None, np.nan
     for i, frame in enumerate(frames):
@@ -220,13 +236,12 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
             raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
                              f"are for {k.width}x{k.height}")
         frame_s = quality.smooth(frame[top:bottom])
-        tex = quality.texture(frame_s[band])
+        tex = quality.texture(frame_s[road.band])
         if prev is not None:
             if pair is not None:
                 fit, vec = pair.measure(prev, frame)
-                model = np.column_stack(np.split(pair.plane.flow(fit.p), 2))
-                inliers = float(np.mean(np.hypot(*(vec - model).T) < 3 * cfg.huber_px))
-                corr = quality.match_corr(prev_s, frame_s, crop_pts, vec)
+                inliers = float(np.mean(pair.misses(fit, vec) < 3 * cfg.huber_px))  # NaN (failed fit): a miss
+                corr = quality.match_corr(prev_s, frame_s, road.crop_points, vec)
                 p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
             else:
                 p, sd, resid, n, inliers, corr = nan, nan, np.nan, 0, np.nan, np.nan
