@@ -51,7 +51,8 @@ REDO_PX = 1.5  # px: a prediction this far off the fit anywhere on the band is r
 MASK_TAU_S = 1.0  # s: averaging time of a point's residual
 MASK_FACTOR = 4.0  # a point is masked above this multiple of the median averaged residual...
 MASK_FLOOR_PX = 1.0  # ...and above this many px
-STILL_PX = 0.08  # px per pair: a point whose average flow stays under this is still
+STILL_PX = 0.08  # px per pair: a point whose average flow stays under this...
+STILL_SHARE = 0.2  # ...and under this share of a road point's at its depth is still
 SEARCH_SPEEDS_MPS = (2.0, 5.0, 9.0, 14.0, 20.0, 27.0, 35.0)  # m/s: first guesses when lost
 SEARCH_BELOW = 0.3  # a fit explaining less than this share of the points counts as lost...
 SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often (s)
@@ -98,14 +99,19 @@ class PersistentOutliers:
     residual against the fit (px) and its measured flow vector (px). A point is left out
     while its average residual stays above ``factor`` x the median one and ``floor_px``
     (a car driving ahead; the average starts at 0, so a first fit that is wrong does not
-    mask the road), or while it stays still (average flow under ``still_px``) as
-    a tenth of the band moves by more than ``floor_px``: a hood or burned-in text, whose
-    points a fit would otherwise explain as a standstill. The flow is averaged as a
-    vector, so a still point's noise averages out while the road's motion does not."""
+    mask the road), or while it stays still: average flow under ``still_px`` and under
+    STILL_SHARE of what a road point at its depth shows, while the road moves by more
+    than ``floor_px`` at the band's bottom. That is a hood or burned-in text, whose points
+    a fit would otherwise explain as a standstill; a far road point at low speed moves
+    little, but as much as its depth says, and stays in. ``depth_weight`` (N,) is each
+    point's (s / s_bottom)^2, the share of the bottom row's forward flow it sees (1 for
+    all without it). The flow is averaged as a vector, so a still point's noise averages
+    out while the road's motion does not."""
 
     def __init__(self, n: int, fps: float, tau_s: float = MASK_TAU_S, factor: float = MASK_FACTOR,
-                 floor_px: float = MASK_FLOOR_PX, still_px: float = STILL_PX):
+                 floor_px: float = MASK_FLOOR_PX, still_px: float = STILL_PX, depth_weight: np.ndarray | None = None):
         self.resid, self.flow = np.full(n, np.nan), np.full((n, 2), np.nan)
+        self.depth_weight = np.ones(n) if depth_weight is None else np.asarray(depth_weight, dtype=float)
         self.alpha = min(1.0, 1.0 / (tau_s * fps))
         self.factor, self.floor, self.still = factor, floor_px, still_px
 
@@ -115,8 +121,12 @@ class PersistentOutliers:
         limit = max(self.floor, self.factor * float(np.nanmedian(self.resid)))
         wrong = np.nan_to_num(self.resid, nan=0.0) > limit
         moved = np.nan_to_num(np.hypot(*self.flow.T), nan=np.inf)
-        road_moves = np.quantile(np.where(np.isfinite(moved), moved, 0.0), 0.9) > self.floor
-        return wrong | (road_moves & (moved < self.still))
+        # The road's forward flow grows as s^2 down the band: each point's average flow
+        # scaled to the band's bottom row is what a road point anywhere would show.
+        at_bottom = np.where(np.isfinite(moved), moved, 0.0) / self.depth_weight
+        road = float(np.quantile(at_bottom, 0.9))
+        still = (moved < self.still) & (moved < STILL_SHARE * self.depth_weight * road)
+        return wrong | ((road > self.floor) & still)
 
     def update(self, resid: np.ndarray, flow: np.ndarray) -> None:
         """One pair's residuals (N,; px, NaN = lost) and measured flow (N, 2; px)."""
@@ -160,10 +170,12 @@ class PairMeasurer:
                              "grid points; check the camera tilt and the frame size")
         self.road_pts, self.top, self.bottom, self.crop_pts = road.points, road.top, road.bottom, road.crop_points
         self.plane = RoadPlane(self.road_pts, k, mount)
-        self.outliers = PersistentOutliers(len(self.road_pts), fps)
+        s = mount.height_m / self.plane.ground[:, 0]  # h / forward distance of each point
+        self.outliers = PersistentOutliers(len(self.road_pts), fps, depth_weight=(s / s.max()) ** 2)
         self.fps = fps
         self.last: np.ndarray | None = None  # the last pair's fit
-        self.score = 0.0  # the share of points it explained
+        self.score = 0.0  # the share of points it explained (-1: the fit failed)
+        self.started = False  # a pair has been measured
         self.since_search = 0  # pairs since the last search over speeds
 
     def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray) -> np.ndarray:
@@ -178,11 +190,13 @@ class PairMeasurer:
         """The pair's fit and the measured flow it was fitted to (N, 2; px)."""
         starts = [predicted_motion(self.last)]
         self.since_search += 1
-        if self.cfg.predict and (self.last is None or (self.score < SEARCH_BELOW
-                                                       and self.since_search >= SEARCH_EVERY_S * self.fps)):
-            # Lost (the first pair, or a poor fit for a while): try every plausible speed.
+        lost = self.score < SEARCH_BELOW and self.since_search >= SEARCH_EVERY_S * self.fps
+        if self.cfg.predict and (not self.started or lost):
+            # The first pair, or lost (poor or failed fits, at most every SEARCH_EVERY_S):
+            # try every plausible speed.
             starts += [speed_hypothesis(v / self.fps) for v in SEARCH_SPEEDS_MPS]
             self.since_search = 0
+        self.started = True
         fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
         if self.cfg.predict and np.isfinite(fit.p).all():
             # Only the predictable part counts: pitch and heave are what the flow is for.

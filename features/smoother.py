@@ -16,9 +16,9 @@ needs a wide band, a smooth stretch a narrow one). The white-jerk prior is broad
 a car's motion, so the likelihood favours a larger scale than the fit's own; the
 posterior standard deviation is therefore conservative (measured: 2-5x the actual error
 on synthetic rates). An innovation beyond ``gate``
-standard deviations is down-weighted (redescending: its variance is inflated by the
-squared excess, while the likelihood uses Huber's loss), so a pair the fit got
-confidently wrong does not drag its neighbours.
+standard deviations is down-weighted with Huber's weight (gate / |m| for an innovation of
+|m| standard deviations, the weight its likelihood term implies), so a pair the fit got
+confidently wrong does not drag its neighbours as far.
 
 Output: the smoothed rate and its posterior standard deviation per pair (same units).
 """
@@ -59,7 +59,7 @@ def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float)
             s = p[:, 0, 0] + r[k]
             nu = z[k] - x[:, 0]
             m2 = nu**2 / s
-            inflate = np.maximum(1.0, m2 / gate**2)  # beyond the gate: trust the pair less
+            inflate = np.maximum(1.0, np.sqrt(m2) / gate)  # beyond the gate: Huber's weight gate / |m|
             s_eff = p[:, 0, 0] + r[k] * inflate
             loglik[k] = -0.5 * (np.log(2 * np.pi * s) + np.minimum(m2, gate * (2 * np.sqrt(m2) - gate)))
             gain = p[:, :, 0] / s_eff[:, None]

@@ -80,3 +80,15 @@ def test_a_point_that_stays_wrong_or_still_is_masked_and_comes_back_when_it_agre
     for _ in range(90):  # a car at a standstill: nothing moves, nothing is masked for it
         mask.update(np.full(10, 0.05), rng.normal(0, 0.05, (10, 2)))
     assert not mask.masked().any()
+
+
+def test_a_far_road_point_at_low_speed_moves_little_but_as_its_depth_says_and_stays_in():
+    """Forward flow grows as s^2 down the band: the far row sees 3 % of the bottom row's."""
+    weight = np.array([1.0, 1.0, 0.3, 0.03, 0.03, 1.0])
+    mask = PersistentOutliers(6, fps=30.0, tau_s=1.0, depth_weight=weight)
+    road = 2.0 * weight  # px per pair down the image: 2 px at the bottom, 0.06 px far away
+    for _ in range(60):
+        flow = np.column_stack([np.zeros(6), road])
+        flow[5] = 0.0  # a hood at the bottom
+        mask.update(np.full(6, 0.1), flow)
+    assert mask.masked().tolist() == [False, False, False, False, False, True]
