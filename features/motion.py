@@ -35,7 +35,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "7"
+MOTION_MODEL_VERSION = "8"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 

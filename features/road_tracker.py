@@ -8,9 +8,11 @@ Per pair (``MotionConfig`` switches each step):
    changed (pitch, heave, speed change): a few px instead of tens at low frame rates or
    high speed, where block matching would otherwise lock onto a neighbouring paver,
    slab or lane dash. (Warping the frame instead resamples one image of the pair and
-   costs accuracy: pitch r 0.65 against 0.84 unwarped on a 60 fps drive.) If the fit
-   then differs from the prediction by more than ``REDO_PX`` on
-   the band, the flow is run once more from the fit.
+   costs accuracy: pitch r 0.65 against 0.84 unwarped on a 60 fps drive.) The first
+   pair, and at most every ``SEARCH_EVERY_S`` a pair after a failed or poor fit, also
+   start from every speed in ``SEARCH_SPEEDS_MPS`` and keep the fit that explains most
+   points. (Running the flow once more from the fit when it moved far from the
+   prediction was measured and dropped: no better pitch, 20-45 % more time.)
 2. **Persistent outliers** (``mask_persistent``): each grid point's residual against
    the fit is averaged over ``MASK_TAU_S``. Points whose average stays above
    ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
@@ -47,7 +49,6 @@ from features.motion import (
 from features.smoother import smooth_rate
 from features.video import VideoError
 
-REDO_PX = 1.5  # px: a prediction this far off the fit anywhere on the band is redone
 MASK_TAU_S = 1.0  # s: averaging time of a point's residual
 MASK_FACTOR = 4.0  # a point is masked above this multiple of the median averaged residual...
 MASK_FLOOR_PX = 1.0  # ...and above this many px
@@ -198,11 +199,6 @@ class PairMeasurer:
             self.since_search = 0
         self.started = True
         fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
-        if self.cfg.predict and np.isfinite(fit.p).all():
-            # Only the predictable part counts: pitch and heave are what the flow is for.
-            off = np.abs(self.plane.flow(predicted_motion(fit.p)) - self.plane.flow(starts[0])).max()
-            if off > REDO_PX:  # the prediction was far off (start, speed change): once more from the fit
-                fit, vec, score = max((fit, vec, score), self._trial(prev, frame, fit.p), key=lambda t: t[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
             self.outliers.update(self.misses(fit, vec), vec)
         self.last = fit.p if np.isfinite(fit.p).all() else None

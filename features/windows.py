@@ -15,7 +15,7 @@ import pandas as pd
 from features.signal import dynamic_acc
 from features.spectral import spectral_features, time_features
 
-#: Bumped with the estimator too (motion model 7): a model trained on older features is refused.
+#: Bumped with the estimator too (motion model 8): a model trained on older features is refused.
 FEATURE_SCHEMA_VERSION = "windows/5"
 #: The scalar features of a window, each marked True if it is a magnitude spanning decades
 #: (a model may compress it with a log). ``speed`` is m/s; the rest are described in
