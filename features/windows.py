@@ -161,7 +161,12 @@ def drive_windows(camera: pd.DataFrame, fps: float, imu: pd.DataFrame, events: p
     ref = signal_windows(t_imu, acc, fs_imu, starts, cfg, prefix="imu_", speed=odo,
                          rates={"pitch_rate": imu.gyro_y.to_numpy(), "roll_rate": imu.gyro_x.to_numpy()})
     out = pd.concat([head, cam, ref], axis=1)
-    return out[out[cam.columns[0]].notna() & out[ref.columns[0]].notna()].reset_index(drop=True)
+    # A window is kept where both sides have features (a side with none at all, such as a
+    # drive whose every pair is unusable, has no columns either).
+    keep = np.ones(len(out), bool)
+    for side in (cam, ref):
+        keep &= side[side.columns[0]].notna().to_numpy() if len(side.columns) else False
+    return out[keep].reset_index(drop=True)
 
 
 def camera_windows(camera: pd.DataFrame, fps: float, starts: np.ndarray, cfg: WindowConfig) -> pd.DataFrame:

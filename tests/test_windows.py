@@ -116,6 +116,9 @@ def test_drive_windows_give_both_camera_and_imu_columns():
     assert w.rms.iloc[5] == pytest.approx(1 / np.sqrt(2), rel=0.05)
     assert w.imu_rms.iloc[5] == pytest.approx(1 / np.sqrt(2), rel=0.05)
     assert set(w[w.label == "bump"].t_start) == {3.5, 4.0, 4.5, 5.0}
+    # A drive whose every camera pair is unusable (blanked a_z) has no windows, not a crash.
+    blank = drive_windows(cam.assign(a_z=np.nan), FS, imu, ev, "d0", "test", 10.0, WindowConfig(), odometry=odo)
+    assert len(blank) == 0 and {"drive_id", "t_start", "label"} <= set(blank)
 
 
 def test_moment_features_equal_scipy_stats():
