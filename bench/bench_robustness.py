@@ -1,10 +1,10 @@
-"""Benchmark: how much window macro-F1 the camera model loses on degraded videos.
+"""Benchmark: how much step macro-F1 the camera model loses on degraded videos.
 
     python bench/bench_robustness.py --data runs/demo/data --model runs/demo/model
 
 Each test drive's video is re-written with one perturbation (sensor noise, a brightness
-change, lossy MPEG-4 re-encoding), scored with ``pipeline score``'s core, and the windows
-compared with the drive's true labels. Target: at most 0.05 macro-F1 lost.
+change, lossy MPEG-4 re-encoding), scored with ``pipeline score``'s core, and the steps
+compared with the drive's true labels. Target: at most 0.03 macro-F1 lost.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
-from features.windows import window_labels  # noqa: E402
+from features.steps import step_labels  # noqa: E402
 from models.metrics import window_metrics  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
@@ -61,7 +61,7 @@ def rewrite(src: Path, dst: Path, name: str, seed: int = 0) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True)
-    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--model", type=Path, help="model folder (default: the bundled model)")
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/robustness.json")
     args = p.parse_args()
     ds = Dataset.open(args.data)
@@ -77,16 +77,18 @@ def main() -> None:
                 video = Path(tmp) / f"{d.drive_id}.{'mp4' if name == 'mp4v re-encode' else 'mkv'}"
                 rewrite(ds.video_path(d.drive_id), video, name)
                 score_video(video, args.model, out, progress=False, force=True)
-                w = layout.SCORE_WINDOWS.read(out)
-                labels = window_labels(w.t_start.to_numpy(), float(w.t_end.iloc[0] - w.t_start.iloc[0]),
-                                       ds.events(d.drive_id), float(d.duration_s))
-                keep = w.label != "unknown"
-                true += list(np.array(labels)[keep])
+                w = layout.SCORE_STEPS.read(out)
+                y = step_labels(w.t.to_numpy(), ds.events(d.drive_id),
+                                layout.SEGMENTS.read(ds.root, drive_id=d.drive_id),
+                                layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=d.drive_id),
+                                layout.CLASSES, float(d.duration_s)).y.to_numpy()
+                keep = (w.label != "unknown").to_numpy()
+                true += [layout.CLASSES[i] for i in y[keep]]
                 pred += list(w.label[keep])
             results[name] = window_metrics(true, pred, layout.CLASSES)["macro_f1"]
             print(f"{name:18s} macro-F1 {results[name]:.3f}  lost {results['none'] - results[name]:+.3f}", flush=True)
     worst = max(results["none"] - v for v in results.values())
-    print(f"largest loss {worst:.3f} (target <= 0.05): {'MET' if worst <= 0.05 else 'NOT MET'}")
+    print(f"largest loss {worst:.3f} (target <= 0.03): {'MET' if worst <= 0.03 else 'NOT MET'}")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "data": str(args.data),
             "model": str(args.model), "test_drives": list(test.drive_id)}
     atomic_write_text(args.out, json.dumps({"meta": meta, "macro_f1": results, "largest_loss": worst}, indent=2))

@@ -1,7 +1,9 @@
 """A model judged under distribution shift: a fixed suite of held-out datasets, each moving
 one factor beyond the default scenario's ranges (the ones `pipeline demo` trains on).
 
-    python bench/bench_shift.py MODEL [--drives 6] [--duration 20] [--workers 2]
+    python bench/bench_shift.py [MODEL] [--drives 6] [--duration 20] [--workers 2]
+
+MODEL defaults to the bundled model; its CARD.md then gains the per-shift table.
 
 Each dataset is made with `pipeline generate` (its own seed, resumable, under --root) and
 judged with `pipeline evaluate --split all` (every drive scored as `pipeline score` would,
@@ -22,9 +24,30 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline import layout  # noqa: E402
+from pipeline.bundle import write_card  # noqa: E402
 from pipeline.cli import main as pipeline  # noqa: E402
-from pipeline.io import atomic_write_text  # noqa: E402
+from pipeline.io import atomic_write_text, file_sha256  # noqa: E402
 from pipeline.scoring import load_model  # noqa: E402
+
+
+def imu_reference(model_dir: Path, data: Path) -> dict:
+    """The IMU reference model (imu_model.pt beside the camera's) judged on every drive of
+    ``data`` from its IMU and odometry: what the camera model would score with a perfect
+    estimator, its a_z filtered to the band its card names."""
+    from models import checkpoint
+    from models.train import predict_steps
+    from pipeline.card import ModelCard
+    from pipeline.dataset import Dataset
+    from pipeline.judge import judge
+    from pipeline.sequences import drive_sequence, true_defects
+    from pipeline.train import predict_events
+
+    net, norm, payload = checkpoint.load(layout.IMU_MODEL.at(model_dir))
+    card = ModelCard.from_dict(payload["card"], layout.IMU_MODEL.at(model_dir))
+    ds = Dataset.open(data)
+    seqs = [drive_sequence(ds, did, card.method, "imu", card.quality, card.imu_band_hz) for did in ds.ids()]
+    return judge(*predict_events(lambda df: predict_steps(net, norm, df), seqs, card.rules),
+                 true_defects(ds, ds.ids()))
 
 ALL_TO_TEST = "[split]\nval_fraction = 0.0\ntest_fraction = 0.5\n"
 #: name -> (what moves, beyond which default, TOML). Defaults: pipeline/configs/scenario.toml.
@@ -65,19 +88,27 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
             raise SystemExit(f"generate failed for {name}")
         t1 = time.perf_counter()
         done = layout.EVAL_METRICS.at(folder / "eval")
-        if not (done.is_file() and json.loads(done.read_text()).get("model") == str(model.resolve())):
-            # --force: scores another model left there are redone
-            if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
-                         "--out", str(folder / "eval"), "--force", *w]):
-                raise SystemExit(f"evaluate failed for {name}")
+        # Each drive's score folder knows its model (its identity holds the model's hash), so a
+        # rerun rescores only drives another model scored (--force) and reuses the rest.
+        if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
+                     "--out", str(folder / "eval"), "--force", *w]):
+            raise SystemExit(f"evaluate failed for {name}")
         m = json.loads(done.read_text())["overall"]
+        e = m["event"]
         rows[name] = {"moved": moved, "training_range": default, "drives": drives, "duration_s": duration,
-                      "macro_f1": m["window"]["macro_f1"], "event_f1": m["event"]["any"]["f1"],
-                      "bump_f1": m["event"]["bump"]["f1"], "pothole_f1": m["event"]["pothole"]["f1"],
-                      "time_error_median_s": m["time_error_s"]["median"], "time_error_p90_s": m["time_error_s"]["p90"],
+                      "macro_f1": m["step"]["macro_f1"], "event_f1": e["defect"]["f1"],
+                      "bump_f1": e["bump"]["f1"], "pothole_f1": e["pothole"]["f1"],
+                      "defect_precision": e["defect"]["precision"], "defect_recall": e["defect"]["recall"],
+                      "time_error_median_s": e["time_error_s"]["median"], "time_error_p90_s": e["time_error_s"]["p90"],
+                      "severity_error_cm": e["severity"]["median_abs_error_cm"],
+                      "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
                       "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"],
                       "n_true_events": m["n_true_events"], "n_pred_events": m["n_pred_events"],
                       "generate_s": t1 - t0, "evaluate_s": time.perf_counter() - t1}
+        if layout.IMU_MODEL.at(model).is_file():
+            ref = imu_reference(model, folder / "data")
+            rows[name] |= {"imu_macro_f1": ref["step"]["macro_f1"], "imu_event_f1": ref["event"]["defect"]["f1"],
+                           "imu_severity_error_cm": ref["event"]["severity"]["median_abs_error_cm"]}
         print(f"{name}: event F1 {rows[name]['event_f1']:.2f}", flush=True)
     return rows
 
@@ -88,18 +119,20 @@ def fmt(v, spec: str) -> str:
 
 def print_table(rows: dict) -> None:
     print(f"\n{'dataset':>16} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} {'t err p50':>9} "
-          f"{'false/h':>7} {'unknown':>7}  moved")
+          f"{'sev cm':>6} {'false/h':>7} {'unknown':>7} {'IMU ev F1':>9}  moved")
     for name, r in rows.items():
         print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:8.3f} {r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
-              f"{fmt(r['time_error_median_s'], '9.2f')} {fmt(r['false_per_smooth_hour'], '7.0f')} "
-              f"{r['unknown_share']:7.0%}  {r['moved']}")
+              f"{fmt(r['time_error_median_s'], '9.2f')} {fmt(r['severity_error_cm'], '6.1f')} "
+              f"{fmt(r['false_per_smooth_hour'], '7.0f')} {r['unknown_share']:7.0%} "
+              f"{fmt(r.get('imu_event_f1'), '9.3f')}  {r['moved']}")
     worst = min(rows, key=lambda n: rows[n]["event_f1"])
     print(f"worst shift: {worst} (event F1 {rows[worst]['event_f1']:.3f})")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("model", type=Path, help="model folder from `pipeline train`")
+    p.add_argument("model", type=Path, nargs="?", default=layout.BUNDLED_MODEL_DIR,
+                   help="model folder from `pipeline train` (default: the bundled model)")
     p.add_argument("--drives", type=int, default=6, help="drives per dataset")
     p.add_argument("--duration", type=float, default=20.0, help="seconds per drive")
     p.add_argument("--workers", type=int, default=2)
@@ -108,12 +141,17 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/shift.json")
     args = p.parse_args()
     names = args.only or list(SUITE)
+    load_model(args.model)  # a missing or stale model is refused before any dataset is made
     rows = run_suite(args.model, args.root, args.drives, args.duration, args.workers, names)
     print_table(rows)
-    trained_on = dataclasses.asdict(load_model(args.model).card.training_data)
-    atomic_write_text(args.out, json.dumps({"model": str(args.model.resolve()), "trained_on": trained_on,
-                                            "suite": rows}, indent=2))
+    model = load_model(args.model)
+    trained_on = dataclasses.asdict(model.card.training_data)
+    result = {"model": str(args.model.resolve()), "model_sha256": file_sha256(model.path), "trained_on": trained_on,
+              "rows": rows}
+    atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
+    if args.model.resolve() == layout.BUNDLED_MODEL_DIR.resolve() and set(names) == set(SUITE):
+        print(f"updated {write_card(layout.BUNDLED_MODEL_DIR, result)}")
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--method", default=DEFAULT_METHOD)
-    p.add_argument("--config", type=Path, help="TOML with a [train] table (default: TrainConfig())")
+    p.add_argument("--config", type=Path, help="recipe TOML; its [train] table (default: TrainConfig())")
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/train.json")
     args = p.parse_args()
     ds = Dataset.open(args.data)
@@ -48,15 +48,15 @@ def main() -> None:
             res = score_video(ds.video_path(did), Path(tmp) / "model", Path(tmp) / "score" / did, progress=False)
             rows.append({"drive_id": did, "duration_s": res["duration_s"], "wall_s": res["wall_s"],
                          "rtf": res["rtf"]})
-    n_train = metrics["windows"]["train"]
-    print(f"training: {train_s:.1f} s wall for {n_train} train windows "
+    n_train = metrics["drives"]["train"]
+    print(f"training: {train_s:.1f} s wall for {n_train} train drives "
           f"(camera, ensemble of {cfg.ensemble}, {metrics['camera']['epochs_run']} epochs over its members)")
     for r in rows:
         print(f"score {r['drive_id']}: {r['duration_s']:.1f} s of video in {r['wall_s']:.1f} s "
               f"= {r['rtf']:.1f}x real time")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "cpu_count": os.cpu_count(),
             "data": str(args.data), "method": args.method, "train": dataclasses.asdict(cfg)}
-    result = {"meta": meta, "train_wall_s": train_s, "train_windows": n_train, "score": rows}
+    result = {"meta": meta, "train_wall_s": train_s, "train_drives": n_train, "score": rows}
     atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
 

@@ -46,7 +46,11 @@ def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float)
     first = np.flatnonzero(np.isfinite(z))
     x = np.zeros((g, 2))
     x[:, 0] = z[first[0]] if first.size else 0.0
-    big = 1e2 * (np.nanvar(z) + np.nanmedian(r) + 1e-12)
+    # A diffuse start, scaled robustly: one failed fit's 1e9 must not set it (a variance
+    # of 1e19 beside measurements of 1e-2 leaves nothing but rounding in the update).
+    med = np.nanmedian(z) if first.size else 0.0
+    spread = (1.4826 * np.nanmedian(np.abs(z - med))) ** 2 if first.size else 0.0
+    big = 1e2 * (spread + np.nanmedian(r) + 1e-12)
     p = np.tile(np.diag([big, big * 1e2]), (g, 1, 1))
     xs, ps, xp, pp = (np.empty((n, g, 2)), np.empty((n, g, 2, 2)), np.empty((n, g, 2)), np.empty((n, g, 2, 2)))
     loglik = np.zeros((n, g))
@@ -64,7 +68,11 @@ def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float)
             loglik[k] = -0.5 * (np.log(2 * np.pi * s) + np.minimum(m2, gate * (2 * np.sqrt(m2) - gate)))
             gain = p[:, :, 0] / s_eff[:, None]
             x = x + gain * nu[:, None]
-            p = p - gain[:, :, None] * p[:, 0, None, :]
+            # Joseph's form: the same covariance as P - K H P in exact arithmetic, but it stays
+            # symmetric and positive however large an innovation or small a variance is.
+            a = np.tile(np.eye(2), (g, 1, 1))
+            a[:, :, 0] -= gain
+            p = a @ p @ a.transpose(0, 2, 1) + (r[k] * inflate)[:, None, None] * gain[:, :, None] * gain[:, None, :]
         xs[k], ps[k] = x, p
     return xs, ps, xp, pp, loglik
 

@@ -1,9 +1,10 @@
-"""Window-level and event-level detection metrics.
+"""Per-step (or per-window) classification metrics and event-level detection metrics.
 
-Events: consecutive windows predicted as the same defect class (bump or pothole) merge
-into one event spanning their union. A predicted event matches a true event of the same
-class whose front-axle time lies within ``tolerance_s`` of the event's span; each true
-event matches at most once.
+A reported event (drive_id, label, t_s, optionally start_s, end_s) matches a free true event
+(drive_id, label, t_front) of its drive, and of its class unless class-blind, when
+|t_s - t_front| <= tolerance_s or t_front lies in [start_s, end_s]. Matching is greedy by the
+smallest time error first; each reported and each true event matches at most once, so a second
+report of one defect (e.g. its rear-axle echo) is a false positive.
 """
 
 from __future__ import annotations
@@ -36,56 +37,106 @@ def _prf(tp: int, fp: int, fn: int) -> dict:
             "tp": int(tp), "fp": int(fp), "fn": int(fn)}
 
 
-def merge_events(windows: pd.DataFrame, defects: tuple[str, ...], label_col: str = "pred",
-                 conf_col: str | None = None, min_windows: int = 1) -> pd.DataFrame:
-    """Runs of consecutive (overlapping or touching) windows of one drive with the same
-    defect label -> events with start_s, end_s, label and confidence (mean of conf_col).
-    Runs of fewer than ``min_windows`` windows are dropped: a defect under the car shows
-    in every window that holds its crossing (four at a 2 s window and 0.5 s hop)."""
-    rows = []
-    for did, g in windows.sort_values(["drive_id", "t_start"]).groupby("drive_id", sort=False):
-        cur = None
-        for w in g.itertuples():
-            lab = getattr(w, label_col)
-            conf = getattr(w, conf_col) if conf_col else 1.0
-            if cur and lab == cur["label"] and w.t_start <= cur["end_s"] + 1e-9:
-                cur["end_s"] = max(cur["end_s"], w.t_end)
-                cur["conf"].append(conf)
-                continue
-            if cur:
-                rows.append(cur)
-            cur = {"drive_id": did, "start_s": w.t_start, "end_s": w.t_end, "label": lab, "conf": [conf]} \
-                if lab in defects else None
-        if cur:
-            rows.append(cur)
-    rows = [r for r in rows if len(r["conf"]) >= min_windows]
-    out = pd.DataFrame(rows, columns=["drive_id", "start_s", "end_s", "label", "conf"])
-    out["confidence"] = [float(np.mean(c)) for c in out.pop("conf")] if len(out) else []
-    return out
+def match_events(pred: pd.DataFrame, truth: pd.DataFrame, tolerance_s: float = 0.5,
+                 class_blind: bool = False) -> list[tuple]:
+    """(pred index, truth index) pairs, sorted by pred index. pred: drive_id, label, t_s (s) and
+    optionally start_s, end_s (s); truth: drive_id, label, t_front (s). drive_id may be absent
+    from both (one drive)."""
+    for name, df, cols in (("pred", pred, ("label", "t_s")), ("truth", truth, ("label", "t_front"))):
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise ValueError(f"{name}: missing column(s) {', '.join(missing)}")
+    if not len(pred) or not len(truth):
+        return []
+    has_span = {"start_s", "end_s"} <= set(pred.columns)
+    p = pd.DataFrame({"i": pred.index, "pos": np.arange(len(pred)), "d": _drive(pred), "lab_p": pred.label.to_numpy(),
+                      "t": pred.t_s.to_numpy(float),
+                      "a": pred.start_s.to_numpy(float) if has_span else np.nan,
+                      "b": pred.end_s.to_numpy(float) if has_span else np.nan})
+    q = pd.DataFrame({"j": truth.index, "d": _drive(truth), "lab_t": truth.label.to_numpy(),
+                      "tf": truth.t_front.to_numpy(float)})
+    c = p.merge(q, on="d")
+    if not class_blind:
+        c = c[c["lab_p"] == c["lab_t"]]
+    err = (c["t"] - c["tf"]).abs()
+    c = c.assign(err=err)[(err <= tolerance_s + 1e-9) | ((c["tf"] >= c["a"]) & (c["tf"] <= c["b"]))]
+    pairs, used_p, used_t = [], set(), set()
+    for r in c.sort_values(["err", "t", "tf"], kind="stable").itertuples():
+        if r.i not in used_p and r.j not in used_t:
+            used_p.add(r.i)
+            used_t.add(r.j)
+            pairs.append((r.pos, r.i, r.j))
+    return [(i, j) for _, i, j in sorted(pairs)]
 
 
-def match_events(pred: pd.DataFrame, truth: pd.DataFrame, tolerance_s: float = 0.5) -> list[tuple[int, int]]:
-    """(pred index, truth index) pairs: each predicted event (drive_id, start_s, end_s, label)
-    takes the first free true event (drive_id, label, t_front) of its drive and class whose
-    front-axle time lies within ``tolerance_s`` of its span; each true event matches once."""
-    pairs, used = [], set()
-    for e in pred.itertuples():
-        cand = truth[(truth.drive_id == e.drive_id) & (truth.label == e.label)
-                     & (truth.t_front >= e.start_s - tolerance_s) & (truth.t_front <= e.end_s + tolerance_s)]
-        free = [i for i in cand.index if i not in used]
-        if free:
-            used.add(free[0])
-            pairs.append((e.Index, free[0]))
-    return pairs
+def _drive(df: pd.DataFrame) -> np.ndarray:
+    return df.drive_id.to_numpy() if "drive_id" in df.columns else np.zeros(len(df), dtype=int)
 
 
 def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, defects: tuple[str, ...],
                   tolerance_s: float = 0.5) -> dict:
-    """Precision, recall, F1 per defect class. truth: drive_id, label, t_front."""
+    """Event detection figures (columns as for ``match_events``):
+    - per class in ``defects`` and "defect" (class-blind over all of them): precision, recall,
+      f1, tp, fp, fn, n_pred, n_true;
+    - "time_error_s": median, p90 (s) and n of |t_s - t_front| over the class-blind matches;
+    - "severity": n, median_abs_error_cm, median_rel_error (|error| / true, true > 0) over the
+      class-blind matches with a finite pred ``severity_cm`` and a finite true ``severity_cm``
+      (or ``amplitude_cm``); n = 0 and None values when either is absent."""
+    pred = pred[pred.label.isin(defects)]
+    truth = truth[truth.label.isin(defects)]
     out = {}
     for c in defects:
-        p = pred[pred.label == c]
-        t = truth[truth.label == c]
+        p, t = pred[pred.label == c], truth[truth.label == c]
         tp = len(match_events(p, t, tolerance_s))
         out[c] = _prf(tp, len(p) - tp, len(t) - tp) | {"n_pred": int(len(p)), "n_true": int(len(t))}
+    pairs = match_events(pred, truth, tolerance_s, class_blind=True)
+    out["defect"] = _prf(len(pairs), len(pred) - len(pairs), len(truth) - len(pairs)) | {
+        "n_pred": int(len(pred)), "n_true": int(len(truth))}
+    err = np.array([abs(pred.t_s.loc[i] - truth.t_front.loc[j]) for i, j in pairs], dtype=float)
+    out["time_error_s"] = {"median": float(np.median(err)) if err.size else None,
+                           "p90": float(np.percentile(err, 90)) if err.size else None, "n": int(err.size)}
+    out["severity"] = _severity(pred, truth, pairs)
     return out
+
+
+def _severity(pred: pd.DataFrame, truth: pd.DataFrame, pairs: list[tuple]) -> dict:
+    col = next((c for c in ("severity_cm", "amplitude_cm") if c in truth.columns), None)
+    est, true = [], []
+    if col and "severity_cm" in pred.columns:
+        est = np.array([pred.severity_cm.loc[i] for i, _ in pairs], dtype=float)
+        true = np.array([truth[col].loc[j] for _, j in pairs], dtype=float)
+        ok = np.isfinite(est) & np.isfinite(true)
+        est, true = est[ok], true[ok]
+    if not len(est):
+        return {"n": 0, "median_abs_error_cm": None, "median_rel_error": None}
+    abs_err = np.abs(est - true)
+    rel = abs_err[true > 0] / true[true > 0]
+    return {"n": int(len(est)), "median_abs_error_cm": float(np.median(abs_err)),
+            "median_rel_error": float(np.median(rel)) if rel.size else None}
+
+
+def iri_metrics(pred_rough: pd.DataFrame, truth_segments: pd.DataFrame) -> dict:
+    """Estimated against true IRI (m/km). pred_rough: drive_id, start_s, end_s, iri_m_km (one
+    row per reported rough piece); truth_segments: drive_id, start_s, end_s, iri_m_km. Each piece's
+    true IRI is the overlap-weighted mean of the true segments over its span; pieces with no
+    overlap or no estimate are skipped. Returns n, median_abs_error_m_km, median_rel_error and
+    r2 (1 - SSE / SST over the pieces; None with fewer than 3 pieces or no spread)."""
+    est, true = [], []
+    for r in pred_rough.itertuples():
+        s = truth_segments
+        if "drive_id" in s.columns and hasattr(r, "drive_id"):
+            s = s[s.drive_id == r.drive_id]
+        w = (np.minimum(s.end_s, r.end_s) - np.maximum(s.start_s, r.start_s)).clip(lower=0).to_numpy(float)
+        v = s.iri_m_km.to_numpy(float)
+        ok = (w > 0) & np.isfinite(v)
+        if ok.any() and np.isfinite(r.iri_m_km):
+            est.append(float(r.iri_m_km))
+            true.append(float(np.average(v[ok], weights=w[ok])))
+    est, true = np.array(est), np.array(true)
+    if not est.size:
+        return {"n": 0, "median_abs_error_m_km": None, "median_rel_error": None, "r2": None}
+    err = np.abs(est - true)
+    sst = float(np.sum((true - true.mean()) ** 2))
+    return {"n": int(est.size), "median_abs_error_m_km": float(np.median(err)),
+            "median_rel_error": float(np.median(err[true > 0] / true[true > 0])) if (true > 0).any() else None,
+            "r2": 1.0 - float(np.sum(err**2)) / sst if est.size >= 3 and sst > 0 else None}

@@ -1,9 +1,9 @@
 """The model card: everything `pipeline score` needs to turn a video into the network's
 inputs exactly as training did, saved as plain data inside each checkpoint.
 
-Score rebuilds the estimator (method, motion and window configs, calibration, quality
-guard), the camera (intrinsics, mount), the inputs (column names, classes) and the event
-rules from the card alone; nothing falls back to a default silently.
+Score rebuilds the estimator (method, motion config, calibration, quality guard), the
+camera (intrinsics, mount), the inputs (step channels, classes) and the event rules from
+the card alone; nothing falls back to a default silently.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 
 from features.motion import Calibration, Intrinsics, MotionConfig, Mount
 from features.quality import QualityConfig
-from features.windows import FEATURE_SCHEMA_VERSION, WindowConfig
-from models.data import Inputs
+from features.steps import STEP_HZ, STEP_SCHEMA_VERSION
+from models.events import EventRules
 from pipeline import layout
 from pipeline.config import ConfigError, from_dict, to_dict
 from pipeline.io import InputError
@@ -29,8 +29,9 @@ class TrainingData:
     root: str
     identity: str  # layout.dataset_identity of the dataset
     n_drives: int
-    n_train_windows: int
+    n_train_steps: int
     fps: float  # median frame rate (Hz) of the training videos
+    config: str  # JSON: what made the dataset and model (pipeline.bundle.recipe_record, or the dataset identity)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,25 +41,21 @@ class ModelCard:
     inputs_from: str  # "camera", or "imu" for the IMU reference model
     method: str
     units: str  # of a_z: m/s^2, or px/s^2 for the paper's method
-    feature_schema: str
+    step_schema: str  # features.steps.STEP_SCHEMA_VERSION the inputs were made with
+    step_hz: float
     intrinsics: Intrinsics
     mount: Mount  # the training drives' median mount, used for videos of unknown mount
     motion: MotionConfig
-    windows: WindowConfig
     quality: QualityConfig
     calibration: dict[str, Any]  # features.motion.Calibration.to_dict()
     classes: tuple[str, ...]
     defects: tuple[str, ...]
-    scalars: tuple[str, ...]
-    log_scalars: tuple[str, ...]
-    traces: tuple[tuple[str, ...], ...]
-    min_event_windows: int
+    channels: tuple[str, ...]  # the step columns the network reads, in order
+    log_channels: tuple[str, ...]
+    rules: EventRules  # how per-step probabilities become events (score --threshold overrides one)
+    imu_band_hz: tuple[float, float]  # Hz: the band the IMU reference's a_z is filtered to
     event_tolerance_s: float
     training_data: TrainingData
-
-    @property
-    def model_inputs(self) -> Inputs:
-        return Inputs(self.scalars, self.log_scalars, self.traces)
 
     def calibration_obj(self) -> Calibration:
         return Calibration.from_dict(self.calibration)
@@ -81,9 +78,9 @@ class ModelCard:
         if self.card_version != layout.MODEL.schema:
             raise InputError(f"{where}: model card {self.card_version}, this roadvib reads {layout.MODEL.schema}; "
                              "retrain with `pipeline train`")
-        if self.feature_schema != FEATURE_SCHEMA_VERSION:
-            raise InputError(f"{where}: trained on feature schema {self.feature_schema}, this roadvib computes "
-                             f"{FEATURE_SCHEMA_VERSION}; retrain with `pipeline train`")
+        if self.step_schema != STEP_SCHEMA_VERSION or self.step_hz != STEP_HZ:
+            raise InputError(f"{where}: trained on inputs {self.step_schema} at {self.step_hz:g} Hz, this roadvib "
+                             f"computes {STEP_SCHEMA_VERSION} at {STEP_HZ:g} Hz; retrain with `pipeline train`")
         if tuple(self.classes) != layout.CLASSES or not set(self.defects) <= set(self.classes):
             raise InputError(f"{where}: classes {list(self.classes)} differ from {list(layout.CLASSES)}")
         try:
@@ -94,10 +91,8 @@ class ModelCard:
         if not ok:
             raise InputError(f"{where}: invalid model card: calibration needs bands, gain_pitch and gain_heave "
                              "of one length")
-        try:
-            self.model_inputs.check(set(self.scalars) | {c for t in self.traces for c in t})
-        except ValueError as exc:
-            raise InputError(f"{where}: invalid model card: {exc}") from None
+        if not self.channels or not set(self.log_channels) <= set(self.channels):
+            raise InputError(f"{where}: invalid model card: it needs input channels, log_channels among them")
         return self
 
 

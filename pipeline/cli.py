@@ -21,10 +21,10 @@ from pipeline.executor import ExecutorError
 from pipeline.io import InputError
 from pipeline.layout import package_version
 
-VERBS = ("demo", "generate", "features", "train", "score", "evaluate", "inspect_drive", "validate")
+VERBS = ("demo", "generate", "features", "train", "bundle", "score", "evaluate", "inspect_drive", "validate")
 QUIET_FLAGS = ("-q", "--quiet")
 
-DESCRIPTION = "roadvib: simulated drives, camera-based road vibration, and a road-defect classifier."
+DESCRIPTION = "roadvib: simulated drives, camera-based road vibration, and a road-defect detector."
 
 EPILOG = """\
 examples:
@@ -32,7 +32,8 @@ examples:
   pipeline generate --out data --drives 40 --seed 0 --config scenario.toml
   pipeline features --data data --workers 2 --report
   pipeline train --data data --out model
-  pipeline score drive.mp4 --model model --out scored
+  pipeline bundle                                # build the default model from its recipe (~1.5 h on 2 cores)
+  pipeline score drive.mp4 --out scored          # with the bundled model; --model model for your own
   pipeline evaluate data --model model --out eval # score every test drive, judged and sliced by factor
   pipeline validate data                         # files, schemas, manifest
   pipeline inspect data/drives/drive_00000       # one PNG of a drive

@@ -213,3 +213,9 @@ def check_int(name: str, value: int, lo: int, hi: int) -> int:
     """Validate a command-line integer the same way as a config field."""
     _check_scalar(value, {"range": (lo, hi)}, name)
     return value
+
+
+def check_float(name: str, value: float, lo: float, hi: float) -> float:
+    """Validate a command-line number the same way as a config field."""
+    _check_scalar(value, {"range": (lo, hi)}, name)
+    return value

@@ -21,14 +21,15 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from features.windows import window_labels
+from features.steps import step_labels
 from pipeline import executor, layout
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text
-from pipeline.judge import judge, true_events
+from pipeline.judge import judge, step_truth
 from pipeline.outputs import check_out_dir, folder_lock
 from pipeline.scoring import CameraSpec, load_model, score_video
+from pipeline.sequences import true_defects
 
 #: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
 FACTORS = {
@@ -48,16 +49,19 @@ def evaluate_task(video: str, model_dir: str, out: str, camera: CameraSpec, forc
     return out
 
 
-def drive_table(ds: Dataset, did: str, out: Path, length_s: float) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(windows with true and predicted labels, reported events) of one scored drive."""
+def drive_table(ds: Dataset, did: str, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(steps with true and predicted labels, reported events) of one scored drive. The
+    true label of every step comes from the drive's exact events (features.steps), so
+    a step the camera could not read counts as ``unknown``, not as ignored."""
     where = Path(out) / layout.EVAL_DRIVE.format(drive_id=did)
-    w = layout.SCORE_WINDOWS.read(where)
-    events = ds.events(did)
-    duration = float(ds.row(did).duration_s)
-    w = w.assign(drive_id=did, pred=w.label,
-                 label=window_labels(w.t_start.to_numpy(), length_s, events, duration))
+    steps = layout.SCORE_STEPS.read(where)
+    truth = step_labels(steps.t.to_numpy(), ds.events(did), layout.SEGMENTS.read(ds.root, drive_id=did),
+                        layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did), layout.CLASSES,
+                        float(ds.row(did).duration_s))
+    judged = step_truth(pd.concat([steps[["t"]], truth], axis=1)).assign(
+        drive_id=did, pred=steps.label.to_numpy(), iri_m_km=steps.iri_m_km.to_numpy())
     reported = pd.read_csv(layout.SCORE_EVENTS.at(where)).assign(drive_id=did)
-    return w, reported
+    return judged, reported
 
 
 def slice_values(drives: pd.DataFrame) -> dict[str, pd.Series]:
@@ -75,19 +79,23 @@ def slice_values(drives: pd.DataFrame) -> dict[str, pd.Series]:
 
 
 def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
-    w, e, te = m["window"], m["event"], m["time_error_s"]
-    return {"factor": factor, "value": value, "n_drives": n_drives, "n_windows": m["n_windows"],
-            "macro_f1": w["macro_f1"], "event_f1": e["any"]["f1"], "bump_f1": e["bump"]["f1"],
+    w, e = m["step"], m["event"]
+    te, sev = e["time_error_s"], e["severity"]
+    return {"factor": factor, "value": value, "n_drives": n_drives, "n_steps": m["n_steps"],
+            "macro_f1": w["macro_f1"], "event_f1": e["defect"]["f1"], "bump_f1": e["bump"]["f1"],
             "pothole_f1": e["pothole"]["f1"], "time_error_median_s": te["median"], "time_error_p90_s": te["p90"],
+            "severity_error_cm": sev["median_abs_error_cm"], "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
             "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"]}
 
 
-def evaluate(root: Path, model_dir: Path, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
+def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
              progress: bool = True, force: bool = False) -> dict:
-    """Score the split's drives (resuming; ``force`` rescores drives that hold another model's
-    results) and judge them; returns what metrics.json holds."""
+    """Score the split's drives with the model of ``model_dir`` (None: the bundled one),
+    resuming (``force`` rescores drives that hold another model's results), and judge
+    them; returns what metrics.json holds."""
     ds = Dataset.open(root)
     model = load_model(model_dir)  # refuses a bad model before any video work
+    model_dir = model.path.parent
     ids = ds.ids(split) if split != "all" else ds.ids()
     if not ids:
         raise InputError(f"{root}: no drives in split {split!r}")
@@ -108,21 +116,20 @@ def evaluate(root: Path, model_dir: Path, out: Path, split: str = "test", ex: Ex
 
 def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_dir: Path) -> tuple[dict, list[dict]]:
     """metrics.json's content and slices.csv's rows from the scored drives."""
-    wcfg = model.card.windows
-    tables = {did: drive_table(ds, did, out, wcfg.length_s) for did in ids}
-    windows = pd.concat([t[0] for t in tables.values()], ignore_index=True)
+    tables = {did: drive_table(ds, did, out) for did in ids}
+    steps = pd.concat([t[0] for t in tables.values()], ignore_index=True)
     events = pd.concat([t[1] for t in tables.values()], ignore_index=True)
-    truth = true_events(ds, windows)
+    truth = true_defects(ds, ids)
     result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
-              "model": str(Path(model_dir).resolve()), "n_drives": len(ids),
-              "overall": judge(windows, events, truth, wcfg.hop_s), "slices": {}}
+              "model": str(Path(model_dir).resolve()), "rules": model.card.to_dict()["rules"], "n_drives": len(ids),
+              "overall": judge(steps, events, truth), "slices": {}}
     rows = [flat_row("all", "all", len(ids), result["overall"])]
     for factor, values in slice_values(ds.drives[ds.drives.drive_id.isin(ids)]).items():
         result["slices"][factor] = {}
         for value, group in values.groupby(values):
             sel = set(group.index)
-            m = judge(windows[windows.drive_id.isin(sel)], events[events.drive_id.isin(sel)],
-                      truth[truth.drive_id.isin(sel)], wcfg.hop_s)
+            m = judge(steps[steps.drive_id.isin(sel)], events[events.drive_id.isin(sel)],
+                      truth[truth.drive_id.isin(sel)])
             result["slices"][factor][value] = m
             rows.append(flat_row(factor, value, len(sel), m))
     return result, rows
@@ -135,19 +142,20 @@ def _plain(v):
 def print_slices(out: Path) -> None:
     t = pd.read_csv(layout.EVAL_SLICES.at(out))
     print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} "
-          f"{'t err p50':>9} {'false/h':>7} {'unknown':>7}")
+          f"{'t err p50':>9} {'sev cm':>6} {'false/h':>7} {'unknown':>7}")
     for r in t.itertuples():
         def f(v, spec):
             return "-" if pd.isna(v) else format(v, spec)
         print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {f(r.macro_f1, '8.3f')} {f(r.event_f1, '8.3f')} "
               f"{f(r.bump_f1, '5.2f')} {f(r.pothole_f1, '7.2f')} {f(r.time_error_median_s, '9.2f')} "
+              f"{f(r.severity_error_cm, '6.1f')} "
               f"{f(r.false_per_smooth_hour, '7.1f')} {f(r.unknown_share, '7.0%')}")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a dataset's videos as `score` does and judge them, sliced by factor")
     p.add_argument("data", type=Path, help="dataset folder from `pipeline generate`")
-    p.add_argument("--model", required=True, type=Path, help="model folder from `pipeline train`")
+    p.add_argument("--model", type=Path, help="model folder from `pipeline train` (default: the bundled model)")
     p.add_argument("--split", default="test", choices=(*layout.SPLITS, "all"), help="which drives to judge")
     p.add_argument("--out", required=True, type=Path, help="folder for per-drive scores, metrics.json, slices.csv")
     executor.add_arguments(p)

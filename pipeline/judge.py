@@ -1,15 +1,17 @@
 """Judging detections against a dataset's exact labels (`pipeline evaluate`; `pipeline
-train` uses the same event rules and true events).
+train` judges its held-out drives the same way).
 
-- Window metrics: per-class precision, recall and F1, macro-F1 (windows scored ``unknown``
-  are counted apart, as ``unknown_share``, not as a class).
-- Event metrics: a reported event matches a true event of the same class whose front-axle
-  time lies within EVENT_TOLERANCE_S of its span (per class, and class-blind with every
-  defect one class).
-- Event time error: |reported time - front-axle time| of matched events, median and p90;
-  the reported time is the middle of the event's span.
-- False events per hour of smooth road: reported events that match nothing and lie on
-  windows whose true label is smooth, per hour of such windows (counted at the hop).
+- Step metrics: per-class precision, recall and F1 and macro-F1 over every step at
+  features.steps.STEP_HZ (steps scored ``unknown`` are counted apart, as
+  ``unknown_share``, not as a class; steps the labels ignore are left out).
+- Event metrics (models.metrics.event_metrics): a reported bump or pothole matches a true
+  one of its drive and class whose front-axle time lies within EVENT_TOLERANCE_S of the
+  reported time ``t_s`` (or inside its span); per class, and class-blind (``defect``),
+  with the time error of matches and the severity error (cm) of matched defects.
+- IRI: |reported - true| IRI (m/km) over the steps truly on rough road, and per reported
+  rough piece against the true IRI over its span (``pieces``: errors and R²).
+- False events per hour of smooth road: reported defects that match nothing and whose
+  time falls on a step truly labeled smooth, per hour of such steps.
 """
 
 from __future__ import annotations
@@ -17,60 +19,62 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from models.metrics import event_metrics, match_events, window_metrics
+from features.steps import STEP_HZ
+from models.metrics import event_metrics, iri_metrics, match_events, window_metrics
 from pipeline import layout
-from pipeline.dataset import Dataset
 
 EVENT_TOLERANCE_S = 0.5
 BLIND = "defect"  # every defect class as one, for class-blind event metrics
 
 
-def true_events(ds: Dataset, windows: pd.DataFrame) -> pd.DataFrame:
-    """Bump and pothole events of the windowed drives whose front axle crosses inside the
-    span the windows cover."""
-    rows = []
-    for did, g in windows.groupby("drive_id"):
-        ev = ds.events(did)
-        ev = ev[ev.label.isin(layout.DEFECTS) & (ev.t_front >= g.t_start.min()) & (ev.t_front < g.t_end.max())]
-        rows.append(ev.assign(drive_id=did)[["drive_id", "label", "t_front", "x_start", "kind", "amplitude_m"]])
-    empty = pd.DataFrame(columns=["drive_id", "label", "t_front", "x_start", "kind", "amplitude_m"])
-    return pd.concat(rows, ignore_index=True) if rows else empty
+def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dict:
+    """Every figure of the module docstring.
 
-
-def judge(windows: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame, hop_s: float) -> dict:
-    """Every figure of the module docstring. windows: drive_id, t_start, t_end, label (true),
-    pred (a class or ``unknown``); events: drive_id, start_s, end_s, label; truth: drive_id,
-    label, t_front."""
+    steps: drive_id, t, true (a class, or None where the labels ignore the step), pred (a
+    class or ``unknown``), iri_true and iri_m_km (m/km); events: drive_id and
+    layout.EVENT_COLUMNS; truth: drive_id, label, t_front, severity_cm."""
     events = events.reset_index(drop=True)
+    defects = events[events.label.isin(layout.DEFECTS)].reset_index(drop=True)
     truth = truth.reset_index(drop=True)
-    known = windows[windows.pred != layout.UNKNOWN]
-    out = {"n_windows": int(len(windows)), "unknown_share": float(np.mean(windows.pred == layout.UNKNOWN))
-           if len(windows) else 0.0,
-           "window": window_metrics(list(known.label), list(known.pred), layout.CLASSES),
-           "event": event_metrics(events, truth, layout.DEFECTS, EVENT_TOLERANCE_S),
-           "n_true_events": int(len(truth)), "n_pred_events": int(len(events))}
-    blind_pred, blind_truth = events.assign(label=BLIND), truth.assign(label=BLIND)
-    out["event"]["any"] = event_metrics(blind_pred, blind_truth, (BLIND,), EVENT_TOLERANCE_S)[BLIND]
-    pairs = match_events(blind_pred, blind_truth, EVENT_TOLERANCE_S)
-    errors = np.array([abs((events.start_s[i] + events.end_s[i]) / 2 - truth.t_front[j]) for i, j in pairs])
-    out["time_error_s"] = {"median": float(np.median(errors)) if errors.size else None,
-                           "p90": float(np.percentile(errors, 90)) if errors.size else None, "n": int(errors.size)}
-    out["false_events_per_smooth_hour"] = false_rate(windows, events, {i for i, _ in pairs}, hop_s)
+    labeled = steps[steps.true.notna()]
+    known = labeled[labeled.pred != layout.UNKNOWN]
+    out = {"n_steps": int(len(labeled)),
+           "unknown_share": float(np.mean(labeled.pred == layout.UNKNOWN)) if len(labeled) else 0.0,
+           "step": window_metrics(list(known.true), list(known.pred), layout.CLASSES),
+           "event": event_metrics(defects, truth, layout.DEFECTS, EVENT_TOLERANCE_S),
+           "n_true_events": int(len(truth)), "n_pred_events": int(len(defects)),
+           "n_rough_stretches": int((events.label == "rough").sum())}
+    rough = known[(known.true == "rough") & np.isfinite(known.iri_m_km) & np.isfinite(known.iri_true)]
+    err = (rough.iri_m_km - rough.iri_true).to_numpy()
+    out["iri"] = {"n_steps": int(len(rough)), "median_abs_error_m_km": float(np.median(np.abs(err))) if err.size
+                  else None, "median_rel_error": float(np.median(err / rough.iri_true)) if err.size else None}
+    # Each reported rough piece against the true IRI over its span (every step a segment).
+    half = 0.5 / STEP_HZ
+    segments = pd.DataFrame({"drive_id": labeled.drive_id, "start_s": labeled.t - half, "end_s": labeled.t + half,
+                             "iri_m_km": labeled.iri_true})
+    out["iri"]["pieces"] = iri_metrics(events[events.label == "rough"], segments)
+    pairs = match_events(defects, truth, EVENT_TOLERANCE_S, class_blind=True)
+    out["false_events_per_smooth_hour"] = false_rate(labeled, defects, {i for i, _ in pairs})
     return out
 
 
-def false_rate(windows: pd.DataFrame, events: pd.DataFrame, matched: set[int], hop_s: float) -> float | None:
-    """Unmatched events whose middle falls in a window truly labeled smooth, per hour of
-    smooth windows (each window stands for one hop of road)."""
-    smooth = windows[windows.label == "smooth"]
-    hours = len(smooth) * hop_s / 3600.0
+def false_rate(steps: pd.DataFrame, defects: pd.DataFrame, matched: set[int]) -> float | None:
+    """Unmatched defect events whose time falls on a step truly labeled smooth, per hour of
+    smooth steps the camera could read (an unknown step can raise no event)."""
+    smooth = steps[(steps.true == "smooth") & (steps.pred != layout.UNKNOWN)]
+    hours = len(smooth) / STEP_HZ / 3600.0
     if hours <= 0:
         return None
-    false = 0
-    for i, e in events.iterrows():
-        if i in matched:
-            continue
-        mid = (e.start_s + e.end_s) / 2
-        here = smooth[(smooth.drive_id == e.drive_id) & (smooth.t_start <= mid) & (smooth.t_end > mid)]
-        false += int(len(here) > 0)
+    keys = set(zip(smooth.drive_id, np.round(smooth.t * STEP_HZ - 0.5).astype(int), strict=True))
+    false = sum((e.drive_id, int(np.floor(e.t_s * STEP_HZ))) in keys
+                for i, e in enumerate(defects.itertuples()) if i not in matched)
     return false / hours
+
+
+def step_truth(seq: pd.DataFrame) -> pd.DataFrame:
+    """A labeled step sequence's truth as judge reads it: t, true (class name, from
+    ``y_all`` when the sequence has it: every step, unusable ones too; or None where
+    ignored) and iri_true (m/km)."""
+    y = (seq.y_all if "y_all" in seq else seq.y).to_numpy()
+    return pd.DataFrame({"t": seq.t.to_numpy(), "true": [layout.CLASSES[i] if i >= 0 else None for i in y],
+                         "iri_true": seq.iri_m_km.to_numpy()})

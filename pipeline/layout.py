@@ -12,7 +12,8 @@ DATA/
   features/<method>/motion/<drive_id>.parquet, accel/<drive_id>.parquet,
                     calibration.json, windows.parquet, fidelity.json
 MODEL/  model.pt (with its model card), imu_model.pt, metrics.json, config.json, confusion.png
-OUT/    acceleration.parquet, windows.parquet, events.csv, report.png
+OUT/    acceleration.parquet, steps.parquet, events.csv, report.png
+BUNDLED_MODEL_DIR (inside the package): the default model, built by `pipeline bundle`
 """
 
 from __future__ import annotations
@@ -147,28 +148,39 @@ WINDOWS = Artifact("windows", "features/{method}/windows.parquet", FEATURE_SCHEM
 FIDELITY = Artifact("fidelity", "features/{method}/fidelity.json", "fidelity/1")
 
 # --- a model folder (MODEL) ---
-MODEL = Artifact("model", "model.pt", "card/1")
-IMU_MODEL = Artifact("imu_model", "imu_model.pt", "card/1")
+MODEL = Artifact("model", "model.pt", "card/2")
+IMU_MODEL = Artifact("imu_model", "imu_model.pt", "card/2")
 METRICS = Artifact("metrics", "metrics.json", "metrics/1")
 TRAIN_CONFIG = Artifact("train_config", "config.json")
 CONFUSION = Artifact("confusion", "confusion.png")
 MODEL_FILES = (MODEL, IMU_MODEL, METRICS, TRAIN_CONFIG, CONFUSION)
+#: The default model `score` and `evaluate` use without --model: a model folder shipped in
+#: the package (its card beside it as CARD.md), built by `pipeline bundle`.
+BUNDLED_MODEL_DIR = Path(__file__).resolve().parent / "bundled"
+BUNDLED_CARD = Artifact("bundled_card", "CARD.md")
 
 # --- a score folder (OUT) ---
 SCORE_ACCEL = Artifact("score_accel", "acceleration.parquet", "score_accel/2", _cols(
     "t:f a_z:f a_z_px:f pitch_rate:f usable:b"))
-SCORE_WINDOWS = Artifact("score_windows", "windows.parquet", "score_windows/2", _cols(
-    "t_start:f t_end:f label:s confidence:f usable:b") + tuple((f"p_{c}", "f") for c in CLASSES))
-SCORE_EVENTS = Artifact("score_events", "events.csv", "", _cols("start_s:f end_s:f label:s confidence:f"))
+#: Per step (features.steps.STEP_HZ): the class probabilities, the label (a class, or unknown
+#: where the flow is unusable), the severity (cm) and IRI (m/km) heads, the camera's speed.
+SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/1", _cols(
+    "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f") + tuple((f"p_{c}", "f") for c in CLASSES))
+#: Bumps and potholes (t_s: front-axle crossing; severity_cm: height or depth) and rough
+#: stretches (iri_m_km, length_m), one row each, by start time.
+SCORE_EVENTS = Artifact("score_events", "events.csv", "", _cols(
+    "t_s:f start_s:f end_s:f label:s confidence:f severity_cm:f iri_m_km:f length_m:f"))
+EVENT_COLUMNS = tuple(c for c, _ in SCORE_EVENTS.columns)
 SCORE_REPORT = Artifact("score_report", "report.png")
-SCORE_FILES = (SCORE_ACCEL, SCORE_WINDOWS, SCORE_EVENTS, SCORE_REPORT)
+SCORE_FILES = (SCORE_ACCEL, SCORE_STEPS, SCORE_EVENTS, SCORE_REPORT)
 
 # --- an evaluation folder (EVAL): each drive scored as `pipeline score` would, then judged ---
 EVAL_DRIVE = "drives/{drive_id}"  # one score result set per drive
-EVAL_METRICS = Artifact("eval_metrics", "metrics.json", "evaluate/1")
+EVAL_METRICS = Artifact("eval_metrics", "metrics.json", "evaluate/2")
 EVAL_SLICES = Artifact("eval_slices", "slices.csv", "", _cols(
-    "factor:s value:s n_drives:i n_windows:i macro_f1:f event_f1:f bump_f1:f pothole_f1:f "
-    "time_error_median_s:f time_error_p90_s:f false_per_smooth_hour:f unknown_share:f"))
+    "factor:s value:s n_drives:i n_steps:i macro_f1:f event_f1:f bump_f1:f pothole_f1:f "
+    "time_error_median_s:f time_error_p90_s:f severity_error_cm:f iri_error_m_km:f false_per_smooth_hour:f "
+    "unknown_share:f"))
 
 _DRIVE_ID = re.compile(r"^drive_\d{5,}$")
 

@@ -14,6 +14,7 @@ import pandas as pd  # noqa: E402
 from features.extract import Method  # noqa: E402
 from features.fidelity import hann_spectrum, peak_frequency  # noqa: E402
 from features.signal import bandpass, dynamic_acc, nyquist_cap  # noqa: E402
+from models.events import unknown_spans  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.io import save_png  # noqa: E402
 
@@ -92,46 +93,63 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
 MAX_EVENT_NOTES = 40
 
 
-def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, windows: pd.DataFrame,
-                 events: pd.DataFrame, units: str) -> Path:
-    """The a_z timeline with coloured rough stretches and defect events, and its spectrum
-    with the dominant peak."""
+def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, steps: pd.DataFrame,
+                 events: pd.DataFrame, units: str, threshold: float | None = None) -> Path:
+    """Three panels: the camera a_z with each bump or pothole marked at its front-axle time
+    with its size, rough stretches with their IRI and unknown stretches shaded; the
+    per-step class probabilities; the a_z spectrum with its dominant peak."""
+    from matplotlib.patches import Patch
+
     t = acc.t.to_numpy()
     a = acc.a_z.to_numpy()
     good = np.isfinite(a)
-    fig, (ax, ax_f) = plt.subplots(2, 1, figsize=(12, 7), constrained_layout=True,
-                                   gridspec_kw={"height_ratios": [1.6, 1]})
-    # One collection per class (not an artist per span): a long video has thousands.
+    fig, (ax, ax_p, ax_f) = plt.subplots(3, 1, figsize=(12, 9), constrained_layout=True,
+                                         gridspec_kw={"height_ratios": [1.6, 1, 0.9]})
     spans = ax.get_xaxis_transform()
-    from matplotlib.patches import Patch
-
-    legend = []
-    for label, alpha in (("rough", 0.12), ("unknown", 0.35)):  # window classes drawn as stretches
-        w = windows[windows.label == label]
-        ax.broken_barh(list(zip(w.t_start, w.t_end - w.t_start, strict=True)), (0, 1), transform=spans,
-                       color=layout.CLASS_COLOURS[label], alpha=alpha, lw=0)
-        legend.append(Patch(color=layout.CLASS_COLOURS[label], alpha=alpha,
-                            label="rough road (windows)" if label == "rough" else "unknown: no usable optical flow"))
+    ts = steps.t.to_numpy()
+    unknown = unknown_spans(ts, steps.label.to_numpy() != layout.UNKNOWN)
+    ax.broken_barh(list(zip(unknown.start_s, unknown.end_s - unknown.start_s, strict=True)), (0, 1), transform=spans,
+                   color=layout.CLASS_COLOURS["unknown"], alpha=0.35, lw=0)
+    rough = events[events.label == "rough"]
+    ax.broken_barh(list(zip(rough.start_s, rough.end_s - rough.start_s, strict=True)), (0, 1), transform=spans,
+                   color=layout.CLASS_COLOURS["rough"], alpha=0.15, lw=0)
+    legend = [Patch(color=layout.CLASS_COLOURS["unknown"], alpha=0.35, label="unknown: no usable optical flow"),
+              Patch(color=layout.CLASS_COLOURS["rough"], alpha=0.15, label="rough stretch (IRI, m/km)")]
+    defects = events[events.label.isin(layout.DEFECTS)]
     for label in layout.DEFECTS:
-        group = events[events.label == label]
-        ax.broken_barh(list(zip(group.start_s, group.end_s - group.start_s, strict=True)), (0, 1), transform=spans,
-                       color=layout.CLASS_COLOURS[label], alpha=0.35, lw=0)
-        legend.append(Patch(color=layout.CLASS_COLOURS[label], alpha=0.35, label=f"{label} event"))
+        group = defects[defects.label == label]
+        ax.broken_barh(list(zip(group.start_s, group.end_s - group.start_s, strict=True)), (0, 1),
+                       transform=spans, color=layout.CLASS_COLOURS[label], alpha=0.25, lw=0)
+        ax.vlines(group.t_s, 0, 1, transform=spans, color=layout.CLASS_COLOURS[label], lw=1.2)
+        legend.append(Patch(color=layout.CLASS_COLOURS[label], alpha=0.6, label=f"{label}: front-axle time, size"))
     if len(events) <= MAX_EVENT_NOTES:  # beyond that the labels overlap; events.csv lists them all
-        for e in events.itertuples():
-            ax.annotate(f"{e.label} {e.confidence:.2f}", (e.start_s, 1.0), xycoords=("data", "axes fraction"),
-                        fontsize=7, va="top")
+        for e in defects.itertuples():
+            ax.annotate(f"{e.label} {e.severity_cm:.1f} cm", (e.t_s, 0.98), xycoords=("data", "axes fraction"),
+                        fontsize=7, va="top", rotation=90, ha="right")
+        for e in rough.itertuples():
+            ax.annotate(f"IRI {e.iri_m_km:.1f}", ((e.start_s + e.end_s) / 2, 0.02),
+                        xycoords=("data", "axes fraction"), fontsize=7, ha="center", color="darkolivegreen")
     _dense_line(ax, t, a, lw=0.7, color="k")
     ax.set(xlabel="t (s)", ylabel=f"camera a_z ({units.replace('^2', '²')})",
-           title=f"{name}: camera vertical acceleration and detected road defects")
+           title=f"{name}: camera vertical acceleration, {len(defects)} bumps/potholes, "
+                 f"{len(rough)} rough stretches")
     ax.legend(handles=legend, loc="lower right", fontsize=8, framealpha=0.8)
+    for c in ("rough", *layout.DEFECTS):
+        if f"p_{c}" in steps:
+            ax_p.plot(ts, steps[f"p_{c}"].to_numpy(), lw=0.9, color=layout.CLASS_COLOURS[c], label=f"p({c})")
+    if threshold is not None:
+        ax_p.axhline(threshold, color="k", ls=":", lw=0.8, label=f"event threshold {threshold:.2f}")
+    ax_p.set(xlim=ax.get_xlim(), ylim=(0, 1.02), xlabel="t (s)", ylabel="probability",
+             title="per-step class probabilities (blank: unknown)")
+    ax_p.legend(loc="upper right", fontsize=8, ncol=4)
     if good.sum() > 8:
         x = a[good]
         f, mag = hann_spectrum(x, fps)
         peak = peak_frequency(x, fps, (0.5, nyquist_cap(15.0, fps)))
         _dense_line(ax_f, f, mag, lw=0.8, color="C0")
         ax_f.axvline(peak, color="red", ls="--")
-        ax_f.set(xlim=(0, fps / 2), xlabel="frequency (Hz)", ylabel="|FFT|", title=f"spectrum: peak {peak:.2f} Hz")
+        ax_f.set(xlim=(0, fps / 2), xlabel="frequency (Hz)", ylabel="|FFT|",
+                 title=f"spectrum of camera a_z: peak {peak:.2f} Hz")
     save_png(fig, path)
     plt.close(fig)
     return Path(path)

@@ -1,9 +1,11 @@
-"""`pipeline train`: the road-condition classifier on camera features, with an IMU twin.
+"""`pipeline train`: the per-step road-defect detector on camera features, with an IMU twin.
 
-Reads ``DATA/features/<method>/windows.parquet``; trains on the train split with early
-stopping on val; evaluates on test. Writes ``MODEL/model.pt`` (camera), ``imu_model.pt``
-(the same network on the ``imu_`` columns, as the reference), ``metrics.json``,
-``confusion.png`` and ``config.json``.
+Reads every drive's cached motion and acceleration (``DATA/features/<method>/``, checked
+through ``windows.parquet``'s metadata) as labeled step sequences (pipeline.sequences);
+trains on the train split, keeping the epochs that score best on val; picks the event
+threshold on val; judges the test split (pipeline.judge). Writes ``MODEL/model.pt``
+(camera), ``imu_model.pt`` (the same network on the IMU, as the reference),
+``metrics.json``, ``confusion.png`` and ``config.json``.
 """
 
 from __future__ import annotations
@@ -21,24 +23,20 @@ from tqdm import tqdm
 from features.extract import DEFAULT_METHOD, METHODS
 from features.motion import MotionConfig
 from features.quality import QualityConfig
-from features.windows import (
-    FEATURE_SCHEMA_VERSION,
-    WindowConfig,
-    magnitude_feature_names,
-    scalar_feature_names,
-    trace_feature_names,
-)
+from features.steps import CAMERA_CHANNELS, IMU_CHANNELS, MIN_USABLE, STEP_HZ, STEP_SCHEMA_VERSION
+from features.windows import WindowConfig
 from models import checkpoint
-from models.data import Inputs
-from models.metrics import event_metrics, merge_events, window_metrics
-from models.train import TrainConfig, train
+from models.events import EventRules, defect_events, rough_stretches
+from models.train import StepPrediction, TrainConfig, train
 from pipeline import layout
 from pipeline.card import ModelCard, TrainingData
-from pipeline.config import ConfigError, from_dict, read_toml, to_dict
+from pipeline.config import ConfigError, from_dict, to_dict
 from pipeline.dataset import Dataset
 from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256, parquet_metadata, save_png
-from pipeline.judge import EVENT_TOLERANCE_S, true_events
+from pipeline.judge import EVENT_TOLERANCE_S, judge, step_truth
 from pipeline.outputs import ResultSet
+from pipeline.scoring import event_labels, event_table
+from pipeline.sequences import drive_sequence, true_defects
 
 CLASSES, DEFECTS = layout.CLASSES, layout.DEFECTS
 
@@ -80,32 +78,54 @@ def load_windows(ds: Dataset, method: str) -> WindowTable:
     return WindowTable(path, df, meta)
 
 
-def model_inputs(prefix: str, trace_len: int) -> Inputs:
-    """The window columns the camera (prefix "") or IMU ("imu_") network reads."""
-    return Inputs(tuple(scalar_feature_names(prefix)), tuple(magnitude_feature_names(prefix)),
-                  tuple(tuple(t) for t in trace_feature_names(trace_len, prefix)))
+#: Event thresholds tried on the val split (the least peak defect probability).
+THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+INPUT_CHANNELS = {"camera": CAMERA_CHANNELS, "imu": IMU_CHANNELS}
+#: The motion signals whose gain training varies (TrainConfig.gain_jitter), where a kind has them.
+SIGNALS = ("a_z", "pitch_rate", "roll_rate", "heave_rate", "pitch_rate_fit", "heave_rate_fit")
 
 
-def evaluate(model, df: pd.DataFrame, truth: pd.DataFrame, min_windows: int = 1) -> tuple[dict, pd.DataFrame]:
-    p = model.predict_proba(df)
-    out = df[["drive_id", "t_start", "t_end", "label"]].copy()
-    out["pred"] = [CLASSES[i] for i in p.argmax(axis=1)]
-    out["confidence"] = p.max(axis=1)
-    events = merge_events(out, DEFECTS, "pred", "confidence", min_windows)
-    return {"window": window_metrics(list(out.label), list(out.pred), CLASSES),
-            "event": event_metrics(events, truth, DEFECTS, EVENT_TOLERANCE_S),
-            "n_windows": int(len(out)), "n_true_events": int(len(truth)), "n_pred_events": int(len(events))}, out
+def sequences(ds: Dataset, wt: WindowTable, method: str, kind: str, ids: list[str]) -> list[pd.DataFrame]:
+    quality = from_dict(QualityConfig, json.loads(wt.meta["quality"]))
+    return [drive_sequence(ds, did, method, kind, quality, wt.window_config.band_hz) for did in ids]
 
 
-def choose_min_windows(model, val: pd.DataFrame, truth: pd.DataFrame, choices=(1, 2, 3)) -> int:
-    """The shortest run of defect windows that counts as an event, chosen on the val split
-    by mean event F1 over bump and pothole (ties: the smaller)."""
-    if val.empty:
-        return 1
-    _, scored = evaluate(model, val, truth)
-    scores = [np.mean([event_metrics(merge_events(scored, DEFECTS, "pred", "confidence", k), truth, DEFECTS,
-                                     EVENT_TOLERANCE_S)[c]["f1"] for c in DEFECTS]) for k in choices]
-    return int(choices[int(np.argmax(scores))])
+def predict_events(predict, seqs: list[pd.DataFrame], rules: EventRules,
+                   preds: list[StepPrediction] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(judged steps, events) of labeled sequences through ``predict`` (df -> StepPrediction)."""
+    steps, events = [], []
+    for k, seq in enumerate(seqs):
+        p = preds[k] if preds is not None else predict(seq)
+        t = seq.t.to_numpy()
+        usable = seq.usable.to_numpy() >= MIN_USABLE if "usable" in seq else np.ones(len(seq), bool)
+        speed = seq.speed.to_numpy()
+        table = event_table(defect_events(t, p.probs, layout.CLASSES, p.severity_cm, speed, usable, rules,
+                                          layout.DEFECTS),
+                            rough_stretches(t, p.probs, layout.CLASSES, p.iri_m_km, speed, usable, rules))
+        steps.append(step_truth(seq).assign(drive_id=seq.drive_id.iloc[0], pred=event_labels(t, usable, table),
+                                            iri_m_km=np.where(usable, p.iri_m_km, np.nan)))
+        events.append(table.assign(drive_id=seq.drive_id.iloc[0]))
+    return pd.concat(steps, ignore_index=True), pd.concat(events, ignore_index=True)
+
+
+def val_figure(res: dict) -> float:
+    """What training keeps the best epoch of: the mean of the class-blind defect event F1
+    and the step macro-F1."""
+    return 0.5 * (res["event"]["defect"]["f1"] + res["step"]["macro_f1"])
+
+
+def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
+                     rules: EventRules | None = None) -> EventRules:
+    """The rules (default: EventRules()) with the threshold of the best class-blind event F1
+    on ``seqs`` (ties: the higher threshold, fewer false alarms)."""
+    rules = rules or EventRules()
+    if not seqs:
+        return rules
+    preds = [predict(s) for s in seqs]
+    scores = [judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds),
+                    truth)["event"]["defect"]["f1"] for th in THRESHOLDS]
+    best = max(range(len(THRESHOLDS)), key=lambda i: (round(scores[i], 6), THRESHOLDS[i]))
+    return dataclasses.replace(rules, threshold=THRESHOLDS[best])
 
 
 def confusion_figure(path: Path, results: dict[str, dict]) -> None:
@@ -114,19 +134,21 @@ def confusion_figure(path: Path, results: dict[str, dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 4.6), constrained_layout=True)
+    fig, axes = plt.subplots(1, len(results), figsize=(5.4 * len(results), 4.8), constrained_layout=True)
     for ax, (name, res) in zip(np.atleast_1d(axes), results.items(), strict=True):
-        cm = np.array(res["window"]["confusion"])
+        cm = np.array(res["step"]["confusion"])
         norm = cm / np.maximum(cm.sum(axis=1, keepdims=True), 1)
         ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
         for i in range(len(CLASSES)):
             for j in range(len(CLASSES)):
                 ax.text(j, i, f"{cm[i, j]}\n{norm[i, j]:.0%}", ha="center", va="center",
                         color="white" if norm[i, j] > 0.5 else "black", fontsize=8)
+        ev = res["event"]
         ax.set(xticks=range(len(CLASSES)), yticks=range(len(CLASSES)), xticklabels=CLASSES, yticklabels=CLASSES,
-               xlabel="predicted", ylabel="true",
-               title=f"{name}: macro-F1 {res['window']['macro_f1']:.2f}, event F1 bump "
-                     f"{res['event']['bump']['f1']:.2f} pothole {res['event']['pothole']['f1']:.2f}")
+               xlabel="predicted (per step)", ylabel="true",
+               title=f"{name}: step macro-F1 {res['step']['macro_f1']:.2f}\nevent F1 bump {ev['bump']['f1']:.2f}, "
+                     f"pothole {ev['pothole']['f1']:.2f}, any defect {ev['defect']['f1']:.2f}")
+    fig.suptitle(f"Per-step confusion on the held-out split ({STEP_HZ:g} steps/s)")
     save_png(fig, path)
     plt.close(fig)
 
@@ -134,78 +156,85 @@ def confusion_figure(path: Path, results: dict[str, dict]) -> None:
 OUTPUTS = tuple(Path(a.path).name for a in layout.MODEL_FILES)
 
 
-def make_card(ds: Dataset, wt: WindowTable, method: str, inputs_from: str, inputs: Inputs, min_windows: int,
-              n_train: int) -> ModelCard:
-    """The card of a model trained on ``wt``: everything score needs to redo its inputs."""
+def make_card(ds: Dataset, wt: WindowTable, method: str, kind: str, rules: EventRules, n_train: int,
+              recipe: dict) -> ModelCard:
+    """The card of a model trained on ``wt``'s dataset: everything score needs to redo its inputs."""
     meta = wt.meta
+    channels = INPUT_CHANNELS[kind]
     return ModelCard(
-        card_version=layout.MODEL.schema, roadvib_version=layout.package_version(), inputs_from=inputs_from,
-        method=method, units=meta.get("units", ""), feature_schema=FEATURE_SCHEMA_VERSION,
+        card_version=layout.MODEL.schema, roadvib_version=layout.package_version(), inputs_from=kind,
+        method=method, units=meta.get("units", ""), step_schema=STEP_SCHEMA_VERSION, step_hz=STEP_HZ,
         intrinsics=ds.typical_camera(), mount=ds.median_mount(),
-        motion=from_dict(MotionConfig, json.loads(meta["motion"])), windows=wt.window_config,
+        motion=from_dict(MotionConfig, json.loads(meta["motion"])),
         quality=from_dict(QualityConfig, json.loads(meta["quality"])), calibration=json.loads(meta["calibration"]),
-        classes=CLASSES, defects=DEFECTS,
-        scalars=inputs.scalars, log_scalars=inputs.log_scalars, traces=inputs.traces,
-        min_event_windows=min_windows, event_tolerance_s=EVENT_TOLERANCE_S,
+        classes=CLASSES, defects=DEFECTS, channels=tuple(channels),
+        log_channels=tuple(c for c, log in channels.items() if log), rules=rules,
+        imu_band_hz=tuple(wt.window_config.band_hz),
+        event_tolerance_s=EVENT_TOLERANCE_S,
         training_data=TrainingData(root=str(ds.root.resolve()), identity=ds.info.identity, n_drives=len(ds.drives),
-                                   n_train_windows=n_train, fps=float(ds.drives.fps.median())))
+                                   n_train_steps=n_train, fps=float(ds.drives.fps.median()),
+                                   config=json.dumps(recipe, sort_keys=True)))
 
 
 def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainConfig = TrainConfig(),
-                with_imu: bool = True, force: bool = False, progress: bool = True) -> dict:
-    """Train the camera (and IMU reference) classifiers into ``out`` as one result set;
-    ``force`` replaces an earlier model there. A rerun after a kill finishes the job."""
+                with_imu: bool = True, force: bool = False, progress: bool = True, recipe: dict | None = None) -> dict:
+    """Train the camera (and IMU reference) detectors into ``out`` as one result set;
+    ``force`` replaces an earlier model there. A rerun after a kill finishes the job.
+    ``recipe`` (plain data: how the dataset was made) goes into the cards."""
     root, out = Path(root), Path(out)
     check_method(method)
     ds = Dataset.open(root)
     wt = load_windows(ds, method)
+    recipe = recipe or {"dataset": ds.info.identity}
     identity = json.dumps({"windows": file_sha256(wt.path), "train": to_dict(cfg), "imu": with_imu,
-                           "version": layout.package_version()}, sort_keys=True)
+                           "recipe": recipe, "version": layout.package_version()}, sort_keys=True)
     names = OUTPUTS if with_imu else tuple(n for n in OUTPUTS if n != Path(layout.IMU_MODEL.path).name)
     with ResultSet(out, names, identity, force) as rs:
         if rs.complete:
             return json.loads(layout.METRICS.at(out).read_text())
-        metrics = _train_into(rs, ds, wt, method, cfg, with_imu, progress)
+        metrics = _train_into(rs, ds, wt, method, cfg, with_imu, progress, recipe)
     return metrics
 
 
 def _train_into(rs: ResultSet, ds: Dataset, wt: WindowTable, method: str, cfg: TrainConfig, with_imu: bool,
-                progress: bool) -> dict:
-    windows = wt.df
-    splits = {s: windows[windows.split == s] for s in layout.SPLITS}
-    if splits["train"].empty:
-        raise InputError(f"{ds.root}: no train windows; generate more drives")
-    evaluated = splits["test"] if len(splits["test"]) else splits["val"]
-    truth = true_events(ds, evaluated)
-    val_truth = true_events(ds, splits["val"])
-    trace_len = wt.window_config.trace_len
+                progress: bool, recipe: dict) -> dict:
+    ids = {s: ds.ids(s) for s in layout.SPLITS}
+    if not ids["train"]:
+        raise InputError(f"{ds.root}: no train drives; generate more drives")
+    evaluated = "test" if ids["test"] else "val"
+    truth = {s: true_defects(ds, ids[s]) for s in ("val", evaluated)}
     results = {}
-    for name, prefix in [("camera", ""), ("imu", "imu_")][: 2 if with_imu else 1]:
-        inputs = model_inputs(prefix, trace_len)
-        try:
-            inputs.check(windows.columns)
-        except ValueError as exc:
-            raise InputError(f"{wt.path}: {exc}") from None
+    for kind in ("camera", "imu")[: 2 if with_imu else 1]:
+        seqs = {s: sequences(ds, wt, method, kind, ids[s]) for s in layout.SPLITS}
+        channels = INPUT_CHANNELS[kind]
+        val = seqs["val"] or seqs["train"]
+        val_truth = truth["val"] if seqs["val"] else true_defects(ds, ids["train"])
+
+        def val_score(predict, val=val, val_truth=val_truth) -> float:
+            return val_figure(judge(*predict_events(predict, val, EventRules()), val_truth))
+
         t0 = time.perf_counter()
-        with tqdm(total=cfg.epochs * cfg.ensemble, unit="epoch", desc=f"train {name}", disable=not progress) as bar:
-            trained = train(splits["train"], splits["val"], inputs, CLASSES, cfg, progress=bar.update)
-        min_windows = choose_min_windows(trained, splits["val"], val_truth)
-        res, _ = evaluate(trained, evaluated, truth, min_windows)
+        with tqdm(total=cfg.epochs * cfg.ensemble, unit="epoch", desc=f"train {kind}", disable=not progress) as bar:
+            trained = train(seqs["train"], seqs["val"], list(channels), [c for c, log in channels.items() if log],
+                            CLASSES, cfg, progress=bar.update, val_score=val_score,
+                            jitter_channels=[c for c in SIGNALS if c in channels])
+        rules = choose_threshold(trained.predict, val, val_truth)
+        res = judge(*predict_events(trained.predict, seqs[evaluated], rules), truth[evaluated])
+        n_train = int(sum(len(s) for s in seqs["train"]))
         res |= {"best_epoch": trained.best_epoch, "epochs_run": len(trained.history),
-                "train_s": time.perf_counter() - t0, "min_event_windows": min_windows, "history": trained.history}
-        results[name] = res
-        card = make_card(ds, wt, method, name, inputs, min_windows, len(splits["train"]))
-        file = layout.MODEL if name == "camera" else layout.IMU_MODEL
+                "train_s": time.perf_counter() - t0, "rules": dataclasses.asdict(rules), "history": trained.history}
+        results[kind] = res
+        card = make_card(ds, wt, method, kind, rules, n_train, recipe)
+        file = layout.MODEL if kind == "camera" else layout.IMU_MODEL
         atomic_write_bytes(rs.path(Path(file.path).name),
                            checkpoint.to_bytes(trained.model, trained.normaliser, CLASSES, cfg, card.to_dict()))
-    metrics = {"schema": layout.METRICS.schema, "method": method,
-               "evaluated_split": "test" if len(splits["test"]) else "val",
-               "event_tolerance_s": EVENT_TOLERANCE_S,
-               "windows": {s: int(len(d)) for s, d in splits.items()},
-               "labels_train": splits["train"].label.value_counts().to_dict(), **results}
+    metrics = {"schema": layout.METRICS.schema, "method": method, "evaluated_split": evaluated,
+               "event_tolerance_s": EVENT_TOLERANCE_S, "step_hz": STEP_HZ,
+               "drives": {s: len(v) for s, v in ids.items()}, **results}
     atomic_write_text(rs.path(Path(layout.METRICS.path).name), json.dumps(metrics, indent=2))
     atomic_write_text(rs.path(Path(layout.TRAIN_CONFIG.path).name),
-                      json.dumps({"train": dataclasses.asdict(cfg), "method": method, "data": str(ds.root)}, indent=2))
+                      json.dumps({"train": dataclasses.asdict(cfg), "method": method, "data": str(ds.root),
+                                  "recipe": recipe}, indent=2))
     confusion_figure(rs.path(Path(layout.CONFUSION.path).name), results)
     return metrics
 
@@ -216,35 +245,38 @@ def check_method(method: str) -> None:
 
 
 def print_metrics(m: dict) -> None:
-    print(f"{'':>8} {'macro-F1':>8} " + " ".join(f"{c:>8}" for c in CLASSES) + "  event F1 bump  pothole")
+    print(f"held-out split: {m['evaluated_split']}; per-step F1 at {m['step_hz']:g} steps/s, events within "
+          f"{m['event_tolerance_s']:g} s of the front-axle crossing")
+    print(f"{'':>8} {'macro-F1':>8} " + " ".join(f"{c:>8}" for c in CLASSES)
+          + "  event F1 bump  pothole  defect  severity err (cm)")
     for name in ("camera", "imu"):
         if name not in m:
             continue
-        w, e = m[name]["window"], m[name]["event"]
+        w, e = m[name]["step"], m[name]["event"]
+        sev = e.get("severity", {}).get("median_abs_error_cm")
         print(f"{name:>8} {w['macro_f1']:8.3f} " + " ".join(f"{w['per_class'][c]['f1']:8.3f}" for c in CLASSES)
-              + f"  {e['bump']['f1']:13.3f} {e['pothole']['f1']:8.3f}")
+              + f"  {e['bump']['f1']:13.3f} {e['pothole']['f1']:8.3f} {e['defect']['f1']:7.3f}  "
+              + ("-" if sev is None else f"{sev:.1f}"))
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train", help="train the road-condition classifier (camera, plus the IMU reference)")
+    p = sub.add_parser("train", help="train the road-defect detector (camera, plus the IMU reference)")
     p.add_argument("--data", required=True, type=Path, help="dataset folder with `pipeline features` run on it")
     p.add_argument("--out", required=True, type=Path, help="model folder to write")
     p.add_argument("--method", default=DEFAULT_METHOD, choices=tuple(METHODS),
                    help="whose windows to train on (features/<method>/windows.parquet)")
-    p.add_argument("--config", type=Path, help="TOML with a [train] table (example: pipeline/configs/train.toml)")
+    p.add_argument("--config", type=Path, help="recipe TOML; its [train] table is read (example: "
+                   "pipeline/configs/train.toml)")
     p.add_argument("--force", action="store_true", help="replace a model already in --out")
     p.set_defaults(run=run)
 
 
 def load_train_config(path: Path | None) -> TrainConfig:
-    """The [train] table of a TOML file (other tables are refused: they belong to other stages)."""
-    if path is None:
-        return TrainConfig()
-    data = read_toml(path)
-    for key in data:
-        if key != "train":
-            raise ConfigError(f"{key}: unknown table; allowed: train")
-    return from_dict(TrainConfig, data.get("train", {}), "train")
+    """The [train] table of a recipe TOML (its [data] table is `pipeline bundle`'s; other
+    tables are refused: they belong to other stages)."""
+    from pipeline.bundle import load_recipe
+
+    return load_recipe(path).train if path is not None else TrainConfig()
 
 
 def run(args: argparse.Namespace) -> int:

@@ -55,7 +55,7 @@ def trained(tmp_path_factory):
 def test_score_rebuilds_a_non_default_estimator_from_the_card(trained, tmp_path):
     data, model = trained
     card = ModelCard.from_dict(torch.load(model / "model.pt", weights_only=True)["card"], "model.pt")
-    assert card.motion.grid_step_px == 12 and card.windows.length_s == 1.5 and card.windows.trace_len == 32
+    assert card.motion.grid_step_px == 12 and card.motion.s_max == 0.30
     test = pd.read_parquet(layout.DRIVES.at(data)).query("split == 'test'").drive_id.iloc[0]
     out = tmp_path / "scored"
     assert main(["score", str(layout.drive_dir(data, test) / "video.mp4"), "--model", str(model),
@@ -64,8 +64,8 @@ def test_score_rebuilds_a_non_default_estimator_from_the_card(trained, tmp_path)
     featured = layout.ACCEL.read(data, method="dis", drive_id=test)
     # The same video through the same settings: the same acceleration, sample for sample.
     np.testing.assert_allclose(scored.a_z, featured.a_z, rtol=1e-9, atol=1e-12)
-    windows = pd.read_parquet(layout.SCORE_WINDOWS.at(out))
-    assert np.allclose(windows.t_end - windows.t_start, 1.5) and np.allclose(np.diff(windows.t_start), 0.75)
+    steps = pd.read_parquet(layout.SCORE_STEPS.at(out))
+    assert np.allclose(np.diff(steps.t), 1 / card.step_hz) and len(steps) == int((len(scored) + 1) / 30 * card.step_hz)
 
 
 def test_the_default_estimator_would_differ(trained, tmp_path):
@@ -96,8 +96,16 @@ def test_card_round_trip_and_refusals(trained):
     with pytest.raises(InputError, match=r"m: invalid model card: motion.grid_step_px: -3 is outside"):
         ModelCard.from_dict(bad, "m")
     bad = json.loads(json.dumps(card.to_dict()))
-    del bad["windows"]
-    with pytest.raises(InputError, match="windows: missing required field"):
+    del bad["rules"]
+    with pytest.raises(InputError, match="rules: missing required field"):
+        ModelCard.from_dict(bad, "m")
+    bad = json.loads(json.dumps(card.to_dict()))
+    bad["rules"]["threshold"] = 2.0
+    with pytest.raises(InputError, match=r"rules.threshold: 2 is outside"):
+        ModelCard.from_dict(bad, "m")
+    bad = json.loads(json.dumps(card.to_dict()))
+    bad["step_schema"] = "steps/0"
+    with pytest.raises(InputError, match="retrain"):
         ModelCard.from_dict(bad, "m")
     bad = json.loads(json.dumps(card.to_dict()))
     bad["calibration"]["gain_pitch"] = [1.0]

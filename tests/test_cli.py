@@ -28,10 +28,10 @@ def test_version_is_the_installed_one(capsys):
 def test_help_shows_examples_as_written(capsys):
     out = exit_output(capsys, ["--help"])
     assert "examples:" in out
-    for verb in ("demo", "generate", "features", "train", "score", "validate"):
+    for verb in ("demo", "generate", "features", "train", "bundle", "score", "validate"):
         assert f"\n  pipeline {verb} " in out, verb
     # RawDescription: the example lines are not re-wrapped.
-    assert "\n  pipeline score drive.mp4 --model model --out scored\n" in out
+    assert "\n  pipeline score drive.mp4 --out scored          # with the bundled model" in out
     assert "example_config('scenario')" in out
     assert "-q, --quiet" in out and "no progress bars or tables; errors and warnings only" in out
 
@@ -39,7 +39,8 @@ def test_help_shows_examples_as_written(capsys):
 def test_every_verb_parser_shows_defaults():
     parser = build_parser()
     verbs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
-    assert set(verbs) == {"demo", "generate", "features", "train", "score", "evaluate", "inspect", "validate"}
+    assert set(verbs) == {"demo", "generate", "features", "train", "bundle", "score", "evaluate", "inspect",
+                          "validate"}
     assert all(p.formatter_class is HelpFormatter for p in verbs.values())
 
 

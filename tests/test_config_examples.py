@@ -13,18 +13,17 @@ from pathlib import Path
 
 import pytest
 
-from models.train import TrainConfig
+from pipeline.bundle import Recipe, load_recipe
 from pipeline.config import GenerateConfig, load_generate_config, to_dict
 from pipeline.examples import EXAMPLES, example_config
 from pipeline.features import FeaturesConfig, load_features_config
-from pipeline.train import load_train_config
 
 ROOT = Path(__file__).resolve().parents[1]
 # name -> (the real loader, the default config, the table the fields sit under)
 CASES = {
     "scenario": (load_generate_config, GenerateConfig(), ()),
     "features": (load_features_config, FeaturesConfig(), ()),
-    "train": (load_train_config, TrainConfig(), ("train",)),
+    "train": (load_recipe, Recipe(), ()),
 }
 RANGE = re.compile(r"\[\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*\]")
 

@@ -494,14 +494,14 @@ def test_featureless_video_is_unknown_with_a_warning(model, tmp_path, capfd, fra
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"warning: {path}: "), err
     assert "carry no usable optical flow" in lines[0]
-    w = pd.read_parquet(out / "windows.parquet")
+    w = pd.read_parquet(out / "steps.parquet")
     assert len(w) > 0 and (w.label == "unknown").all() and not w.usable.any(), w
-    assert pd.read_csv(out / "events.csv").empty
+    assert w.p_bump.isna().all() and pd.read_csv(out / "events.csv").empty
 
 
-def test_textured_moving_video_has_no_unknown_windows(model, clip, tmp_path, capfd):
+def test_textured_moving_video_has_no_unknown_steps(model, clip, tmp_path, capfd):
     out = tmp_path / "out"
     assert main(["-q", "score", str(clip), "--model", str(model), "--out", str(out)]) == 0
     assert capfd.readouterr().err == ""
-    w = pd.read_parquet(out / "windows.parquet")
+    w = pd.read_parquet(out / "steps.parquet")
     assert len(w) > 0 and (w.label != "unknown").all() and w.usable.all(), w

@@ -6,43 +6,63 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from features.steps import STEP_HZ
 from pipeline import layout
 from pipeline.cli import main
 from pipeline.judge import judge
 
 
-def windows_of(labels, preds, hop=0.5, length=2.0, drive="d"):
-    t = np.arange(len(labels)) * hop
-    return pd.DataFrame({"drive_id": drive, "t_start": t, "t_end": t + length, "label": labels, "pred": preds})
+def steps_of(true, pred, drive="d", iri_true=None, iri=None):
+    t = (np.arange(len(true)) + 0.5) / STEP_HZ
+    n = len(true)
+    return pd.DataFrame({"drive_id": drive, "t": t, "true": true, "pred": pred,
+                         "iri_true": np.full(n, np.nan) if iri_true is None else iri_true,
+                         "iri_m_km": np.full(n, np.nan) if iri is None else iri})
+
+
+def events_of(rows):
+    return pd.DataFrame([dict(zip(layout.EVENT_COLUMNS, r, strict=True)) | {"drive_id": "d"} for r in rows])
 
 
 def test_judge_by_hand():
-    # 20 windows: 16 smooth, 4 bump (a crossing at 5.1 s); two unknown predictions.
-    labels = ["smooth"] * 8 + ["bump"] * 4 + ["smooth"] * 8
-    preds = ["smooth"] * 6 + ["unknown"] * 2 + ["bump"] * 4 + ["smooth"] * 8
-    w = windows_of(labels, preds)
-    truth = pd.DataFrame({"drive_id": ["d", "d"], "label": ["bump", "pothole"], "t_front": [5.1, 20.0]})
-    events = pd.DataFrame({"drive_id": ["d", "d"], "start_s": [4.0, 8.0], "end_s": [7.5, 9.0],
-                           "label": ["bump", "pothole"], "confidence": [0.9, 0.6]})
-    m = judge(w, events, truth, hop_s=0.5)
-    assert m["unknown_share"] == pytest.approx(2 / 20)
-    assert m["window"]["per_class"]["bump"]["f1"] == 1.0 and m["window"]["confusion"][0][0] == 14
+    # 10 s at 20 steps/s: 7 bump steps around a crossing at 5.1 s, 1 s of road rough (IRI 6)
+    # whose IRI reads 7.5; 20 steps unknown.
+    true = np.array(["smooth"] * 200, dtype=object)
+    true[99:106] = "bump"
+    true[160:180] = "rough"
+    pred = true.copy()
+    pred[20:40] = "unknown"
+    iri_true = np.where(true == "rough", 6.0, 2.0)
+    iri = np.where(true == "rough", 7.5, 2.0)
+    s = steps_of(true, pred, iri_true=iri_true, iri=iri)
+    truth = pd.DataFrame({"drive_id": ["d", "d"], "label": ["bump", "pothole"], "t_front": [5.1, 20.0],
+                          "severity_cm": [8.0, 5.0]})
+    events = events_of([(5.25, 4.8, 5.6, "bump", 0.9, 6.5, np.nan, np.nan),
+                        (7.5, 7.2, 7.9, "pothole", 0.6, 4.0, np.nan, np.nan),
+                        (np.nan, 8.0, 9.0, "rough", 0.8, np.nan, 7.5, 10.0)])
+    m = judge(s, events, truth)
+    assert m["unknown_share"] == pytest.approx(20 / 200)
+    assert m["step"]["per_class"]["bump"]["f1"] == 1.0 and m["step"]["confusion"][0][0] == 200 - 7 - 20 - 20
     assert m["event"]["bump"]["f1"] == 1.0
     assert (m["event"]["pothole"]["tp"], m["event"]["pothole"]["fp"], m["event"]["pothole"]["fn"]) == (0, 1, 1)
-    assert m["event"]["any"]["precision"] == 0.5 and m["event"]["any"]["recall"] == 0.5
-    assert m["time_error_s"]["median"] == pytest.approx(abs(5.75 - 5.1))  # the span's middle
-    # The pothole event's middle (8.5 s) lies on smooth windows: one false event in
-    # 16 smooth windows x 0.5 s of road.
-    assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (16 * 0.5 / 3600))
+    assert m["event"]["defect"]["precision"] == 0.5 and m["event"]["defect"]["recall"] == 0.5
+    assert m["event"]["time_error_s"]["median"] == pytest.approx(0.15)  # |5.25 - 5.1|
+    assert m["event"]["severity"]["median_abs_error_cm"] == pytest.approx(1.5)
+    assert m["iri"]["median_abs_error_m_km"] == pytest.approx(1.5)
+    # The rough piece (8-9 s, read 7.5) over steps of true IRI 6.0: error 1.5 m/km.
+    assert m["iri"]["pieces"]["n"] == 1 and m["iri"]["pieces"]["median_abs_error_m_km"] == pytest.approx(1.5)
+    assert m["n_pred_events"] == 2 and m["n_rough_stretches"] == 1
+    # The pothole at 7.5 s lies on smooth road: one false event in the 153 smooth steps the
+    # camera read (the 20 unknown ones could raise none) at 20 steps/s.
+    assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (153 / STEP_HZ / 3600))
 
 
 def test_class_blind_events_forgive_the_wrong_class():
-    w = windows_of(["smooth"] * 4 + ["bump"] * 4, ["smooth"] * 4 + ["pothole"] * 4)
-    truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.6]})
-    events = pd.DataFrame({"drive_id": ["d"], "start_s": [2.0], "end_s": [5.5], "label": ["pothole"],
-                           "confidence": [0.7]})
-    m = judge(w, events, truth, hop_s=0.5)
-    assert m["event"]["bump"]["f1"] == 0.0 and m["event"]["any"]["f1"] == 1.0
+    s = steps_of(["smooth"] * 40 + ["bump"] * 7, ["smooth"] * 40 + ["pothole"] * 7)
+    truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.2], "severity_cm": [6.0]})
+    events = events_of([(2.3, 2.0, 2.6, "pothole", 0.7, 5.0, np.nan, np.nan)])
+    m = judge(s, events, truth)
+    assert m["event"]["bump"]["f1"] == 0.0 and m["event"]["defect"]["f1"] == 1.0
 
 
 @pytest.fixture(scope="module")
@@ -67,13 +87,13 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     # The slices of one factor split the drives between them.
     assert slices.query("factor == 'vehicle'").n_drives.sum() == 3
 
-    # One drive through `pipeline score` gives the same windows, to the bit.
+    # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"
     direct = tmp_path / "direct"
     assert main(["-q", "score", str(layout.drive_dir(featured_tiny, did) / "video.mp4"), "--model", str(model),
                  "--out", str(direct)]) == 0
-    pd.testing.assert_frame_equal(layout.SCORE_WINDOWS.read(direct),
-                                  layout.SCORE_WINDOWS.read(out / layout.EVAL_DRIVE.format(drive_id=did)))
+    pd.testing.assert_frame_equal(layout.SCORE_STEPS.read(direct),
+                                  layout.SCORE_STEPS.read(out / layout.EVAL_DRIVE.format(drive_id=did)))
 
     # A rerun scores nothing again.
     stamps = {p: p.stat().st_mtime_ns for p in (out / "drives").rglob("*.parquet")}

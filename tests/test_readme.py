@@ -51,7 +51,7 @@ def test_the_registry_is_found():
     # Guard the iteration itself: a rename in layout must not make the column test vacuous.
     names = {a.name for a in ARTIFACTS}
     assert {"drives", "imu", "truth", "events", "segments", "road", "motion", "accel", "windows",
-            "score_accel", "score_windows", "score_events"} <= names
+            "score_accel", "score_steps", "score_events"} <= names
 
 
 def test_every_registry_column_is_documented():

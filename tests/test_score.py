@@ -47,12 +47,13 @@ def test_training_writes_model_metrics_and_confusion(trained):
     _, model = trained
     m = json.loads((model / "metrics.json").read_text())
     for who in ("camera", "imu"):
-        assert set(m[who]["window"]["per_class"]) == {"smooth", "rough", "bump", "pothole"}
-        # Bumps on smooth road, 2 held-out drives: both models find every bump (measured 1.00 and
-        # window macro-F1 0.96 here); a model that learned nothing would score about 0.25.
+        assert set(m[who]["step"]["per_class"]) == {"smooth", "rough", "bump", "pothole"}
+        # Bumps on smooth road, 2 held-out drives: both models find the bumps at their
+        # front-axle time; a model that learned nothing finds none (its peaks stay under the
+        # threshold) or flags every step.
         assert m[who]["event"]["bump"]["f1"] >= 0.8, m[who]["event"]
-        assert m[who]["window"]["macro_f1"] >= 0.7, m[who]["window"]
-        assert len(m[who]["window"]["confusion"]) == 4
+        assert m[who]["event"]["time_error_s"]["median"] <= 0.15, m[who]["event"]
+        assert len(m[who]["step"]["confusion"]) == 4
     assert (model / "model.pt").is_file() and (model / "imu_model.pt").is_file()
     assert (model / "confusion.png").stat().st_size > 10_000
 
@@ -67,18 +68,21 @@ def test_scoring_a_generated_drive_finds_its_bump(trained, tmp_path, capsys):
     acc = pd.read_parquet(out / "acceleration.parquet")
     assert list(acc.columns) == [c for c, _ in layout.SCORE_ACCEL.columns]
     assert acc.usable.all()  # a rendered drive has texture everywhere
-    w = pd.read_parquet(out / "windows.parquet")
-    assert {c for c, _ in layout.SCORE_WINDOWS.columns} <= set(w)
-    np.testing.assert_allclose(w[["p_smooth", "p_rough", "p_bump", "p_pothole"]].sum(axis=1), 1, atol=1e-5)
+    steps = pd.read_parquet(out / "steps.parquet")
+    assert {c for c, _ in layout.SCORE_STEPS.columns} <= set(steps)
+    np.testing.assert_allclose(steps[["p_smooth", "p_rough", "p_bump", "p_pothole"]].sum(axis=1), 1, atol=1e-5)
     events = pd.read_csv(out / "events.csv")
-    assert list(events.columns) == ["start_s", "end_s", "label", "confidence"]
+    assert tuple(events.columns) == layout.EVENT_COLUMNS
     truth = pd.read_parquet(data / "drives" / test / "events.parquet")
-    bumps = truth[truth.label == "bump"].t_front.to_numpy()
+    bumps = truth[truth.label == "bump"]
     found = events[events.label == "bump"]
-    assert len(found) >= 1
-    # Every true bump lies within 0.5 s of a scored bump event.
-    for t in bumps[bumps < 12.0]:
-        assert ((found.start_s - 0.5 <= t) & (t <= found.end_s + 0.5)).any(), t
+    assert len(found) >= 1 and (found.end_s - found.start_s <= 1.5 + 1e-9).all()
+    # Every true bump is reported once, within 0.3 s of its front-axle crossing, with a
+    # height within 3 cm (bumps here are 5-10 cm); the rear axle's hit is not a second event.
+    for b in bumps[bumps.t_front < 12.0].itertuples():
+        near = found[(found.t_s - b.t_front).abs() <= 0.3]
+        assert len(near) == 1, (b.t_front, found)
+        assert abs(near.severity_cm.iloc[0] - 100 * b.amplitude_m) <= 3.0, (b.amplitude_m, near)
     assert (out / "report.png").stat().st_size > 10_000
 
 
@@ -93,7 +97,7 @@ def write_video(path, n_frames, size=(160, 120), fps=30.0):
 @pytest.mark.parametrize("make, message", [
     (lambda p: p.write_bytes(b"this is no video"), "not a video OpenCV can read"),
     (lambda p: p.write_bytes(b""), "not a video OpenCV can read"),
-    (lambda p: write_video(p, 20), "shorter than one 2 s window"),
+    (lambda p: write_video(p, 20), "shorter than the 2 s a score needs"),
     (lambda p: None, "no such video file"),
 ])
 def test_bad_videos_get_a_clear_error_and_exit_2(trained, tmp_path, capsys, make, message):
@@ -115,12 +119,12 @@ def test_absurd_fps_is_refused(trained, tmp_path, capsys):
     assert "give a rate" in capsys.readouterr().err
 
 
-def test_a_model_of_another_feature_schema_is_refused(trained, tmp_path, capsys):
+def test_a_model_of_another_step_schema_is_refused(trained, tmp_path, capsys):
     import torch
 
     _, model = trained
     payload = torch.load(model / "model.pt", weights_only=True)
-    payload["card"]["feature_schema"] = "windows/0"
+    payload["card"]["step_schema"] = "steps/0"
     other = tmp_path / "old"
     other.mkdir()
     torch.save(payload, other / "model.pt")
@@ -200,7 +204,7 @@ def test_truncated_video_is_scored_as_far_as_it_decodes_with_a_warning(trained, 
     # A wiped header: FFmpeg can only sniff a raw MPEG-4 stream in what is left.
     (lambda p: (write_video(p, 90), p.write_bytes(b"\0" * 64 + p.read_bytes()[64:])), [],
      "a raw m4v stream stores no frame rate"),
-    (lambda p: write_video(p, 1), [], "shorter than one 2 s window"),
+    (lambda p: write_video(p, 1), [], "shorter than the 2 s a score needs"),
     (lambda p: write_video(p, 90, size=(48, 32)), [], "too small for optical flow"),
     (lambda p: write_video(p, 90, fps=5000.0), [], "the container's frame rate is 5000 Hz"),
     (lambda p: p.write_bytes(b"".join(cv2.imencode(".jpg", f)[1].tobytes() for f in moving_texture(90))), [],

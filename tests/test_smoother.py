@@ -1,6 +1,8 @@
 """The RTS smoother on rates whose truth is known: noise goes down, its own uncertainty is
 honest, lost and distrusted pairs are bridged, and a confident outlier stays local."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -89,3 +91,16 @@ def test_any_frame_rate_and_units(fps):
     sd = np.full(t.size, 8.0)
     est, _ = smooth_rate(truth + rng.normal(0, 1, t.size) * sd, sd, fps)
     assert np.sqrt(np.mean((est - truth) ** 2)) < 0.8 * sd[0]
+
+
+def test_a_failed_fits_huge_value_does_not_break_the_smoother():
+    """The pitch-rate fits of a 10 fps drive of the 300-drive dataset (drive_00179, seed
+    2027): one failed fit reads 7e9 rad/s with a standard error of 3e10 among values of
+    about 1. Its variance once set the filter's diffuse start (1e19), the update lost
+    everything to rounding, the covariance went negative and the backward pass died in an
+    SVD (the whole features stage with it). Now every output is finite and the rates are
+    the data's scale."""
+    d = np.load(Path(__file__).parent / "data" / "smoother_wild_fit.npz")
+    x, post = smooth_rate(d["z"], d["sd"], float(d["fps"]))
+    assert np.isfinite(x).all() and np.isfinite(post).all() and (post >= 0).all()
+    assert np.median(np.abs(x)) < 5 * np.median(np.abs(d["z"]))

@@ -1,0 +1,247 @@
+"""`pipeline bundle [--config train.toml] [--work runs/bundle]`: build the default model.
+
+One command from nothing to the model `score` and `evaluate` use without --model: the
+recipe's [data] table says which varied dataset to simulate, its [train] table how to
+train. It runs generate -> features -> train in ``--work`` (each step resumes, so a rerun
+after a kill picks up where it stopped), then installs the camera model, its IMU
+reference and their metrics into the package (``layout.BUNDLED_MODEL_DIR``), with a
+human-readable card, ``CARD.md``, beside them. `bench/bench_shift.py` adds its per-shift
+figures to that card (``write_card``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from features.extract import DEFAULT_METHOD, METHODS
+from models.train import TrainConfig
+from pipeline import layout
+from pipeline.config import ConfigError, from_dict, read_toml, to_dict
+from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256
+from pipeline.outputs import ResultSet
+
+#: The shipped recipe (package data), the default of --config.
+DEFAULT_RECIPE = Path(__file__).resolve().parent / "configs" / "train.toml"
+INSTALLED = (layout.MODEL, layout.IMU_MODEL, layout.METRICS)
+
+
+@dataclass(frozen=True)
+class DataRecipe:
+    """The varied dataset the default model learns from: `pipeline generate` with the
+    default scenario (pipeline/configs/scenario.toml), or ``scenario`` if given."""
+
+    drives: int = field(default=300, metadata={"range": (3, 100000)})
+    seed: int = field(default=2027, metadata={"range": (0, 2**31 - 1)})
+    duration_s: float = field(default=20.0, metadata={"range": (6.0, 3600.0)})
+    scenario: str = ""  # path of a scenario TOML; "" is the default scenario
+    method: str = DEFAULT_METHOD
+
+
+@dataclass(frozen=True)
+class Recipe:
+    data: DataRecipe = DataRecipe()
+    train: TrainConfig = TrainConfig()
+
+
+def load_recipe(path: Path | None) -> Recipe:
+    """The recipe of a TOML file with [data] and [train] tables (a missing field keeps its
+    default)."""
+    raw = read_toml(path) if path is not None else {}
+    for key in raw:
+        if key not in ("data", "train"):
+            raise ConfigError(f"{key}: unknown table; allowed: data, train")
+    recipe = from_dict(Recipe, raw)
+    if recipe.data.method not in METHODS:
+        raise ConfigError(f"data.method: unknown method {recipe.data.method!r}; allowed: {', '.join(METHODS)}")
+    if recipe.train.kernel % 2 == 0:
+        raise ConfigError(f"train.kernel: {recipe.train.kernel} must be odd (a centred conv)")
+    if recipe.data.scenario and path is not None:  # a relative scenario is beside the recipe
+        scenario = Path(path).parent / recipe.data.scenario
+        recipe = dataclasses.replace(recipe, data=dataclasses.replace(recipe.data, scenario=str(scenario)))
+    return recipe
+
+
+def recipe_record(recipe: Recipe) -> dict:
+    """What the card says of the recipe: its fields and a hash of them (and of the scenario
+    file's text, when one is named)."""
+    plain = to_dict(recipe)
+    scenario = Path(recipe.data.scenario).read_text() if recipe.data.scenario else ""
+    digest = hashlib.sha256((json.dumps(plain, sort_keys=True) + scenario).encode()).hexdigest()[:16]
+    return {"recipe": plain, "recipe_hash": digest}
+
+
+def _verb(argv: list[str], quiet: bool) -> None:
+    from pipeline.cli import main
+
+    rc = main((["--quiet"] if quiet else []) + argv)
+    if rc != 0:
+        raise SystemExit(rc)
+
+
+def build(work: Path, recipe: Recipe, workers: int, install_to: Path = layout.BUNDLED_MODEL_DIR,
+          quiet: bool = False) -> dict:
+    """Generate, featurise and train into ``work``; install the model into ``install_to``.
+    Both folders and the scenario are checked first, before hours of work."""
+    from pipeline.train import train_stage
+
+    if recipe.data.scenario and not Path(recipe.data.scenario).is_file():
+        raise ConfigError(f"data.scenario: {recipe.data.scenario}: no such file")
+    check_writable(Path(install_to), "--install-to")
+    check_writable(Path(work), "--work")
+    work = Path(work)
+    data, model = work / "data", work / "model"
+    d = recipe.data
+    w = ["--workers", str(workers)]
+    scenario = ["--config", d.scenario] if d.scenario else []
+    steps = [(f"[1/3] generate: {d.drives} drives of {d.duration_s:g} s into {data}",
+              ["generate", "--out", str(data), "--drives", str(d.drives), "--seed", str(d.seed),
+               "--duration", str(d.duration_s), *scenario, *w]),
+             (f"[2/3] features ({d.method})", ["features", "--data", str(data), "--method", d.method, *w])]
+    for title, argv in steps:
+        if not quiet:
+            print(title)
+        _verb(argv, quiet)
+    if not quiet:
+        print(f"[3/3] train: camera model and IMU reference into {model}")
+    # --work/model is bundle's own: a changed recipe retrains it in place.
+    metrics = train_stage(data, model, d.method, recipe.train, progress=not quiet, recipe=recipe_record(recipe),
+                          force=True)
+    install(model, install_to)
+    return metrics
+
+
+def check_writable(folder: Path, what: str) -> None:
+    """``folder`` exists (made if missing) and can be written, or one InputError line."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{what}: {folder}: {exc.strerror or exc}") from None
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"{what}: {folder}: not writable")
+
+
+def install(model_dir: Path, install_to: Path) -> None:
+    """Copy a trained model folder's model, IMU reference and metrics into ``install_to``
+    as one result set (a kill leaves the old set or the new one, never a mix) and write
+    its CARD.md."""
+    missing = [a.at(model_dir) for a in INSTALLED if not a.at(model_dir).is_file()]
+    if missing:
+        raise InputError(f"{missing[0]}: missing; train the model first")
+    names = [Path(a.path).name for a in INSTALLED]
+    with ResultSet(install_to, names, file_sha256(layout.MODEL.at(model_dir)), force=True, what="--install-to") as rs:
+        if not rs.complete:
+            for a in INSTALLED:
+                atomic_write_bytes(rs.path(Path(a.path).name), a.at(model_dir).read_bytes())
+    write_card(install_to)
+
+
+def write_card(model_dir: Path, shift: dict | None = None) -> Path:
+    """CARD.md of an installed model: its training data (recipe and hash), its figures on
+    held-out drives of its own distribution, per shift (``shift``: bench_shift's JSON,
+    used only if it judged this very model file) and its known limits."""
+    metrics = json.loads(layout.METRICS.at(model_dir).read_text())
+    from models import checkpoint
+
+    _, _, payload = checkpoint.load(layout.MODEL.at(model_dir))
+    card = payload["card"]
+    sha = file_sha256(layout.MODEL.at(model_dir))
+    td = card["training_data"]
+    recipe = json.loads(td["config"])
+    split_counts = " / ".join(f"{n} {s}" for s, n in metrics["drives"].items())
+    lines = [f"# roadvib default model ({card['roadvib_version']})", "",
+             f"model.pt sha256 `{sha[:16]}`; camera detector of {', '.join(card['classes'])} per step at "
+             f"{card['step_hz']:g} Hz, events by the rules below; imu_model.pt is the same network on the IMU "
+             "(the reference).", "", "## Training data", "",
+             f"- dataset identity `{td['identity']}`, {td['n_drives']} simulated drives ({split_counts}), "
+             f"{td['n_train_steps']} train steps, median {td['fps']:g} fps",
+             f"- recipe hash `{recipe.get('recipe_hash', '-')}`: `{json.dumps(recipe.get('recipe', recipe))}`",
+             f"- estimator: method `{card['method']}`, motion {json.dumps(card['motion'])}", "",
+             "## Event rules (override the threshold with `pipeline score --threshold`)", "",
+             f"`{json.dumps(card['rules'])}`", "",
+             f"## Held-out drives of the training distribution ({metrics['evaluated_split']} split, from cached "
+             "features)", "", _metrics_table(metrics), ""]
+    if shift and shift.get("model_sha256") == sha:
+        lines += ["## Under shift (`python bench/bench_shift.py`, each video scored as `pipeline score` does)", "",
+                  shift_table(shift), ""]
+    else:
+        lines += ["## Under shift", "", "Not measured for this model file yet: run `python bench/bench_shift.py`.", ""]
+    lines += ["## Known limits", "", *[f"- {x}" for x in KNOWN_LIMITS], ""]
+    path = layout.BUNDLED_CARD.at(model_dir)
+    atomic_write_text(path, "\n".join(lines))
+    return path
+
+
+KNOWN_LIMITS = (
+    "Trained on simulated drives only (MuJoCo scenes, procedural textures); real footage differs in ways the "
+    "simulator does not model (rain, night, compression artefacts of specific dashcams, rolling shutter).",
+    "The camera's speed estimate feeds the rear-axle rule and the IRI segmenting; a hood or overlay that biases "
+    "the forward step (see the estimator's fidelity bench) biases both.",
+    "Severity is the height or depth the network infers from the car's response; a car much stiffer or softer "
+    "than the training range reads defects too large or too small.",
+    "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",
+)
+
+
+def _metrics_table(m: dict) -> str:
+    rows = ["| inputs | step macro-F1 | bump F1 | pothole F1 | any-defect F1 | time error p50 (s) | "
+            "severity error p50 (cm) | IRI error p50 (m/km) |", "|---|---|---|---|---|---|---|---|"]
+    for kind in ("camera", "imu"):
+        if kind in m:
+            rows.append(_row(kind, m[kind]))
+    return "\n".join(rows)
+
+
+def _row(name: str, r: dict) -> str:
+    e = r["event"]
+
+    def f(v, spec=".2f"):
+        return "-" if v is None else format(v, spec)
+
+    return (f"| {name} | {f(r['step']['macro_f1'])} | {f(e['bump']['f1'])} | {f(e['pothole']['f1'])} | "
+            f"{f(e['defect']['f1'])} | {f(e['time_error_s']['median'])} | "
+            f"{f(e['severity']['median_abs_error_cm'], '.1f')} | {f(r['iri']['median_abs_error_m_km'], '.1f')} |")
+
+
+def shift_table(shift: dict) -> str:
+    rows = ["| shift | what moves | step macro-F1 | any-defect F1 | bump F1 | pothole F1 | severity error p50 (cm) "
+            "| false events per smooth hour | unknown | IMU reference: any-defect F1 |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in shift["rows"].items():
+        def f(v, spec=".2f"):
+            return "-" if v is None else format(v, spec)
+        rows.append(f"| {name} | {r['moved']} | {f(r['macro_f1'])} | {f(r['event_f1'])} | {f(r['bump_f1'])} | "
+                    f"{f(r['pothole_f1'])} | {f(r['severity_error_cm'], '.1f')} | "
+                    f"{f(r['false_per_smooth_hour'], '.1f')} | {f(r['unknown_share'], '.0%')} | "
+                    f"{f(r.get('imu_event_f1'))} |")
+    return "\n".join(rows)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bundle", help="build the default model from its recipe and install it into the package")
+    p.add_argument("--config", type=Path, default=DEFAULT_RECIPE,
+                   help="recipe TOML with [data] and [train] tables")
+    p.add_argument("--work", type=Path, default=Path("runs/bundle"), help="folder for the dataset and the model")
+    p.add_argument("--workers", type=int, default=2, help="processes for generate and features")
+    p.add_argument("--install-to", type=Path, default=layout.BUNDLED_MODEL_DIR,
+                   help="where the model is installed (default: inside the package)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipeline.config import check_int
+
+    recipe = load_recipe(args.config)
+    workers = check_int("--workers", args.workers, 1, 256)
+    metrics = build(args.work, recipe, workers, Path(args.install_to), quiet=getattr(args, "quiet", False))
+    if not getattr(args, "quiet", False):
+        from pipeline.train import print_metrics
+
+        print_metrics(metrics)
+        print(f"installed into {args.install_to} (model.pt, imu_model.pt, metrics.json, CARD.md)")
+    return 0

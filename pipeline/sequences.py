@@ -1,0 +1,54 @@
+"""A dataset's drives as labeled step sequences (features.steps), the detector's training
+and judging data, read from the cached motion and acceleration of `pipeline features`.
+
+The camera sequence is built exactly as `pipeline score` builds it from a video (the same
+unusable-pair mask, the same resampling); the IMU reference's from the drive's IMU and
+odometry. Labels come from the drive's exact events, segments and truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from features.quality import QualityConfig, mask_unusable
+from features.steps import camera_steps, imu_steps, mark_unusable, step_labels
+from pipeline import layout
+from pipeline.dataset import Dataset
+
+#: Input kinds a detector is trained on: the camera, or the IMU reference.
+KINDS = ("camera", "imu")
+
+
+def drive_sequence(ds: Dataset, did: str, method: str, kind: str, quality: QualityConfig,
+                   band_hz: tuple[float, float]) -> pd.DataFrame:
+    """One drive's labeled step sequence: inputs, ``y``, ``severity_cm`` and ``iri_m_km``
+    (unusable steps ignored) and ``y_all`` (every step's class)."""
+    duration = float(ds.row(did).duration_s)
+    if kind == "camera":
+        motion = layout.MOTION.read(ds.root, method=method, drive_id=did)
+        acc = layout.ACCEL.read(ds.root, method=method, drive_id=did)
+        steps = camera_steps(mask_unusable(acc, motion, quality), motion, duration, ds.fps(did))
+    elif kind == "imu":
+        imu = layout.IMU.read(ds.root, drive_id=did)
+        truth = layout.TRUTH.read(ds.root, columns=["t", "speed"], drive_id=did)
+        steps = imu_steps(imu, truth, duration, band_hz)
+    else:
+        raise ValueError(f"unknown input kind {kind!r}; allowed: {', '.join(KINDS)}")
+    labels = step_labels(steps.t.to_numpy(), ds.events(did), layout.SEGMENTS.read(ds.root, drive_id=did),
+                         layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did), layout.CLASSES, duration)
+    # y_all keeps every step's truth for judging; y (the loss's) ignores unusable steps.
+    return mark_unusable(pd.concat([steps, labels], axis=1)).assign(drive_id=did, y_all=labels.y.to_numpy())
+
+
+def true_defects(ds: Dataset, ids: list[str]) -> pd.DataFrame:
+    """Every bump and pothole of the drives: drive_id, label, kind, t_front (s), t_rear (s),
+    severity_cm (bump height or pothole depth, cm)."""
+    rows = []
+    for did in ids:
+        ev = ds.events(did)
+        ev = ev[ev.label.isin(layout.DEFECTS) & np.isfinite(ev.t_front)]
+        rows.append(pd.DataFrame({"drive_id": did, "label": ev.label, "kind": ev.kind, "t_front": ev.t_front,
+                                  "t_rear": ev.t_rear, "severity_cm": 100.0 * ev.amplitude_m}))
+    cols = ["drive_id", "label", "kind", "t_front", "t_rear", "severity_cm"]
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=cols)

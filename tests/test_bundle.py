@@ -1,0 +1,136 @@
+"""The default model: its recipe, `pipeline bundle` from nothing, the card beside it, and
+`score`/`evaluate` without --model."""
+
+import json
+
+import pandas as pd
+import pytest
+from conftest import PRESETS
+
+from models import checkpoint
+from pipeline import layout
+from pipeline.bundle import Recipe, build, load_recipe, write_card
+from pipeline.cli import main
+from pipeline.config import ConfigError
+from pipeline.io import file_sha256
+
+SMALL = """
+[data]
+drives = 3
+seed = 4
+duration_s = 8.0
+scenario = "{scenario}"
+[train]
+epochs = 2
+ensemble = 1
+"""
+SCENARIO = """
+[drive]
+vehicles = ["sedan"]
+[camera]
+width = 160
+height = 120
+""" + PRESETS
+
+
+def test_the_recipe_is_checked(tmp_path):
+    assert load_recipe(None) == Recipe()
+    bad = tmp_path / "r.toml"
+    bad.write_text("[data]\ndrives = 300\n[score]\nx = 1\n")
+    with pytest.raises(ConfigError, match="score: unknown table; allowed: data, train"):
+        load_recipe(bad)
+    bad.write_text('[data]\nmethod = "sift"\n')
+    with pytest.raises(ConfigError, match="data.method: unknown method 'sift'"):
+        load_recipe(bad)
+    bad.write_text("[train]\nkernel = 4\n")
+    with pytest.raises(ConfigError, match="train.kernel: 4 must be odd"):
+        load_recipe(bad)
+    bad.write_text('[data]\nscenario = "nowhere.toml"\n')
+    assert load_recipe(bad).data.scenario == str(tmp_path / "nowhere.toml")  # beside the recipe
+    with pytest.raises(ConfigError, match="nowhere.toml: no such file"):
+        build(tmp_path / "w", load_recipe(bad), 1, tmp_path / "i", quiet=True)
+    assert not (tmp_path / "w").exists()
+    bad.write_text("[data]\ndrives = 1\n")
+    with pytest.raises(ConfigError, match="data.drives: 1 is outside"):
+        load_recipe(bad)
+    # `pipeline train --config` reads the same file's [train] table.
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m"), "--config", str(bad)]) == 2
+
+
+@pytest.fixture(scope="module")
+def bundled(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bundle")
+    (root / "scenario.toml").write_text(SCENARIO)
+    (root / "recipe.toml").write_text(SMALL.format(scenario=root / "scenario.toml"))
+    target = root / "installed"
+    assert main(["-q", "bundle", "--config", str(root / "recipe.toml"), "--work", str(root / "work"),
+                 "--install-to", str(target)]) == 0
+    return root, target
+
+
+def test_bundle_refuses_an_unwritable_target_before_any_work(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    assert main(["bundle", "--config", str(tmp_path / "none.toml"), "--work", str(tmp_path / "w")]) == 2
+    recipe = tmp_path / "r.toml"
+    recipe.write_text("[data]\ndrives = 3\n")
+    capsys.readouterr()
+    assert main(["bundle", "--config", str(recipe), "--work", str(tmp_path / "w"),
+                 "--install-to", str(tmp_path / "afile" / "sub")]) == 2
+    assert capsys.readouterr().err.startswith("error: --install-to: ")
+    assert not (tmp_path / "w").exists()
+
+
+def test_bundle_builds_and_installs_a_model_with_its_card(bundled):
+    root, target = bundled
+    for a in (layout.MODEL, layout.IMU_MODEL, layout.METRICS, layout.BUNDLED_CARD):
+        assert a.at(target).is_file(), a.path
+    assert file_sha256(layout.MODEL.at(target)) == file_sha256(layout.MODEL.at(root / "work" / "model"))
+    _, _, payload = checkpoint.load(layout.MODEL.at(target))
+    recipe = json.loads(payload["card"]["training_data"]["config"])
+    assert recipe["recipe"]["data"]["drives"] == 3 and len(recipe["recipe_hash"]) == 16
+    card = layout.BUNDLED_CARD.at(target).read_text()
+    assert recipe["recipe_hash"] in card and "Not measured for this model file yet" in card
+    assert "| camera |" in card and "| imu |" in card
+
+
+def test_the_card_takes_shift_figures_of_this_model_only(bundled):
+    _, target = bundled
+    row = {"moved": "speed 31-35 m/s", "macro_f1": 0.5, "event_f1": 0.75, "bump_f1": 0.8, "pothole_f1": 0.7,
+           "severity_error_cm": 1.2, "false_per_smooth_hour": 3.0, "unknown_share": 0.0}
+    other = {"model_sha256": "0" * 64, "rows": {"faster": row}}
+    assert "speed 31-35 m/s" not in write_card(target, other).read_text()
+    this = {"model_sha256": file_sha256(layout.MODEL.at(target)), "rows": {"faster": row}}
+    text = write_card(target, this).read_text()
+    assert "| faster | speed 31-35 m/s | 0.50 | 0.75 |" in text
+
+
+def test_score_without_model_uses_the_bundled_one(bundled, monkeypatch, tmp_path, capsys):
+    root, target = bundled
+    video = next((root / "work" / "data" / "drives").glob("*/video.mp4"))
+    monkeypatch.setattr(layout, "BUNDLED_MODEL_DIR", target)
+    out = tmp_path / "scored"
+    assert main(["score", str(video), "--out", str(out)]) == 0
+    assert str(layout.MODEL.at(target)) in capsys.readouterr().out
+    assert layout.SCORE_STEPS.at(out).is_file()
+    empty = tmp_path / "none"
+    empty.mkdir()
+    monkeypatch.setattr(layout, "BUNDLED_MODEL_DIR", empty)
+    assert main(["score", str(video), "--out", str(tmp_path / "o2")]) == 2
+    assert "this install has no bundled model; build it with `pipeline bundle`" in capsys.readouterr().err
+    assert not (tmp_path / "o2").exists()
+
+
+def test_the_threshold_decides_which_peaks_are_events(bundled, tmp_path, capsys):
+    root, target = bundled
+    video = next((root / "work" / "data" / "drives").glob("*/video.mp4"))
+    counts = {}
+    for th in ("0.01", "1.0"):
+        out = tmp_path / th
+        assert main(["-q", "score", str(video), "--model", str(target), "--out", str(out), "--threshold", th]) == 0
+        ev = pd.read_csv(layout.SCORE_EVENTS.at(out))
+        counts[th] = int(ev.label.isin(layout.DEFECTS).sum())
+    # At 0.01 nearly any bump of p(defect) is an event; at 1.0 none can be.
+    assert counts["1.0"] == 0 and counts["0.01"] >= 1, counts
+    assert main(["score", str(video), "--model", str(target), "--out", str(tmp_path / "x"),
+                 "--threshold", "1.5"]) == 2
+    assert "--threshold: 1.5 is outside the allowed range [0.01, 1]" in capsys.readouterr().err

@@ -1,0 +1,246 @@
+"""Event decoding and detection metrics on synthetic traces whose answer is known."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from models.events import EventRules, defect_events, rough_stretches, unknown_spans
+from models.metrics import event_metrics, iri_metrics, match_events
+
+CLASSES = ("smooth", "rough", "bump", "pothole")
+DT = 0.05  # s, the 20 Hz step
+
+
+def grid(duration_s):
+    return np.round(np.arange(0.0, duration_s, DT), 6)
+
+
+def probs_from(t, **traces):
+    """(n, 4) probabilities: the given class traces, the rest of the mass on smooth."""
+    p = np.zeros((t.size, len(CLASSES)))
+    for name, v in traces.items():
+        p[:, CLASSES.index(name)] = v
+    p[:, 0] = 1.0 - p[:, 1:].sum(axis=1)
+    return p
+
+
+def gauss(t, t0, height, sigma=0.1):
+    return height * np.exp(-0.5 * ((t - t0) / sigma) ** 2)
+
+
+def events(t, speed=14.0, usable=None, severity=None, rules=None, **traces):
+    return defect_events(t, probs_from(t, **traces), CLASSES, severity, np.full(t.size, speed),
+                         np.ones(t.size, bool) if usable is None else usable, rules or EventRules())
+
+
+# --- defect events ---
+
+def test_one_pothole_peak_gives_one_event_with_its_time_span_and_severity():
+    t = grid(10.0)
+    severity = np.where(np.abs(t - 4.27) <= 0.3, 6.0, 1.0)  # 6 cm near the defect, 1 cm elsewhere
+    ev = events(t, severity=severity, pothole=gauss(t, 4.27, 0.9))
+    assert len(ev) == 1
+    e = ev.iloc[0]
+    assert e.label == "pothole"
+    assert abs(e.t_s - 4.27) <= DT
+    assert e.start_s < e.t_s < e.end_s and e.end_s - e.start_s <= 1.5
+    # a sigma-0.1 s Gaussian is above half its peak for +-0.118 s: the outermost steps inside are 4.20, 4.35
+    assert e.start_s == pytest.approx(4.20) and e.end_s == pytest.approx(4.35)
+    assert e.confidence == pytest.approx(gauss(t, 4.27, 0.9).max())
+    assert e.severity_cm == pytest.approx(6.0)
+
+
+def test_below_threshold_no_event_and_a_wide_response_is_capped_at_max_half_span():
+    t = grid(10.0)
+    assert events(t, bump=gauss(t, 4.0, 0.45)).empty
+    wide = events(t, bump=gauss(t, 5.0, 0.9, sigma=2.0)).iloc[0]
+    assert wide.t_s == pytest.approx(5.0)
+    assert wide.start_s == pytest.approx(4.25) and wide.end_s == pytest.approx(5.75)
+
+
+def test_mixed_bump_pothole_response_is_one_event_of_the_larger_class():
+    t = grid(10.0)
+    ev = events(t, bump=gauss(t, 3.0, 0.35), pothole=gauss(t, 3.0, 0.3))  # neither alone reaches 0.5
+    assert list(ev.label) == ["bump"]
+    assert ev.confidence.iloc[0] == pytest.approx(0.35)
+
+
+def test_rear_axle_echo_is_dropped_but_two_real_defects_are_kept():
+    t = grid(10.0)
+    rear = 5.0 + 2.8 / 14.0
+    ev = events(t, speed=14.0, pothole=gauss(t, 5.0, 0.9) + gauss(t, rear, 0.6))
+    assert len(ev) == 1 and ev.t_s.iloc[0] == pytest.approx(5.0, abs=DT)  # the echo's tail pulls the sum to 5.05
+    two = events(t, speed=14.0, pothole=gauss(t, 5.0, 0.9) + gauss(t, 6.0, 0.6))
+    assert two.t_s.tolist() == pytest.approx([5.0, 6.0])
+
+
+def test_rear_axle_window_follows_the_speed_beyond_min_gap():
+    t = grid(10.0)
+    rear = 5.0 + 2.8 / 6.0  # 0.467 s later: outside min_gap_s (0.4 s)
+    trace = gauss(t, 5.0, 0.9) + gauss(t, rear, 0.6)
+    assert len(events(t, speed=6.0, bump=trace)) == 1  # window 3.3/6 +- 0.15 = 0.40-0.70 s
+    assert len(events(t, speed=30.0, bump=trace)) == 2  # window 3.3/30 +- 0.15 = 0-0.26 s
+    assert len(events(t, speed=4.0, bump=trace)) == 2  # window 3.3/4 +- 0.15 = 0.68-0.98 s: too late
+    assert len(events(t, speed=np.nan, bump=trace)) == 1  # unknown speed: within rear_gap_s = 0.8 s
+    assert len(events(t, speed=np.nan, bump=trace, rules=EventRules(rear_gap_s=0.42))) == 2
+
+
+def test_a_stronger_later_peak_is_not_an_echo():
+    t = grid(10.0)
+    assert len(events(t, speed=6.0, bump=gauss(t, 5.0, 0.6) + gauss(t, 5.47, 0.9))) == 2
+
+
+def test_unusable_steps_suppress_events_and_are_reported_as_unknown():
+    t = grid(10.0)
+    usable = ~((t >= 3.5) & (t < 5.0))
+    trace = gauss(t, 4.27, 0.9) + gauss(t, 7.0, 0.8)
+    ev = events(t, usable=usable, pothole=trace)
+    assert ev.t_s.tolist() == pytest.approx([7.0])
+    spans = unknown_spans(t, usable)
+    assert len(spans) == 1
+    assert spans.start_s.iloc[0] == pytest.approx(3.475) and spans.end_s.iloc[0] == pytest.approx(4.975)
+    assert unknown_spans(t, usable, min_s=2.0).empty
+
+
+def test_bad_shapes_raise():
+    t = grid(2.0)
+    with pytest.raises(ValueError, match="probs"):
+        defect_events(t, np.zeros((t.size, 3)), CLASSES, None, np.full(t.size, 10.0), np.ones(t.size, bool))
+    with pytest.raises(ValueError, match="increasing"):
+        unknown_spans(t[::-1], np.ones(t.size, bool))
+
+
+# --- rough stretches ---
+
+def rough_case(speed, iri=None, usable=None):
+    t = grid(80.0)
+    inside = (t >= 20.0) & (t <= 55.0)
+    p = probs_from(t, rough=np.where(inside, 0.9, 0.05))
+    iri = np.where(t < 40.0, 4.0, 8.0) if iri is None else iri
+    return t, rough_stretches(t, p, CLASSES, iri, np.full(t.size, speed),
+                              np.ones(t.size, bool) if usable is None else usable)
+
+
+def test_rough_run_at_known_speed_is_cut_into_100_m_pieces_with_mean_iri():
+    t, r = rough_case(10.0)
+    assert (r.label == "rough").all()
+    assert r.start_s.iloc[0] == pytest.approx(20.0, abs=0.1) and r.end_s.iloc[-1] == pytest.approx(55.0, abs=0.1)
+    assert len(r) == 4
+    assert r.length_m.iloc[:3].tolist() == pytest.approx([100.0] * 3)
+    assert (r.end_s - r.start_s).iloc[:3].tolist() == pytest.approx([10.0] * 3)
+    # IRI 4 m/km before 40 s, 8 after: the piece ~[20, 30] s is 4, the piece ~[40, 50] s is 8
+    assert r.iri_m_km.iloc[0] == pytest.approx(4.0)
+    assert r.iri_m_km.iloc[2] == pytest.approx(8.0)
+    assert r.confidence.iloc[0] == pytest.approx(0.9)
+    # pieces tile the run: each starts where the previous ends
+    assert r.start_s.iloc[1:].tolist() == pytest.approx(r.end_s.iloc[:-1].tolist())
+
+
+def test_rough_iri_is_the_mean_of_a_ramp():
+    t = grid(80.0)
+    _, r = rough_case(10.0, iri=t / 10.0)  # IRI = t/10: a piece's mean is its middle time / 10
+    mids = ((r.start_s + r.end_s) / 2).to_numpy()
+    assert r.iri_m_km.to_numpy() == pytest.approx(mids / 10.0, abs=1e-6)
+
+
+def test_rough_with_unknown_speed_is_cut_every_10_s():
+    _, r = rough_case(np.nan)
+    assert len(r) == 4
+    assert (r.end_s - r.start_s).iloc[:3].tolist() == pytest.approx([10.0] * 3)
+    assert r.length_m.isna().all()
+
+
+def test_faster_speed_gives_shorter_pieces():
+    _, r = rough_case(20.0)  # 100 m every 5 s
+    assert (r.end_s - r.start_s).iloc[0] == pytest.approx(5.0)
+    assert len(r) == 7
+
+
+def test_short_rough_blip_is_dropped_and_short_gaps_merge():
+    t = grid(40.0)
+    blip = (t >= 10.0) & (t < 11.0)
+    rough = lambda mask: rough_stretches(t, probs_from(t, rough=np.where(mask, 0.95, 0.0)), CLASSES,  # noqa: E731
+                                         np.ones(t.size), np.full(t.size, 10.0), np.ones(t.size, bool))
+    assert rough(blip).empty
+    gapped = ((t >= 5.0) & (t < 9.0)) | ((t >= 9.6) & (t < 14.0))  # 0.6 s gap < rough_merge_gap_s
+    r = rough(gapped)
+    assert len(r) == 1
+    assert r.start_s.iloc[0] == pytest.approx(5.0, abs=0.1) and r.end_s.iloc[0] == pytest.approx(14.0, abs=0.1)
+
+
+def test_rough_does_not_cover_unusable_steps():
+    t = grid(80.0)
+    usable = ~((t >= 30.0) & (t < 31.0))
+    _, r = rough_case(np.nan, usable=usable)
+    assert not ((r.start_s < 30.5) & (r.end_s > 30.5)).any()
+    assert r.start_s.iloc[0] == pytest.approx(20.0, abs=0.1)
+
+
+# --- metrics ---
+
+def table(rows, cols):
+    return pd.DataFrame(rows, columns=cols)
+
+
+PRED_COLS = ["drive_id", "label", "t_s", "start_s", "end_s", "severity_cm"]
+TRUE_COLS = ["drive_id", "label", "t_front", "severity_cm"]
+
+
+def test_event_metrics_by_hand():
+    pred = table([
+        ("a", "bump", 5.1, 5.0, 5.2, 4.0),      # tp bump (error 0.1)
+        ("a", "bump", 5.3, 5.2, 5.4, 4.0),      # rear-axle duplicate of the same bump: fp
+        ("a", "pothole", 12.0, 11.5, 12.2, 9.0),  # true pothole at 12.4: error 0.4 -> tp
+        ("a", "bump", 20.0, 19.9, 20.1, 2.0),   # true pothole at 20.0: class-blind tp, bump fp
+        ("b", "pothole", 5.0, 4.9, 5.1, 5.0),   # drive b has nothing at 5.0: fp
+        ("b", "pothole", 30.0, 29.0, 31.0, 3.0),  # truth at 30.9: outside 0.5 s, inside span -> tp
+    ], PRED_COLS)
+    truth = table([
+        ("a", "bump", 5.0, 5.0),
+        ("a", "pothole", 12.4, 10.0),
+        ("a", "pothole", 20.0, 4.0),
+        ("b", "pothole", 30.9, 6.0),
+        ("b", "bump", 40.0, 3.0),  # missed
+    ], TRUE_COLS)
+    m = event_metrics(pred, truth, ("bump", "pothole"))
+    assert (m["bump"]["tp"], m["bump"]["fp"], m["bump"]["fn"]) == (1, 2, 1)
+    assert (m["pothole"]["tp"], m["pothole"]["fp"], m["pothole"]["fn"]) == (2, 1, 1)
+    assert m["pothole"]["precision"] == pytest.approx(2 / 3) and m["pothole"]["recall"] == pytest.approx(2 / 3)
+    assert (m["defect"]["tp"], m["defect"]["fp"], m["defect"]["fn"]) == (4, 2, 1)
+    assert m["defect"]["f1"] == pytest.approx(2 * (4 / 6) * (4 / 5) / (4 / 6 + 4 / 5))
+    assert (m["defect"]["n_pred"], m["defect"]["n_true"]) == (6, 5)
+    # class-blind errors: 0.1, 0.4, 0.0, 0.9
+    assert m["time_error_s"]["n"] == 4
+    assert m["time_error_s"]["median"] == pytest.approx(0.25)
+    assert m["time_error_s"]["p90"] == pytest.approx(np.percentile([0.1, 0.4, 0.0, 0.9], 90))
+    # severity (pred, true): (4, 5), (9, 10), (2, 4), (3, 6) -> abs 1, 1, 2, 3; rel 0.2, 0.1, 0.5, 0.5
+    assert m["severity"] == {"n": 4, "median_abs_error_cm": pytest.approx(1.5), "median_rel_error": pytest.approx(0.35)}
+
+
+def test_match_prefers_the_smaller_time_error():
+    # the first prediction lies within tolerance of both true events; greedy by error gives each its nearest
+    pred = table([("a", "bump", 10.3, 10.3, 10.3), ("a", "bump", 10.75, 10.75, 10.75)], PRED_COLS[:5])
+    truth = table([("a", "bump", 10.0), ("a", "bump", 10.7)], TRUE_COLS[:3])
+    assert match_events(pred, truth) == [(0, 0), (1, 1)]
+    assert match_events(pred, truth, tolerance_s=0.1) == [(1, 1)]
+    assert match_events(pred.assign(label="pothole"), truth) == []
+    assert match_events(pred.assign(label="pothole"), truth, class_blind=True) == [(0, 0), (1, 1)]
+
+
+def test_severity_skipped_without_true_amplitude():
+    pred = table([("a", "bump", 5.0, 4.9, 5.1, 3.0)], PRED_COLS)
+    truth = table([("a", "bump", 5.0)], TRUE_COLS[:3])
+    m = event_metrics(pred, truth, ("bump", "pothole"))
+    assert m["bump"]["tp"] == 1 and m["pothole"]["n_true"] == 0
+    assert m["severity"]["n"] == 0 and m["severity"]["median_abs_error_cm"] is None
+
+
+def test_iri_metrics_against_overlapping_truth():
+    pred = table([("a", 0.0, 10.0, 5.0), ("a", 10.0, 20.0, 3.0), ("b", 0.0, 10.0, 9.0)],
+                 ["drive_id", "start_s", "end_s", "iri_m_km"])
+    truth = table([("a", 0.0, 5.0, 4.0), ("a", 5.0, 20.0, 6.0)], ["drive_id", "start_s", "end_s", "iri_m_km"])
+    m = iri_metrics(pred, truth)
+    # piece 1: true 0.5*4 + 0.5*6 = 5 (error 0); piece 2: true 6 (error 3, rel 0.5); drive b: no truth
+    assert m["n"] == 2
+    assert m["median_abs_error_m_km"] == pytest.approx(1.5)
+    assert m["median_rel_error"] == pytest.approx(0.25)
