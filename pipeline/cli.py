@@ -32,7 +32,7 @@ examples:
   pipeline generate --out data --drives 40 --seed 0 --config scenario.toml
   pipeline features --data data --workers 2 --report
   pipeline train --data data --out model
-  pipeline bundle                                # build the default model from its recipe (~1.5 h on 2 cores)
+  pipeline bundle                                # build the default model from its recipe (~1.2 h on 2 cores)
   pipeline score drive.mp4 --out scored          # with the bundled model; --model model for your own
   pipeline evaluate data --model model --out eval # score every test drive, judged and sliced by factor
   pipeline validate data                         # files, schemas, manifest

@@ -69,7 +69,7 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     step("train", "[3/4] train: camera model and IMU reference",
          ["train", "--data", str(data), "--out", str(model), "--method", METHOD, "--config", str(recipe), "--force"])
     ds = Dataset.open(data)
-    test = ds.ids("test")[0]
+    test = demo_drive(ds)
     video = ds.video_path(test)
     step("score", f"[4/4] score a held-out drive: {video}",
          ["score", str(video), "--model", str(model), "--out", str(scored), "--force"])
@@ -99,6 +99,16 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     metrics = json.loads(layout.METRICS.at(model).read_text())
     fidelity = json.loads(layout.FIDELITY.at(data, method=METHOD).read_text())
     return {"times": times, "metrics": metrics, "fidelity": fidelity, "events": found, "video": str(video)}
+
+
+def demo_drive(ds: Dataset) -> str:
+    """The held-out drive the demo scores: one in daylight (a dusk drive's flow is mostly
+    unusable, so it would show little) with the most labeled events."""
+    test = ds.drives[ds.drives.split == "test"]
+    ascending = {"dusk": True, "n_events": False}
+    keys = [k for k in ascending if k in test]
+    test = test.sort_values(keys, ascending=[ascending[k] for k in keys], kind="stable")
+    return str(test.drive_id.iloc[0])
 
 
 def _bundled_ok(quiet: bool) -> bool:

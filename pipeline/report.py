@@ -131,9 +131,9 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, steps: pd
                         xycoords=("data", "axes fraction"), fontsize=7, ha="center", color="darkolivegreen")
     _dense_line(ax, t, a, lw=0.7, color="k")
     ax.set(xlabel="t (s)", ylabel=f"camera a_z ({units.replace('^2', '²')})",
-           title=f"{name}: camera vertical acceleration, {len(defects)} bumps/potholes, "
-                 f"{len(rough)} rough stretches")
-    ax.legend(handles=legend, loc="lower right", fontsize=8, framealpha=0.8)
+           title=f"{name}: camera vertical acceleration, {len(defects)} bump(s)/pothole(s), "
+                 f"{len(rough)} rough stretch(es)")
+    ax.legend(handles=legend, loc="upper left", fontsize=8, framealpha=0.8)
     for c in ("rough", *layout.DEFECTS):
         if f"p_{c}" in steps:
             ax_p.plot(ts, steps[f"p_{c}"].to_numpy(), lw=0.9, color=layout.CLASS_COLOURS[c], label=f"p({c})")

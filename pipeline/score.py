@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
           f"with {res['model']}")
     print("road, share of time: " + ", ".join(f"{k} {v:.0%}" for k, v in sorted(res["label_share"].items())))
     defects, rough = ev[ev.label != "rough"], ev[ev.label == "rough"]
-    print(f"{len(defects)} bumps/potholes, {len(rough)} rough stretches" + (":" if len(ev) else ""))
+    print(f"{len(defects)} bump(s)/pothole(s), {len(rough)} rough stretch(es)" + (":" if len(ev) else ""))
     for e in ev.itertuples():
         if e.label == "rough":
             print(f"  {e.start_s:7.2f}-{e.end_s:7.2f} s  rough    IRI {e.iri_m_km:4.1f} m/km"
