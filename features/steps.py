@@ -146,7 +146,7 @@ def step_labels(t_steps: np.ndarray, events: pd.DataFrame, segments: pd.DataFram
     for ev in defects.itertuples():
         if not np.isfinite(ev.t_front):
             continue
-        near = np.abs(t_steps - ev.t_front) <= FRONT_HALF_S + 1e-9
+        near = (t_steps >= ev.t_front - FRONT_HALF_S - 1e-9) & (t_steps < ev.t_front + FRONT_HALF_S - 1e-9)
         y[near] = classes.index(ev.label)
         sev[near] = 100.0 * ev.amplitude_m
     return pd.DataFrame({"y": y, "severity_cm": sev, "iri_m_km": iri})

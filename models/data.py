@@ -81,10 +81,11 @@ class StepNormaliser:
         return cls(channels, logs, mean.tolist(), np.where(std > 1e-9, std, 1.0).tolist(),
                    float(np.median(dts)) if dts else None)
 
-    def transform(self, df: pd.DataFrame) -> torch.Tensor:
+    def transform(self, df: pd.DataFrame, squash: bool = True) -> torch.Tensor:
         """(C, T) float32: standardised channels squashed by asinh (linear within about one
         sd, logarithmic beyond, so a failed fit's 100-sd outlier does not swamp a layer while
-        a defect's 5-sd jolt still stands out), NaN and inf set to 0 (the mean)."""
+        a defect's 5-sd jolt still stands out), NaN and inf set to 0 (the mean). ``squash``
+        False leaves the asinh to the caller (training varies a gain before it)."""
         _require(df, self.channels, "input")
         if self.dt_s is not None and len(df) > 1 and "t" in df.columns:
             dt = step_s(df)
@@ -92,7 +93,8 @@ class StepNormaliser:
                 raise ValueError(f"the sequence's time step is {dt:g} s but the model was trained on "
                                  f"{self.dt_s:g} s; resample it to the training grid")
         x = (_compress(df, self.channels, self.log_channels) - np.array(self.mean)) / np.array(self.std)
-        x = np.arcsinh(np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0))
+        x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
+        x = np.arcsinh(x) if squash else x
         return torch.from_numpy(np.ascontiguousarray(x.T, dtype=np.float32))
 
     def to_dict(self) -> dict:

@@ -35,9 +35,10 @@ class EventRules:
 
     threshold: float = _f(0.5, 0.01, 1.0)  # least peak p_bump + p_pothole for an event
     span_level: float = _f(0.5, 0.05, 1.0)  # start/end: where the defect prob falls below span_level * peak
-    max_half_span_s: float = _f(0.75, 0.0, 5.0)  # s: start/end at most this far from t_s
+    max_half_span_s: float = _f(0.75, 0.0, 0.75)  # s: start/end at most this far from t_s (span <= 1.5 s)
     min_gap_s: float = _f(0.4, 0.0, 5.0)  # s: defect peaks closer than this are one event (the stronger)
-    wheelbase_m: float = _f(3.3, 1.0, 6.0)  # m: a weaker peak wheelbase/speed (+-rear_slack_s) later is the rear axle
+    wheelbase_min_m: float = _f(2.2, 1.0, 6.0)  # m: a weaker peak wheelbase/speed later, for any wheelbase
+    wheelbase_max_m: float = _f(3.3, 1.0, 6.0)  # m: in [min, max] (+-rear_slack_s), is the rear axle
     rear_slack_s: float = _f(0.15, 0.0, 1.0)  # s: how far from wheelbase/speed the rear axle's peak may lie
     rear_gap_s: float = _f(0.8, 0.0, 3.0)  # s: with the speed unknown, a weaker peak this soon after is the rear axle
     severity_half_s: float = _f(0.1, 0.0, 1.0)  # s: severity is the defect-probability-weighted mean within this
@@ -135,9 +136,11 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
 
 def _is_rear(dt: float, v: float, rules: EventRules) -> bool:
     """A peak ``dt`` s after a front crossing at speed ``v`` (m/s) lies where its rear axle hits:
-    within rear_slack_s of wheelbase / v, or (speed unknown) within rear_gap_s."""
+    within rear_slack_s of [wheelbase_min_m, wheelbase_max_m] / v, or (speed unknown) within
+    rear_gap_s."""
     if np.isfinite(v) and v > 0:
-        return abs(dt - rules.wheelbase_m / v) <= rules.rear_slack_s + 1e-9
+        return rules.wheelbase_min_m / v - rules.rear_slack_s - 1e-9 <= dt <= rules.wheelbase_max_m / v + \
+            rules.rear_slack_s + 1e-9
     return 0 < dt <= rules.rear_gap_s + 1e-9
 
 

@@ -113,19 +113,20 @@ class _Seq:
     dt: float  # s
 
 
-def _prepare(seqs: Sequence[pd.DataFrame], norm: StepNormaliser, n_classes: int) -> list[_Seq]:
+def _prepare(seqs: Sequence[pd.DataFrame], norm: StepNormaliser, n_classes: int, squash: bool = True) -> list[_Seq]:
     out = []
     for df in seqs:
         if len(df) == 0:
             continue
         dt = step_s(df) if len(df) > 1 else (norm.dt_s or 1.0)
-        out.append(_Seq(norm.transform(df), *step_targets(df, n_classes), dt))
+        out.append(_Seq(norm.transform(df, squash), *step_targets(df, n_classes), dt))
     return out
 
 
 def _batch(items: list[_Seq], crop_s: float, rng: np.random.Generator, jitter: tuple[list[int], float] = ([], 0.0)):
     """Random crops of ``crop_s`` seconds padded to one length: inputs 0, y -1, targets NaN, mask
-    False; ``jitter`` = (channel indices, gain_jitter) scales those channels of each crop."""
+    False. ``items`` hold standardised inputs not yet squashed: ``jitter`` = (channel indices,
+    gain_jitter) scales those channels of each crop (a true gain), then asinh squashes all."""
     spans = []
     for s in items:
         n = s.x.shape[1]
@@ -143,7 +144,7 @@ def _batch(items: list[_Seq], crop_s: float, rng: np.random.Generator, jitter: t
         if idx and amount > 0:
             x[i, idx, :length] *= float(np.exp(rng.uniform(-np.log1p(amount), np.log1p(amount))))
         sev[i, :length], log_iri[i, :length], mask[i, :length] = s.sev[cut], s.log_iri[cut], True
-    return x, mask, y, sev, log_iri
+    return torch.asinh(x), mask, y, sev, log_iri
 
 
 def _huber(pred: torch.Tensor, target: torch.Tensor, beta: float) -> torch.Tensor:
@@ -193,10 +194,10 @@ def train(train_seqs: list[pd.DataFrame], val_seqs: list[pd.DataFrame], channels
     jitter = ([list(channels).index(c) for c in jitter_channels], cfg.gain_jitter)
     norm = StepNormaliser.fit(list(train_seqs), channels, log_channels)
     k = len(classes)
-    tr = _prepare(train_seqs, norm, k)
+    tr = _prepare(train_seqs, norm, k, squash=False)  # _batch squashes after the gain jitter
     if not tr:
         raise ValueError("no training sequences with steps")
-    val = _prepare(val_seqs, norm, k) or tr
+    val = _prepare(val_seqs, norm, k) or _prepare(train_seqs, norm, k)
     weights = class_weights(torch.cat([s.y for s in tr]), k, cfg.class_weight_power)
     runs = [_train_one(tr, val, norm, k, weights, cfg, cfg.seed + i, progress, val_score, jitter)
             for i in range(cfg.ensemble)]

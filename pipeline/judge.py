@@ -47,7 +47,7 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
     rough = known[(known.true == "rough") & np.isfinite(known.iri_m_km) & np.isfinite(known.iri_true)]
     err = (rough.iri_m_km - rough.iri_true).to_numpy()
     out["iri"] = {"n_steps": int(len(rough)), "median_abs_error_m_km": float(np.median(np.abs(err))) if err.size
-                  else None, "median_rel_error": float(np.median(err / rough.iri_true)) if err.size else None}
+                  else None, "median_rel_error": float(np.median(np.abs(err) / rough.iri_true)) if err.size else None}
     # Each reported rough piece against the true IRI over its span (every step a segment).
     half = 0.5 / STEP_HZ
     segments = pd.DataFrame({"drive_id": labeled.drive_id, "start_s": labeled.t - half, "end_s": labeled.t + half,
@@ -74,7 +74,8 @@ def false_rate(steps: pd.DataFrame, defects: pd.DataFrame, matched: set[int]) ->
 def step_truth(seq: pd.DataFrame) -> pd.DataFrame:
     """A labeled step sequence's truth as judge reads it: t, true (class name, from
     ``y_all`` when the sequence has it: every step, unusable ones too; or None where
-    ignored) and iri_true (m/km)."""
+    ignored) and iri_true (m/km, from ``iri_all`` likewise)."""
     y = (seq.y_all if "y_all" in seq else seq.y).to_numpy()
+    iri = (seq.iri_all if "iri_all" in seq else seq.iri_m_km).to_numpy()
     return pd.DataFrame({"t": seq.t.to_numpy(), "true": [layout.CLASSES[i] if i >= 0 else None for i in y],
-                         "iri_true": seq.iri_m_km.to_numpy()})
+                         "iri_true": iri})

@@ -145,7 +145,8 @@ def event_labels(t: np.ndarray, usable: np.ndarray, events: pd.DataFrame) -> np.
     for e in events[events.label == "rough"].itertuples():
         label[(t >= e.start_s) & (t < e.end_s)] = "rough"
     for e in events[events.label != "rough"].itertuples():
-        label[np.abs(t - e.t_s) <= FRONT_HALF_S + 1e-9] = e.label
+        # Half-open, as a crossing between steps labels them (features.steps): 6 steps, not 7.
+        label[(t >= e.t_s - FRONT_HALF_S - 1e-9) & (t < e.t_s + FRONT_HALF_S - 1e-9)] = e.label
     label[~np.asarray(usable, bool)] = layout.UNKNOWN
     return label
 

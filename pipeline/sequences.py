@@ -23,7 +23,7 @@ KINDS = ("camera", "imu")
 def drive_sequence(ds: Dataset, did: str, method: str, kind: str, quality: QualityConfig,
                    band_hz: tuple[float, float]) -> pd.DataFrame:
     """One drive's labeled step sequence: inputs, ``y``, ``severity_cm`` and ``iri_m_km``
-    (unusable steps ignored) and ``y_all`` (every step's class)."""
+    (unusable steps ignored) and ``y_all``, ``iri_all`` (every step's class and IRI)."""
     duration = float(ds.row(did).duration_s)
     if kind == "camera":
         motion = layout.MOTION.read(ds.root, method=method, drive_id=did)
@@ -37,8 +37,9 @@ def drive_sequence(ds: Dataset, did: str, method: str, kind: str, quality: Quali
         raise ValueError(f"unknown input kind {kind!r}; allowed: {', '.join(KINDS)}")
     labels = step_labels(steps.t.to_numpy(), ds.events(did), layout.SEGMENTS.read(ds.root, drive_id=did),
                          layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did), layout.CLASSES, duration)
-    # y_all keeps every step's truth for judging; y (the loss's) ignores unusable steps.
-    return mark_unusable(pd.concat([steps, labels], axis=1)).assign(drive_id=did, y_all=labels.y.to_numpy())
+    # y_all, iri_all keep every step's truth for judging; y, iri_m_km (the loss's) ignore unusable steps.
+    return mark_unusable(pd.concat([steps, labels], axis=1)).assign(drive_id=did, y_all=labels.y.to_numpy(),
+                                                                     iri_all=labels.iri_m_km.to_numpy())
 
 
 def true_defects(ds: Dataset, ids: list[str]) -> pd.DataFrame:

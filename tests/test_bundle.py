@@ -33,7 +33,7 @@ height = 120
 """ + PRESETS
 
 
-def test_the_recipe_is_checked(tmp_path):
+def test_the_recipe_is_checked(tmp_path, capsys):
     assert load_recipe(None) == Recipe()
     bad = tmp_path / "r.toml"
     bad.write_text("[data]\ndrives = 300\n[score]\nx = 1\n")
@@ -53,8 +53,10 @@ def test_the_recipe_is_checked(tmp_path):
     bad.write_text("[data]\ndrives = 1\n")
     with pytest.raises(ConfigError, match="data.drives: 1 is outside"):
         load_recipe(bad)
-    # `pipeline train --config` reads the same file's [train] table.
+    # `pipeline train --config` reads the same file's tables, refused before the data is read.
+    capsys.readouterr()
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m"), "--config", str(bad)]) == 2
+    assert "data.drives: 1 is outside" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ from models import checkpoint
 from pipeline import layout
 from pipeline.bundle import load_recipe
 from pipeline.cli import main
+from pipeline.config import to_dict
 from pipeline.scoring import load_model
 
 BUNDLED = layout.BUNDLED_MODEL_DIR
@@ -27,7 +28,7 @@ def test_the_bundled_model_is_the_recipes_and_ships_with_its_card():
     model = load_model(None)  # what `score` without --model loads
     td = model.card.training_data
     made = json.loads(td.config)
-    assert made["recipe"]["data"] == json.loads(json.dumps(recipe.data.__dict__)), "built from another recipe"
+    assert made["recipe"] == to_dict(recipe), "built from another recipe"
     assert td.n_drives >= 300
     _, _, imu = checkpoint.load(layout.IMU_MODEL.at(BUNDLED))
     assert imu["card"]["inputs_from"] == "imu"

@@ -25,10 +25,10 @@ def events_of(rows):
 
 
 def test_judge_by_hand():
-    # 10 s at 20 steps/s: 7 bump steps around a crossing at 5.1 s, 1 s of road rough (IRI 6)
+    # 10 s at 20 steps/s: 6 bump steps around a crossing at 5.1 s, 1 s of road rough (IRI 6)
     # whose IRI reads 7.5; 20 steps unknown.
     true = np.array(["smooth"] * 200, dtype=object)
-    true[99:106] = "bump"
+    true[99:105] = "bump"
     true[160:180] = "rough"
     pred = true.copy()
     pred[20:40] = "unknown"
@@ -42,7 +42,7 @@ def test_judge_by_hand():
                         (np.nan, 8.0, 9.0, "rough", 0.8, np.nan, 7.5, 10.0)])
     m = judge(s, events, truth)
     assert m["unknown_share"] == pytest.approx(20 / 200)
-    assert m["step"]["per_class"]["bump"]["f1"] == 1.0 and m["step"]["confusion"][0][0] == 200 - 7 - 20 - 20
+    assert m["step"]["per_class"]["bump"]["f1"] == 1.0 and m["step"]["confusion"][0][0] == 200 - 6 - 20 - 20
     assert m["event"]["bump"]["f1"] == 1.0
     assert (m["event"]["pothole"]["tp"], m["event"]["pothole"]["fp"], m["event"]["pothole"]["fn"]) == (0, 1, 1)
     assert m["event"]["defect"]["precision"] == 0.5 and m["event"]["defect"]["recall"] == 0.5
@@ -52,9 +52,9 @@ def test_judge_by_hand():
     # The rough piece (8-9 s, read 7.5) over steps of true IRI 6.0: error 1.5 m/km.
     assert m["iri"]["pieces"]["n"] == 1 and m["iri"]["pieces"]["median_abs_error_m_km"] == pytest.approx(1.5)
     assert m["n_pred_events"] == 2 and m["n_rough_stretches"] == 1
-    # The pothole at 7.5 s lies on smooth road: one false event in the 153 smooth steps the
+    # The pothole at 7.5 s lies on smooth road: one false event in the 154 smooth steps the
     # camera read (the 20 unknown ones could raise none) at 20 steps/s.
-    assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (153 / STEP_HZ / 3600))
+    assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (154 / STEP_HZ / 3600))
 
 
 def test_class_blind_events_forgive_the_wrong_class():

@@ -78,9 +78,9 @@ def test_rear_axle_window_follows_the_speed_beyond_min_gap():
     t = grid(10.0)
     rear = 5.0 + 2.8 / 6.0  # 0.467 s later: outside min_gap_s (0.4 s)
     trace = gauss(t, 5.0, 0.9) + gauss(t, rear, 0.6)
-    assert len(events(t, speed=6.0, bump=trace)) == 1  # window 3.3/6 +- 0.15 = 0.40-0.70 s
-    assert len(events(t, speed=30.0, bump=trace)) == 2  # window 3.3/30 +- 0.15 = 0-0.26 s
-    assert len(events(t, speed=4.0, bump=trace)) == 2  # window 3.3/4 +- 0.15 = 0.68-0.98 s: too late
+    assert len(events(t, speed=6.0, bump=trace)) == 1  # window (2.2-3.3)/6 +- 0.15 = 0.22-0.70 s
+    assert len(events(t, speed=30.0, bump=trace)) == 2  # window (2.2-3.3)/30 +- 0.15 = 0-0.26 s
+    assert len(events(t, speed=3.0, bump=trace)) == 2  # window (2.2-3.3)/3 +- 0.15 = 0.58-1.25 s: too soon
     assert len(events(t, speed=np.nan, bump=trace)) == 1  # unknown speed: within rear_gap_s = 0.8 s
     assert len(events(t, speed=np.nan, bump=trace, rules=EventRules(rear_gap_s=0.42))) == 2
 

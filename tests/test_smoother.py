@@ -102,5 +102,5 @@ def test_a_failed_fits_huge_value_does_not_break_the_smoother():
     the data's scale."""
     d = np.load(Path(__file__).parent / "fixtures" / "smoother_wild_fit.npz")
     x, post = smooth_rate(d["z"], d["sd"], float(d["fps"]))
-    assert np.isfinite(x).all() and np.isfinite(post).all() and (post >= 0).all()
+    assert np.isfinite(x).all() and np.isfinite(post).all() and (post > 0).all()
     assert np.median(np.abs(x)) < 5 * np.median(np.abs(d["z"]))
