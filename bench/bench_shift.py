@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 from pipeline import layout  # noqa: E402
 from pipeline.bundle import write_card  # noqa: E402
 from pipeline.cli import main as pipeline  # noqa: E402
-from pipeline.io import atomic_write_text, file_sha256  # noqa: E402
+from pipeline.io import InputError, atomic_write_text, file_sha256  # noqa: E402
 from pipeline.scoring import load_model  # noqa: E402
 
 
@@ -138,10 +138,23 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--root", type=Path, default=ROOT / "runs" / "shift", help="where the datasets are made")
     p.add_argument("--only", nargs="*", choices=tuple(SUITE), help="a subset of the suite")
-    p.add_argument("--out", type=Path, default=ROOT / "bench/results/shift.json")
+    p.add_argument("--out", type=Path, help="JSON to write (default bench/results/shift.json; "
+                   "shift_only.json with --only, so a subset never replaces the whole suite's)")
     args = p.parse_args()
     names = args.only or list(SUITE)
-    load_model(args.model)  # a missing or stale model is refused before any dataset is made
+    args.out = args.out or ROOT / "bench/results" / ("shift_only.json" if args.only else "shift.json")
+    # A missing or stale model (camera or IMU reference) is refused before any dataset is made.
+    from models import checkpoint
+    from pipeline.card import ModelCard
+
+    try:
+        load_model(args.model)
+        if layout.IMU_MODEL.at(args.model).is_file():
+            _, _, payload = checkpoint.load(layout.IMU_MODEL.at(args.model))
+            ModelCard.from_dict(payload.get("card"), layout.IMU_MODEL.at(args.model))
+    except (checkpoint.CheckpointError, InputError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     rows = run_suite(args.model, args.root, args.drives, args.duration, args.workers, names)
     print_table(rows)
     model = load_model(args.model)
