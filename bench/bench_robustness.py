@@ -23,12 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
-from features.steps import step_labels  # noqa: E402
 from models.metrics import window_metrics  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.io import atomic_write_text  # noqa: E402
 from pipeline.scoring import score_video  # noqa: E402
+from pipeline.sequences import drive_labels  # noqa: E402
 
 PERTURBATIONS = {  # uint8 BGR frame in, uint8 out
     "none": lambda f, rng: f,
@@ -78,10 +78,7 @@ def main() -> None:
                 rewrite(ds.video_path(d.drive_id), video, name)
                 score_video(video, args.model, out, progress=False, force=True)
                 w = layout.SCORE_STEPS.read(out)
-                y = step_labels(w.t.to_numpy(), ds.events(d.drive_id),
-                                layout.SEGMENTS.read(ds.root, drive_id=d.drive_id),
-                                layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=d.drive_id),
-                                layout.CLASSES, float(d.duration_s)).y.to_numpy()
+                y = drive_labels(ds, d.drive_id, w.t.to_numpy()).y.to_numpy()
                 keep = (w.label != "unknown").to_numpy()
                 true += [layout.CLASSES[i] for i in y[keep]]
                 pred += list(w.label[keep])

@@ -76,18 +76,11 @@ def recipe_record(recipe: Recipe) -> dict:
     return {"recipe": plain, "recipe_hash": digest}
 
 
-def _verb(argv: list[str], quiet: bool) -> None:
-    from pipeline.cli import main
-
-    rc = main((["--quiet"] if quiet else []) + argv)
-    if rc != 0:
-        raise SystemExit(rc)
-
-
 def build(work: Path, recipe: Recipe, workers: int, install_to: Path = layout.BUNDLED_MODEL_DIR,
           quiet: bool = False) -> dict:
     """Generate, featurise and train into ``work``; install the model into ``install_to``.
     Both folders and the scenario are checked first, before hours of work."""
+    from pipeline.cli import run_verb
     from pipeline.train import train_stage
 
     if recipe.data.scenario and not Path(recipe.data.scenario).is_file():
@@ -106,7 +99,7 @@ def build(work: Path, recipe: Recipe, workers: int, install_to: Path = layout.BU
     for title, argv in steps:
         if not quiet:
             print(title)
-        _verb(argv, quiet)
+        run_verb(argv, quiet)
     if not quiet:
         print(f"[3/3] train: camera model and IMU reference into {model}")
     # --work/model is bundle's own: a changed recipe retrains it in place.

@@ -97,6 +97,14 @@ def describe_os_error(exc: OSError) -> str:
     return f"{' -> '.join(names)}: {why}" if names else why
 
 
+def run_verb(argv: list[str], quiet: bool) -> None:
+    """Run one verb for a verb that chains others (demo, bundle); its error line is already
+    printed, so stop the chain with its exit status."""
+    rc = main((["--quiet"] if quiet else []) + argv)
+    if rc != 0:
+        raise SystemExit(rc)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if _quiet_requested(argv):

@@ -30,17 +30,10 @@ METHOD = "dis"
 DEMO_TRAIN = "[train]\nensemble = 1\ndraws_per_epoch = 8\n"
 
 
-def _verb(argv: list[str], quiet: bool) -> None:
-    """Run one verb; its error line is already printed, so stop the demo with its status."""
-    from pipeline.cli import main
-
-    rc = main((["--quiet"] if quiet else []) + argv)
-    if rc != 0:
-        raise SystemExit(rc)
-
-
 def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION_S, workers: int | None = None,
          quiet: bool = False) -> dict:
+    from pipeline.cli import run_verb
+
     out = Path(out)
     workers = workers or max(1, min(4, os.cpu_count() or 1))
     data, model, scored, scored_bundled = out / "data", out / "model", out / "score", out / "score_bundled"
@@ -53,7 +46,7 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
         if not quiet:
             print(title)
         t0 = time.perf_counter()
-        _verb(argv, quiet)
+        run_verb(argv, quiet)
         times[name] = time.perf_counter() - t0
 
     w = ["--workers", str(workers)]

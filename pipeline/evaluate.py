@@ -21,7 +21,6 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from features.steps import step_labels
 from pipeline import executor, layout
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
@@ -29,7 +28,7 @@ from pipeline.io import InputError, atomic_write_text
 from pipeline.judge import judge, step_truth
 from pipeline.outputs import check_out_dir, folder_lock
 from pipeline.scoring import CameraSpec, load_model, score_video
-from pipeline.sequences import true_defects
+from pipeline.sequences import drive_labels, true_defects
 
 #: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
 FACTORS = {
@@ -55,9 +54,7 @@ def drive_table(ds: Dataset, did: str, out: Path) -> tuple[pd.DataFrame, pd.Data
     a step the camera could not read counts as ``unknown``, not as ignored."""
     where = Path(out) / layout.EVAL_DRIVE.format(drive_id=did)
     steps = layout.SCORE_STEPS.read(where)
-    truth = step_labels(steps.t.to_numpy(), ds.events(did), layout.SEGMENTS.read(ds.root, drive_id=did),
-                        layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did), layout.CLASSES,
-                        float(ds.row(did).duration_s))
+    truth = drive_labels(ds, did, steps.t.to_numpy())
     judged = step_truth(pd.concat([steps[["t"]], truth], axis=1)).assign(
         drive_id=did, pred=steps.label.to_numpy(), iri_m_km=steps.iri_m_km.to_numpy())
     reported = pd.read_csv(layout.SCORE_EVENTS.at(where)).assign(drive_id=did)

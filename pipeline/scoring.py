@@ -24,7 +24,7 @@ from features.steps import FRONT_HALF_S, MIN_USABLE, camera_steps
 from features.video import VideoError, VideoInfo, probe
 from models import checkpoint
 from models.events import EventRules, defect_events, rough_stretches
-from models.train import predict_steps
+from models.train import StepPrediction, predict_steps
 from pipeline import layout
 from pipeline.card import ModelCard
 from pipeline.io import InputError, atomic_write_text, file_sha256
@@ -125,16 +125,24 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     usable = steps.usable.to_numpy() >= MIN_USABLE
     probs = np.where(usable[:, None], pred.probs, np.nan)
     t, speed = steps.t.to_numpy(), steps.speed.to_numpy()
-    defects = defect_events(t, pred.probs, card.classes, pred.severity_cm, speed, usable, rules, card.defects)
-    rough = rough_stretches(t, pred.probs, card.classes, pred.iri_m_km, speed, usable, rules)
-    events = event_table(defects, rough)
-    out = pd.DataFrame({"t": t, "label": event_labels(t, usable, events),
+    events, labels = decode(t, pred, usable, speed, card.classes, card.defects, rules)
+    out = pd.DataFrame({"t": t, "label": labels,
                         "confidence": np.where(usable, pred.probs.max(axis=1), np.nan), "usable": usable,
                         "severity_cm": np.where(usable, pred.severity_cm, np.nan),
                         "iri_m_km": np.where(usable, pred.iri_m_km, np.nan), "speed": speed})
     for i, c in enumerate(card.classes):
         out[f"p_{c}"] = probs[:, i]
     return out, events
+
+
+def decode(t: np.ndarray, pred: StepPrediction, usable: np.ndarray, speed: np.ndarray, classes: tuple[str, ...],
+           defects: tuple[str, ...], rules: EventRules) -> tuple[pd.DataFrame, np.ndarray]:
+    """(events, step labels) of one video's per-step outputs: its defect events and rough
+    stretches as one table (event_table), and the label each step gets from them
+    (event_labels). Score and train's judging both decode through here."""
+    events = event_table(defect_events(t, pred.probs, classes, pred.severity_cm, speed, usable, rules, defects),
+                         rough_stretches(t, pred.probs, classes, pred.iri_m_km, speed, usable, rules))
+    return events, event_labels(t, usable, events)
 
 
 def event_labels(t: np.ndarray, usable: np.ndarray, events: pd.DataFrame) -> np.ndarray:

@@ -35,11 +35,18 @@ def drive_sequence(ds: Dataset, did: str, method: str, kind: str, quality: Quali
         steps = imu_steps(imu, truth, duration, band_hz)
     else:
         raise ValueError(f"unknown input kind {kind!r}; allowed: {', '.join(KINDS)}")
-    labels = step_labels(steps.t.to_numpy(), ds.events(did), layout.SEGMENTS.read(ds.root, drive_id=did),
-                         layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did), layout.CLASSES, duration)
+    labels = drive_labels(ds, did, steps.t.to_numpy())
     # y_all, iri_all keep every step's truth for judging; y, iri_m_km (the loss's) ignore unusable steps.
     return mark_unusable(pd.concat([steps, labels], axis=1)).assign(drive_id=did, y_all=labels.y.to_numpy(),
                                                                      iri_all=labels.iri_m_km.to_numpy())
+
+
+def drive_labels(ds: Dataset, did: str, t_steps: np.ndarray) -> pd.DataFrame:
+    """features.steps.step_labels of one drive at step times ``t_steps`` (s), from its
+    events, segments and truth."""
+    return step_labels(t_steps, ds.events(did), layout.SEGMENTS.read(ds.root, drive_id=did),
+                       layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did), layout.CLASSES,
+                       float(ds.row(did).duration_s))
 
 
 def true_defects(ds: Dataset, ids: list[str]) -> pd.DataFrame:

@@ -26,7 +26,7 @@ from features.quality import QualityConfig
 from features.steps import CAMERA_CHANNELS, IMU_CHANNELS, MIN_USABLE, STEP_HZ, STEP_SCHEMA_VERSION
 from features.windows import WindowConfig
 from models import checkpoint
-from models.events import EventRules, defect_events, rough_stretches
+from models.events import EventRules
 from models.train import StepPrediction, TrainConfig, train
 from pipeline import layout
 from pipeline.card import ModelCard, TrainingData
@@ -35,7 +35,7 @@ from pipeline.dataset import Dataset
 from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256, parquet_metadata, save_png
 from pipeline.judge import EVENT_TOLERANCE_S, judge, step_truth
 from pipeline.outputs import ResultSet
-from pipeline.scoring import event_labels, event_table
+from pipeline.scoring import decode
 from pipeline.sequences import drive_sequence, true_defects
 
 CLASSES, DEFECTS = layout.CLASSES, layout.DEFECTS
@@ -98,11 +98,8 @@ def predict_events(predict, seqs: list[pd.DataFrame], rules: EventRules,
         p = preds[k] if preds is not None else predict(seq)
         t = seq.t.to_numpy()
         usable = seq.usable.to_numpy() >= MIN_USABLE if "usable" in seq else np.ones(len(seq), bool)
-        speed = seq.speed.to_numpy()
-        table = event_table(defect_events(t, p.probs, layout.CLASSES, p.severity_cm, speed, usable, rules,
-                                          layout.DEFECTS),
-                            rough_stretches(t, p.probs, layout.CLASSES, p.iri_m_km, speed, usable, rules))
-        steps.append(step_truth(seq).assign(drive_id=seq.drive_id.iloc[0], pred=event_labels(t, usable, table),
+        table, labels = decode(t, p, usable, seq.speed.to_numpy(), layout.CLASSES, layout.DEFECTS, rules)
+        steps.append(step_truth(seq).assign(drive_id=seq.drive_id.iloc[0], pred=labels,
                                             iri_m_km=np.where(usable, p.iri_m_km, np.nan)))
         events.append(table.assign(drive_id=seq.drive_id.iloc[0]))
     return pd.concat(steps, ignore_index=True), pd.concat(events, ignore_index=True)
