@@ -9,7 +9,7 @@ on real ones.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import cv2
@@ -19,7 +19,8 @@ import pandas as pd
 from features.flow import Farneback, make_flow
 from features.motion import Intrinsics, MotionConfig, Mount
 from features.road_tracker import estimate_motion
-from features.video import VideoError, VideoInfo, gray_frames, probe
+from features.timing import FrameClock, frame_clock
+from features.video import VideoError, VideoInfo, frame_times, gray_frames, prefetched, probe, small_gray_frames
 
 DEFAULT_FOVY_DEG = 60.0
 
@@ -93,25 +94,65 @@ def undistorter(k: Intrinsics) -> Callable[[np.ndarray], np.ndarray]:
     return lambda frame: cv2.remap(frame, *maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
+def working_frames(path, k: Intrinsics, pinhole: Intrinsics, decoder: str = "auto",
+                   prefetch: bool = True) -> Iterator[np.ndarray]:
+    """Gray frames of the video at ``path`` (of intrinsics ``k``) as the flow sees them, at the
+    size of ``pinhole`` (``working_intrinsics``) and undistorted. A video at its working size
+    is decoded by OpenCV exactly as before; a larger one is shrunk while it decodes
+    (``features.video.small_gray_frames``; ``decoder="opencv"``: OpenCV's decode, cvtColor and
+    INTER_AREA, the older path) and undistorted after shrinking. ``prefetch`` decodes on a
+    background thread, overlapping the flow."""
+    size = (pinhole.width, pinhole.height)
+    if size == (k.width, k.height):
+        frames = gray_frames(path)
+    elif decoder == "opencv":
+        frames = (cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in gray_frames(path))
+    elif decoder == "auto":
+        frames = small_gray_frames(path, size)
+    else:
+        raise ValueError(f"unknown decoder {decoder!r}; allowed: auto, opencv")
+    if k.k1 or k.k2:  # the lens of k, at the working size
+        frames = map(undistorter(dataclasses.replace(pinhole, k1=k.k1, k2=k.k2)), frames)
+    return prefetched(frames) if prefetch else frames
+
+
+def uneven_clock(path) -> FrameClock | None:
+    """The clock of a video whose presentation times drop or repeat frames; None for an
+    evenly timed one (or one whose times cannot be read)."""
+    times = frame_times(path)
+    if times is None:
+        return None
+    clock = frame_clock(times)
+    return None if clock.regular else clock
+
+
 def video_motion(path, method: Method | str, *, intrinsics: Intrinsics | None = None, mount: Mount = Mount(),
                  fps: float | None = None, cfg: MotionConfig = MotionConfig(), min_frames: int = 8,
                  strict_intrinsics: bool = True, info: VideoInfo | None = None, complete: bool = True,
-                 progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
+                 progress: Callable[[int], None] | None = None,
+                 true_times: bool = True) -> tuple[pd.DataFrame, VideoInfo, Intrinsics]:
     """Camera motion of the video at ``path`` (see ``features.road_tracker.estimate_motion``) by
     ``method`` (a Method or a name in METHODS);
     ``info`` is the video's ``probe`` result if the caller already has it. With
     ``complete``, a video that decodes fewer frames than its container lists (truncated)
-    is an error; otherwise the frames that decode are used."""
+    is an error; otherwise the frames that decode are used. With ``true_times``, a video
+    whose presentation times drop or repeat frames is put on a constant clock (the returned
+    info says its rate and how many frames were dropped or repeated; features.timing);
+    without, frame i is at i / fps (a given --fps overrides the container's times).
+    """
     method = get_method(method) if isinstance(method, str) else method
     info = info or probe(path, fps)
     k = intrinsics_for(info, intrinsics, strict=strict_intrinsics)
     fit, paper = method.make()
-    frames = gray_frames(path) if not (k.k1 or k.k2) else map(undistorter(k), gray_frames(path))
     pinhole = working_intrinsics(k, cfg)
-    if pinhole.height != k.height:  # the working resolution: the flow runs on a shrunk copy
-        size = (pinhole.width, pinhole.height)
-        frames = (cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames)
-    motion = estimate_motion(frames, info.fps, pinhole, mount, cfg, flow=fit, paper_flow=paper, progress=progress)
+    frames = working_frames(path, k, pinhole)
+    clock = uneven_clock(path) if true_times else None
+    if clock is not None:  # true frame times: dropped frames leave ticks empty, duplicates are left out
+        info = dataclasses.replace(info, fps=clock.fps, n_frames=clock.n_ticks, dropped_frames=clock.dropped,
+                                   duplicate_frames=clock.duplicates)
+        frames = (f for f, keep in zip(frames, clock.keep, strict=False) if keep)
+    motion = estimate_motion(frames, info.fps, pinhole, mount, cfg, flow=fit, paper_flow=paper, progress=progress,
+                             clock=clock)
     n_read = len(motion) + 1
     if n_read < min_frames:
         raise VideoError(f"{path}: {n_read} frames; at least {min_frames} are needed")

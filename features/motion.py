@@ -40,6 +40,19 @@ MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "l
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
 
+#: Motion columns in metres: the road-plane fit measures translation in units of the camera
+#: height (the flow depends on t / h only), so these scale with the height assumed.
+TRANSLATION_COLUMNS = ("heave", "forward", "lateral", "heave_fit", "heave_sd")
+
+
+def scale_translation(motion: pd.DataFrame, factor: float) -> pd.DataFrame:
+    """The motion of a camera ``factor`` times as high as the one assumed (same video)."""
+    out = motion.copy()
+    for c in TRANSLATION_COLUMNS:
+        out[c] = out[c] * factor
+    return out
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics in px for frames of width x height px, and the lens's radial

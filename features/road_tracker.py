@@ -47,6 +47,7 @@ from features.motion import (
     road_rows,
 )
 from features.smoother import smooth_rate
+from features.timing import FrameClock, to_clock
 from features.video import VideoError
 
 MASK_TAU_S = 1.0  # s: averaging time of a point's residual
@@ -222,10 +223,12 @@ class PairMeasurer:
 
 def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
                     cfg: MotionConfig, flow: Callable | None = None, paper_flow: Callable | None = None,
-                    progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+                    progress: Callable[[int], None] | None = None, clock: FrameClock | None = None) -> pd.DataFrame:
     """Stream frames once and return one row per frame pair (``MOTION_COLUMNS``).
 
-    t (s) is the midpoint (k + 0.5) / fps of the pair. With ``flow``: pitch, yaw, roll
+    t (s) is the midpoint (k + 0.5) / fps of the pair. With ``clock`` (frames of uneven
+    times, the duplicates already left out), the pairs are put on its ticks first
+    (``features.timing.to_clock``) and fps is the clock's. With ``flow``: pitch, yaw, roll
     (rad) and heave, forward, lateral (m) are the pair's rigid-motion increments fitted
     on the road band, pitch and heave smoothed (``cfg.smoother``; the raw fits are
     pitch_fit, heave_fit and the posterior standard deviations pitch_sd, heave_sd);
@@ -262,6 +265,8 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
                 progress(1)
         prev, prev_s, prev_tex = frame, frame_s, tex
     motion = pd.DataFrame(rows, columns=MOTION_COLUMNS)
+    if clock is not None and len(motion):
+        motion = to_clock(motion, clock)
     if pair is not None and cfg.smoother and len(motion) >= 3:
         for name in ("pitch", "heave"):
             rate, rate_sd = smooth_rate(motion[f"{name}_fit"].to_numpy() * fps,

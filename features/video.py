@@ -4,12 +4,17 @@ Frames are yielded one at a time, so a video is never held in memory. The frame 
 comes from the container unless one is given; a missing or absurd rate is an error, and
 so is a frame too small for optical flow. Raw elementary streams (``.h264``, ``.mjpeg``,
 image pipes) store no rate: FFmpeg reports 25 Hz for them, which is a guess, so they need
-``fps``. Colour (BGR, BGRA) and grayscale frames are all turned into uint8 gray.
+``fps``. Colour (BGR, BGRA) and grayscale frames are all turned into uint8 gray. Videos
+larger than the flow's working resolution are decoded by PyAV straight to small gray frames
+(``small_gray_frames``), and ``prefetched`` overlaps decoding with the work on each frame.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import itertools
+import queue
+import threading
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +38,10 @@ class VideoInfo:
     width: int  # px
     height: int  # px
     n_frames: int  # from the container; may be 0 when the container does not say
+    # Frames the presentation times show missing from the constant clock of ``fps``, and
+    # second frames on one tick (left out); see features.timing.
+    dropped_frames: int = 0
+    duplicate_frames: int = 0
 
 
 def probe(path: str | Path, fps: float | None = None) -> VideoInfo:
@@ -112,6 +121,75 @@ def gray_frames(path: str | Path) -> Iterator[np.ndarray]:
         cap.release()
 
 
+def small_gray_frames(path: str | Path, size: tuple[int, int]) -> Iterator[np.ndarray]:
+    """Yield uint8 grayscale frames shrunk to ``size`` (width, height px) for a video larger
+    than the working resolution: PyAV decodes on frame threads and swscale converts and scales
+    in one pass with its area filter (bilinear and bicubic alias, and the flow's fidelity drops
+    with them; bench/bench_hd.py). Packets that fail to decode are skipped, as OpenCV skips
+    them. A video PyAV cannot open or decode, or one with a display rotation (which OpenCV
+    applies and swscale would not), goes through OpenCV's decode, cvtColor and INTER_AREA."""
+    import av
+
+    try:
+        container = av.open(str(path))
+        stream = container.streams.video[0]
+    except (av.FFmpegError, OSError, ValueError, IndexError):
+        container = None
+    first = None
+    if container is not None:
+        stream.thread_type = "AUTO"
+        frames = _decoded(container, stream)
+        first = next(frames, None)
+    if first is None or first.rotation:
+        if container is not None:
+            container.close()
+        yield from (cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in gray_frames(path))
+        return
+    try:
+        for frame in itertools.chain([first], frames):
+            yield frame.reformat(width=size[0], height=size[1], format="gray", interpolation="AREA").to_ndarray()
+    finally:
+        container.close()
+
+
+def _decoded(container, stream) -> Iterator:
+    """PyAV frames of ``stream``; a packet that fails to decode is skipped and a read error ends
+    the stream, as in OpenCV's reader."""
+    import av
+
+    packets = container.demux(stream)
+    while True:
+        try:
+            packet = next(packets)
+        except (StopIteration, av.FFmpegError, OSError):
+            return
+        try:
+            yield from packet.decode()
+        except av.FFmpegError:
+            continue
+
+
+def frame_times(path: str | Path) -> np.ndarray | None:
+    """Presentation times (s from the first frame, sorted) of the video frames of ``path``,
+    read from the packets without decoding; None if PyAV cannot read them or a packet has
+    no timestamp (then the frames are taken as evenly spaced)."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            if not c.streams.video:
+                return None
+            s = c.streams.video[0]
+            pts = [p.pts for p in c.demux(s) if p.size and not p.is_discard]
+            base = float(s.time_base) if s.time_base else 0.0
+    except (av.FFmpegError, OSError, ValueError):
+        return None
+    if len(pts) < 2 or any(v is None for v in pts) or base <= 0:
+        return None
+    t = np.sort(np.asarray(pts, dtype=float)) * base
+    return t - t[0]
+
+
 @dataclass(frozen=True)
 class ContainerInfo:
     """What a video's container says, read without decoding: frames counted from packets,
@@ -138,3 +216,49 @@ def container_info(path: str | Path) -> ContainerInfo:
             return ContainerInfo(n, s.codec_context.width, s.codec_context.height, rate)
     except (av.FFmpegError, OSError, ValueError) as exc:
         raise VideoError(f"{path}: not a readable video ({type(exc).__name__})") from None
+
+
+def prefetched(items: Iterable, depth: int = 4) -> Iterator:
+    """``items`` produced on a background thread, at most ``depth`` ahead of the consumer,
+    so decoding overlaps the work on each item (libav and OpenCV release the GIL). The
+    producer's exception is raised to the consumer; closing the iterator stops the thread."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def produce() -> None:
+        it = iter(items)
+        try:
+            for item in it:
+                while not stop.is_set():
+                    try:
+                        q.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((done, None))
+        except BaseException as exc:  # handed to the consumer
+            q.put((done, exc))
+        finally:
+            if hasattr(it, "close"):
+                it.close()  # e.g. a decoder generator releases its container here
+
+    worker = threading.Thread(target=produce, name="prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item, exc = q.get()
+            if item is done:
+                if exc is not None:
+                    raise exc
+                return
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                worker.join(0.05)

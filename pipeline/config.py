@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from sim.drive import SimConfig
+from sim.gps import GpsConfig
 from sim.imaging import ImagingConfig
 from sim.road import RoadConfig
 from sim.scene import SceneConfig
@@ -71,6 +72,7 @@ class GenerateConfig:
     split: SplitConfig = dataclasses.field(default_factory=SplitConfig)
     variety: DriveVariety = dataclasses.field(default_factory=DriveVariety)
     imaging: ImagingConfig = dataclasses.field(default_factory=ImagingConfig)
+    gps: GpsConfig = dataclasses.field(default_factory=GpsConfig)
 
     def check(self) -> GenerateConfig:
         """Cross-field rules that no single field can express."""

@@ -67,9 +67,11 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     step("score", f"[4/4] score a held-out drive: {video}",
          ["score", str(video), "--model", str(model), "--out", str(scored), "--force"])
     bundled = _bundled_ok(quiet)
+    track = layout.TRACK_GPX.at(data, drive_id=test)
+    gps = ["--gps", str(track)] if track.is_file() else []  # the drive's simulated receiver: a map too
     if bundled:
-        step("score_bundled", "      ... and with the bundled default model",
-             ["score", str(video), "--out", str(scored_bundled), "--force"])
+        what = "      ... and with the bundled default model" + (" and the drive's GPS track" if gps else "")
+        step("score_bundled", what, ["score", str(video), "--out", str(scored_bundled), "--force", *gps])
 
     truth = ds.events(test)
     defects = truth[truth.label.isin(layout.DEFECTS)]
@@ -89,6 +91,8 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
         print(f"  detector:            {model}/metrics.json, {model}/confusion.png")
         print(f"  scored video:        {scored}/report.png, events.csv, steps.parquet, acceleration.parquet"
               + (f"; bundled model's in {scored_bundled}" if bundled else ""))
+        if bundled and gps:
+            print(f"  on the map:          {scored_bundled}/map.png, events.geojson, track.geojson")
     metrics = json.loads(layout.METRICS.at(model).read_text())
     fidelity = json.loads(layout.FIDELITY.at(data, method=METHOD).read_text())
     return {"times": times, "metrics": metrics, "fidelity": fidelity, "events": found, "video": str(video)}

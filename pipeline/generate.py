@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ from pipeline.dataset import InfoJson, read_drive_meta, video_fingerprint
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text, remove_dead_temps, temp_path
 from pipeline.outputs import check_out_dir, folder_lock
+from sim.gps import GpsConfig
 from sim.imaging import IMAGING_OFF, ImagingDraw, sample_imaging
 from sim.variety import DriveDraw
 
@@ -108,6 +110,10 @@ def drive_is_complete(root: Path, plan: DrivePlan, identity: str) -> bool:
     try:
         for t in layout.DRIVE_TABLES:
             t.read(root, columns=[], drive_id=plan.drive_id)
+        if "gps" in meta:
+            layout.GPS.read(root, columns=[], drive_id=plan.drive_id)
+            if not layout.TRACK_GPX.at(root, drive_id=plan.drive_id).is_file():
+                return False
         return video.is_file() and video_fingerprint(video)["video_sha256"] == meta.get("video_sha256")
     except (InputError, ValueError, OSError):
         return False
@@ -171,10 +177,11 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
                   "segments": result.segments, "road": road.astype("float32")}
         for t in layout.DRIVE_TABLES:  # the temp folder stands in for drives/<id> until the rename
             t.write_to(tables[t.name], tmp / Path(t.path).name)
+        gps = {"gps": write_gps(tmp, plan, cfg.gps, result.truth)} if cfg.gps.enabled else {}
         row = {**drive_record(plan, vehicle, cam, effects, codec, result), "n_frames": result.n_frames,
                "n_events": int(len(result.events)), "video": video, **video_fingerprint(tmp / video)}
-        meta = {"schema": layout.DRIVE_META.schema, **row, "identity": identity, "timings_s": result.timings,
-                "wall_s": time.perf_counter() - t0}
+        meta = {"schema": layout.DRIVE_META.schema, **row, **gps, "identity": identity,
+                "timings_s": result.timings, "wall_s": time.perf_counter() - t0}
         atomic_write_text(tmp / Path(layout.DRIVE_META.path).name, json.dumps(meta, indent=2))
         if final.exists():  # a damaged leftover: keep it aside rather than delete it
             final.rename(final.parent / f".stale-{plan.drive_id}-{int(time.time())}")
@@ -183,6 +190,31 @@ def run_drive_task(plan: DrivePlan, root: str, cfg: GenerateConfig, identity: st
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return row
+
+
+def write_gps(folder: Path, plan: DrivePlan, cfg: GpsConfig, truth: pd.DataFrame) -> dict:
+    """Write a drive's ``gps.parquet`` and ``track.gpx`` into ``folder`` (sim.gps on the car's
+    truth trace, east/north turned into WGS84 about the drawn origin); returns the draw's record
+    for drive.json. Stream 8 of the drive seed: every other draw stays as it was. The fixes'
+    clock is the dashcam's: the burned-in timestamp's start when [imaging] drew one."""
+    from pipeline.geodesy import to_latlon
+    from pipeline.gps import write_gpx
+    from sim.gps import draw_gps, receiver_track
+
+    rng = np.random.default_rng(np.random.SeedSequence(plan.seed, spawn_key=(8,)))
+    t, x, v = (truth[c].to_numpy(dtype=float) for c in ("t", "x", "speed"))
+    draw = draw_gps(cfg, rng, length_m=float(x.max()) + 100.0)
+    if plan.imaging.stamp_start_s > 0:
+        draw = dataclasses.replace(draw, start_utc=plan.imaging.stamp_start_s)
+    track = receiver_track(t, x, v, draw, rng)
+    lat, lon = to_latlon(track.east, track.north, draw.lat0_deg, draw.lon0_deg)
+    true_lat, true_lon = to_latlon(track.true_east, track.true_north, draw.lat0_deg, draw.lon0_deg)
+    df = pd.DataFrame({"t": track.t, "lat": lat, "lon": lon, "speed": track.speed,
+                       "true_lat": true_lat, "true_lon": true_lon})
+    layout.GPS.write_to(df, folder / Path(layout.GPS.path).name)
+    write_gpx(folder / Path(layout.TRACK_GPX.path).name, df.t.to_numpy(), lat, lon,
+              datetime.fromtimestamp(draw.start_utc, UTC), speed_mps=df.speed.to_numpy(), name=plan.drive_id)
+    return draw.to_record()
 
 
 def drive_record(plan: DrivePlan, vehicle, cam, effects, codec: str, result) -> dict:
@@ -277,7 +309,7 @@ def write_manifest(cfg: GenerateConfig, root: Path, plans: list[DrivePlan], seed
         if meta is None:
             raise InputError(f"{layout.DRIVE_META.at(root, drive_id=p.drive_id)}: missing or unreadable after its "
                              "drive finished; rerun the same command")
-        rows.append({k: v for k, v in meta.items() if k not in ("schema", "identity", "timings_s", "wall_s")})
+        rows.append({k: v for k, v in meta.items() if k not in ("schema", "identity", "timings_s", "wall_s", "gps")})
     drives = pd.DataFrame(rows)
     layout.DRIVES.write(drives, root)
     InfoJson(

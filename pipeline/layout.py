@@ -9,6 +9,7 @@ DATA/
   meta/info.json                       INFO     what the dataset is (``pipeline.dataset.InfoJson``)
   meta/drives.parquet                  DRIVES   one row per drive (the manifest, written last)
   drives/<drive_id>/{imu,truth,events,segments,road}.parquet, drive.json, video
+                    (with [gps]) gps.parquet, track.gpx
   features/<method>/motion/<drive_id>.parquet, accel/<drive_id>.parquet,
                     calibration.json, windows.parquet, fidelity.json
 MODEL/  model.pt (with its model card), imu_model.pt, metrics.json, config.json, confusion.png
@@ -134,6 +135,12 @@ SEGMENTS = Artifact("segments", "drives/{drive_id}/segments.parquet", "segments/
 ROAD = Artifact("road", "drives/{drive_id}/road.parquet", "road/1", _cols("x:f z_left:f z_right:f"))
 #: The Parquet tables of one drive folder.
 DRIVE_TABLES = (IMU, TRUTH, EVENTS, SEGMENTS, ROAD)
+#: The simulated receiver's fixes (t: s on the video clock; lat, lon: deg WGS84 with the
+#: receiver's error; speed: m/s; true_lat, true_lon: where the car was) and the same fixes
+#: as a GPX track. Written only with ``[gps] enabled`` (drive.json then has a "gps" entry),
+#: so they stay out of DRIVE_TABLES, which every drive folder must hold.
+GPS = Artifact("gps", "drives/{drive_id}/gps.parquet", "gps/1", _cols("t:f lat:f lon:f speed:f true_lat:f true_lon:f"))
+TRACK_GPX = Artifact("track_gpx", "drives/{drive_id}/track.gpx")
 
 # --- features/<method>/ inside a dataset ---
 FEATURES_DIR = "features/{method}"
@@ -168,11 +175,31 @@ SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/1", _cols(
     "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f") + tuple((f"p_{c}", "f") for c in CLASSES))
 #: Bumps and potholes (t_s: front-axle crossing; severity_cm: height or depth) and rough
 #: stretches (iri_m_km, length_m), one row each, by start time.
+#: The columns a GPS track adds to the detector's events (pipeline.mapping.event_positions):
+#: lat, lon (deg, WGS84) where the track puts t_s (a rough stretch: its start); NaN without a
+#: track or outside it.
+EVENT_POSITION_COLUMNS = ("lat", "lon")
 SCORE_EVENTS = Artifact("score_events", "events.csv", "", _cols(
-    "t_s:f start_s:f end_s:f label:s confidence:f severity_cm:f iri_m_km:f length_m:f"))
+    "t_s:f start_s:f end_s:f label:s confidence:f severity_cm:f iri_m_km:f length_m:f")
+    + tuple((c, "f") for c in EVENT_POSITION_COLUMNS))
 EVENT_COLUMNS = tuple(c for c, _ in SCORE_EVENTS.columns)
 SCORE_REPORT = Artifact("score_report", "report.png")
-SCORE_FILES = (SCORE_ACCEL, SCORE_STEPS, SCORE_EVENTS, SCORE_REPORT)
+#: The camera and GPS values a score used, each with where it came from (given, estimated,
+#: model card, default), and a warning for each guess (pipeline.camera_setup).
+SCORE_CALIBRATION = Artifact("score_calibration", "calibration.json", "calibration_used/1")
+SCORE_FILES = (SCORE_ACCEL, SCORE_STEPS, SCORE_EVENTS, SCORE_REPORT, SCORE_CALIBRATION)
+# With a GPS track (score --gps): the events as GeoJSON Points, the track as LineString
+# pieces carrying the road's condition, and a map drawn without tiles (pipeline.mapping).
+SCORE_EVENTS_GEOJSON = Artifact("score_events_geojson", "events.geojson")
+SCORE_TRACK_GEOJSON = Artifact("score_track_geojson", "track.geojson")
+SCORE_MAP = Artifact("score_map", "map.png")
+SCORE_GPS_FILES = (SCORE_EVENTS_GEOJSON, SCORE_TRACK_GEOJSON, SCORE_MAP)
+
+# --- a batch score folder (pipeline score A B DIR --out OUT): OUT/<name>/ per video ---
+BATCH_SUMMARY = Artifact("batch_summary", "summary.csv", "", _cols(
+    "video:s out:s status:s error:s warnings:s duration_s:f rtf:f bumps:i potholes:i rough_stretches:i "
+    "unknown_share:f gps:s"))
+BATCH_EVENTS = Artifact("batch_events", "events.geojson")
 
 # --- an evaluation folder (EVAL): each drive scored as `pipeline score` would, then judged ---
 EVAL_DRIVE = "drives/{drive_id}"  # one score result set per drive

@@ -70,7 +70,8 @@ class ResultSet:
     this very set (same ``identity``, every file present): the caller may skip the work.
     Otherwise write each name to ``rs.path(name)``; a clean exit commits them all, an
     exception discards them and a full, read-only or forbidden folder becomes an InputError.
-    ``force`` replaces the names of this set only; other files in ``out`` stay.
+    ``force`` replaces the previous set as a whole (a file it listed that this set does not
+    have is removed, so a rescore without GPS leaves no stale map); other files stay.
     """
 
     def __init__(self, out: Path, names: Iterable[str], identity: str, force: bool = False,
@@ -168,7 +169,12 @@ class ResultSet:
             shutil.rmtree(target)
         os.replace(staging, target)
         self._staging = None
-        log = {"roadvib_set": 1, "identity": self.identity, "names": list(self.names), "sizes": sizes}
+        previous = _read_json(self.out / RECORD)
+        old_names = previous.get("names") if isinstance(previous, dict) else None
+        retired = [n for n in old_names or [] if isinstance(n, str) and n not in self.names
+                   and n and not n.startswith(".") and os.sep not in n]
+        log = {"roadvib_set": 1, "identity": self.identity, "names": list(self.names), "sizes": sizes,
+               "retired": retired}
         try:
             _write_json(self.out / LOG, log)
         except BaseException:
@@ -293,6 +299,9 @@ def _roll_forward(out: Path, log: dict) -> None:
     for n in log["names"]:
         if os.path.lexists(src / n):
             os.replace(src / n, out / n)
+    for n in log.get("retired") or []:  # the previous set's files this one does not have
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(out / n)
     _fsync(out)
     _write_json(out / RECORD, {k: log.get(k) for k in ("roadvib_set", "identity", "names", "sizes")})
     (out / LOG).unlink()

@@ -9,6 +9,7 @@ size, rough stretches with their IRI) and a PNG report are written to OUT as one
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
@@ -17,20 +18,37 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from features.extract import get_method, video_motion
-from features.motion import Intrinsics, Mount, acceleration
+from features.extract import get_method, intrinsics_for, video_motion, working_frames, working_intrinsics
+from features.horizon import TiltEstimate, estimate_tilt
+from features.motion import Intrinsics, Mount, acceleration, scale_translation
 from features.quality import mask_unusable, quality_summary
-from features.steps import FRONT_HALF_S, MIN_USABLE, camera_steps
+from features.steps import FRONT_HALF_S, MIN_USABLE, STEP_HZ, camera_steps, step_times, to_steps
+from features.timing import MAX_BRIDGE
 from features.video import VideoError, VideoInfo, probe
 from models import checkpoint
 from models.events import EventRules, defect_events, rough_stretches
 from models.train import StepPrediction, predict_steps
 from pipeline import layout
+from pipeline.camera_setup import (
+    GIVEN,
+    CameraChoice,
+    CameraOptions,
+    choose_camera,
+    height_factor,
+    known_camera,
+    with_height,
+    with_note,
+    with_tilt,
+)
 from pipeline.card import ModelCard
+from pipeline.geojson import write_geojson
+from pipeline.gps import Alignment, Track, align, coverage, positions_at, read_track, video_start_utc
 from pipeline.io import InputError, atomic_write_text, file_sha256
+from pipeline.mapping import draw_map, event_positions, events_collection, track_collection, track_pieces
 from pipeline.outputs import ResultSet
 
 OUTPUTS = tuple(Path(a.path).name for a in layout.SCORE_FILES)
+GPS_OUTPUTS = tuple(Path(a.path).name for a in layout.SCORE_GPS_FILES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,21 +99,21 @@ def _check_length(video: Path, info: VideoInfo) -> None:
                          f"{MIN_SCORE_S:g} s a score needs")
 
 
-def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool,
-             camera: CameraSpec | None = None) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
-    """(motion, acceleration, warnings) of the video, exactly as the card's training did.
-    A video of another frame shape comes from another camera: a pinhole of the default
-    field of view then stands in for the training camera's intrinsics."""
-    intrinsics, mount = (card.intrinsics, card.mount) if camera is None else (camera.intrinsics, camera.mount)
+def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool, camera: CameraChoice,
+             true_times: bool = True) -> tuple[pd.DataFrame, VideoInfo, Intrinsics, list[str]]:
+    """(motion, video info, intrinsics used, warnings) of the video, by the card's estimator;
+    with ``true_times`` on the clock of the container's frame times (the returned info's
+    fps), else at info.fps."""
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=max(info.n_frames - 1, 0) or None, unit="frame", desc="score")
     try:
-        motion, info, k = video_motion(video, get_method(card.method), intrinsics=intrinsics, mount=mount,
-                                       fps=info.fps, cfg=card.motion, strict_intrinsics=False, info=info,
-                                       complete=False, progress=bar.update if bar is not None else None)
+        motion, info, k = video_motion(video, get_method(card.method), intrinsics=camera.intrinsics,
+                                       mount=camera.mount, fps=info.fps, cfg=card.motion, strict_intrinsics=False,
+                                       info=info, complete=False, progress=bar.update if bar is not None else None,
+                                       true_times=true_times)
     finally:
         if bar is not None:
             bar.close()
@@ -103,11 +121,19 @@ def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool,
     if info.n_frames and len(motion) + 1 < info.n_frames:
         warnings.append(f"{video}: only {len(motion) + 1} of the {info.n_frames} frames the container lists "
                         "decode (truncated?); scored what decodes")
-    acc = acceleration(motion, info.fps, mount, card.calibration_obj(), fy=k.fy)
+    if info.dropped_frames or info.duplicate_frames:
+        warnings.append(f"{video}: its frame times leave {info.dropped_frames} frame(s) missing from a "
+                        f"{info.fps:.3g} Hz clock and repeat {info.duplicate_frames}; scored on the frames' true "
+                        f"times (a gap of more than {MAX_BRIDGE - 1} missing frames is unknown)")
+    return motion, info, k, warnings
+
+
+def motion_acceleration(motion: pd.DataFrame, fps: float, mount: Mount, fy: float, card: ModelCard,
+                        ) -> tuple[pd.DataFrame, str | None]:
+    """(acceleration with its usable mask, a quality warning or None) of a video's motion."""
+    acc = acceleration(motion, fps, mount, card.calibration_obj(), fy=fy)
     acc = mask_unusable(acc, motion, card.quality)
-    if (line := quality_summary(motion, acc["usable"].to_numpy(), card.quality)) is not None:
-        warnings.append(f"{video}: {line}")
-    return motion, acc, warnings
+    return acc, quality_summary(motion, acc["usable"].to_numpy(), card.quality)
 
 
 def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: float, duration_s: float,
@@ -168,48 +194,143 @@ def event_table(defects: pd.DataFrame, rough: pd.DataFrame) -> pd.DataFrame:
     return table.astype({c: float for c in layout.EVENT_COLUMNS if c != "label"})
 
 
+@dataclasses.dataclass(frozen=True)
+class GpsInput:
+    """A GPS track for a video and its clock offset (s; see pipeline.gps.align)."""
+
+    path: Path
+    offset_s: float = 0.0
+
+
 def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | None = None, progress: bool = True,
-                force: bool = False, camera: CameraSpec | None = None, threshold: float | None = None) -> dict:
+                force: bool = False, camera: CameraSpec | None = None, threshold: float | None = None,
+                camera_options: CameraOptions | None = None, gps: GpsInput | None = None) -> dict:
     """Score ``video`` into ``out`` with the model of ``model_dir`` (None: the bundled one);
-    ``threshold`` replaces the card's least defect probability for an event. A truncated
-    video is scored as far as it decodes (``warnings`` says so). The model, the video and
-    the output folder are all checked before the video is streamed."""
+    ``threshold`` replaces the card's least defect probability for an event. The camera is
+    ``camera`` if known exactly, else ``camera_options`` completed from the card (and its
+    height from GPS speed when ``gps`` is given and no height is). With ``gps`` the events
+    get positions and the GeoJSON files and map are written too. A truncated video is scored
+    as far as it decodes (``warnings`` says so). The model, the video, the track and the
+    output folder are all checked before the video is streamed."""
     video, out = Path(video), Path(out)
     model = load_model(model_dir)
     rules = model.card.rules if threshold is None else dataclasses.replace(model.card.rules, threshold=threshold)
     info = probe(video, fps)
     _check_length(video, info)
+    if camera is not None:
+        choice = known_camera(intrinsics_for(info, camera.intrinsics, strict=False), camera.mount)
+    else:
+        choice = choose_camera((camera_options or CameraOptions()).check(), info, model.card.intrinsics,
+                               model.card.mount, gps is not None)
+    track, alignment = open_track(gps, video, info) if gps is not None else (None, None)
     identity = json.dumps({"video": file_sha256(video), "model": file_sha256(model.path), "fps": fps,
-                           "camera": None if camera is None else dataclasses.asdict(camera),
-                           "rules": dataclasses.asdict(rules), "version": layout.package_version()},
-                          sort_keys=True)
-    with ResultSet(out, OUTPUTS, identity, force) as rs:
+                           "camera": dataclasses.asdict(choice), "rules": dataclasses.asdict(rules),
+                           "gps": None if gps is None else {"sha256": file_sha256(gps.path), "offset_s": gps.offset_s},
+                           "version": layout.package_version()}, sort_keys=True, default=str)
+    names = OUTPUTS + (GPS_OUTPUTS if gps is not None else ())
+    with ResultSet(out, names, identity, force) as rs:
         if rs.complete:
             return {"video": str(video), "complete": True, "out": str(out)}
         t0 = time.perf_counter()
-        motion, acc, warnings = estimate(video, info, model.card, progress, camera)
+        if choice.sources["tilt_deg"] != GIVEN:
+            choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion))
+        motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
         duration = (len(motion) + 1) / info.fps
+        acc, line = motion_acceleration(motion, info.fps, choice.mount, k.fy, model.card)
+        geo = None
+        if track is not None:
+            t_steps = step_times(duration)
+            geo = dict(zip(("lat", "lon", "speed"), positions_at(track, alignment, t_steps), strict=True))
+            if choice.sources["camera_height_m"] != GIVEN:
+                choice, motion, rescaled = height_from_gps(choice, motion, acc, geo["speed"], t_steps)
+                if rescaled:
+                    acc, line = motion_acceleration(motion, info.fps, choice.mount, k.fy, model.card)
+        if line is not None:
+            warnings.append(f"{video}: {line}")
         steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules)
+        if geo is not None:
+            events = event_positions(events, geo["lat"], geo["lon"], steps.t.to_numpy())
         wall = time.perf_counter() - t0
-        write_outputs(rs, video, model.card, acc, steps, events, info.fps, rules)
+        calibration = {"schema": layout.SCORE_CALIBRATION.schema, "video": video.name, "camera": choice.record(),
+                       "gps": None if track is None else track_record(track, alignment, duration)}
+        write_outputs(rs, video, model.card, acc, steps, events, info.fps, rules, calibration)
+        if track is not None:
+            write_geo_outputs(rs, video.name, steps, events, geo, track)
+    warnings = [*warnings, *(f"{video}: {w}" for w in choice.warnings)]
     return {"video": str(video), "complete": False, "fps": info.fps, "duration_s": duration,
             "n_steps": int(len(steps)), "events": events, "wall_s": wall, "rtf": duration / wall,
             "label_share": steps.label.value_counts(normalize=True).to_dict(), "warnings": warnings,
-            "model": str(model.path)}
+            "model": str(model.path), "camera": choice.record(), "gps": calibration["gps"]}
+
+
+def tilt_from_video(video: Path, k: Intrinsics, fps: float, motion_cfg) -> TiltEstimate:
+    """The camera tilt from the video's first seconds of driving (features.horizon), on the
+    frames the estimator sees (undistorted, at the working size)."""
+    pinhole = working_intrinsics(k, motion_cfg)
+    with contextlib.closing(working_frames(video, k, pinhole)) as frames:
+        return estimate_tilt(frames, pinhole, fps)
+
+
+def height_from_gps(choice: CameraChoice, motion: pd.DataFrame, acc: pd.DataFrame, gps_speed: np.ndarray,
+                    t_steps: np.ndarray) -> tuple[CameraChoice, pd.DataFrame, bool]:
+    """(camera, motion, rescaled): the camera height found from GPS speed (m/s per step) and
+    the motion's translations rescaled to it (they all scale with the height), or the choice
+    unchanged with the reason among its warnings."""
+    cam_speed = to_steps(t_steps, acc.t.to_numpy(), np.where(acc.usable, acc.speed, np.nan))
+    factor, why = height_factor(cam_speed, gps_speed, np.isfinite(cam_speed), 1 / STEP_HZ)
+    if factor is None:
+        note = (f"camera height not estimated from GPS speed: {why}; assumed {choice.mount.height_m:.2f} m, "
+                "give --camera-height")
+        return with_note(choice, note), motion, False
+    return with_height(choice, factor), scale_translation(motion, factor), True
+
+
+def open_track(gps: GpsInput, video: Path, info: VideoInfo) -> tuple[Track, Alignment]:
+    """The track and its alignment to the video, or one InputError line if they do not
+    overlap (checked before the video is decoded)."""
+    track = read_track(gps.path)
+    alignment = align(track, video_start_utc(video), gps.offset_s)
+    length = info.n_frames / info.fps if info.n_frames else None
+    if length and coverage(track, alignment, 0.0, length) == 0:
+        raise InputError(f"{gps.path}: the track ({alignment.how} alignment, offset {alignment.offset_s:+.1f} s) "
+                         f"does not overlap the video's {length:.0f} s; check --gps-offset")
+    return track, alignment
+
+
+def track_record(track: Track, alignment: Alignment, duration_s: float) -> dict:
+    """calibration.json's ``gps``: the track and how it was placed on the video."""
+    return {"file": str(track.path), "format": track.fmt, "fixes": int(len(track.t_s)), "alignment": alignment.how,
+            "offset_s": alignment.offset_s, "given_offset_s": alignment.given_offset_s,
+            "coverage": coverage(track, alignment, 0.0, duration_s)}
+
+
+def event_csv(events: pd.DataFrame) -> str:
+    """events.csv's text: times, sizes and confidences to 3 decimals, positions to 7 (1 cm)."""
+    digits = {c: 7 if c in layout.EVENT_POSITION_COLUMNS else 3 for c in layout.EVENT_COLUMNS if c != "label"}
+    return events.round(digits).to_csv(index=False)
+
+
+def _name(a: layout.Artifact) -> str:
+    return Path(a.path).name
 
 
 def write_outputs(rs: ResultSet, video: Path, card: ModelCard, acc: pd.DataFrame, steps: pd.DataFrame,
-                  events: pd.DataFrame, fps: float, rules: EventRules) -> None:
-    def name(a: layout.Artifact) -> str:
-        return Path(a.path).name
-
-    layout.SCORE_ACCEL.write_to(acc[[c for c, _ in layout.SCORE_ACCEL.columns]], rs.path(name(layout.SCORE_ACCEL)),
+                  events: pd.DataFrame, fps: float, rules: EventRules, calibration: dict) -> None:
+    layout.SCORE_ACCEL.write_to(acc[[c for c, _ in layout.SCORE_ACCEL.columns]], rs.path(_name(layout.SCORE_ACCEL)),
                                 {"units": card.units})
-    layout.SCORE_STEPS.write_to(steps, rs.path(name(layout.SCORE_STEPS)))
-    atomic_write_text(rs.path(name(layout.SCORE_EVENTS)), events.to_csv(index=False, float_format="%.3f"))
+    layout.SCORE_STEPS.write_to(steps, rs.path(_name(layout.SCORE_STEPS)))
+    atomic_write_text(rs.path(_name(layout.SCORE_EVENTS)), event_csv(events))
+    atomic_write_text(rs.path(_name(layout.SCORE_CALIBRATION)), json.dumps(calibration, indent=2))
     from pipeline.report import score_report
 
-    score_report(rs.path(name(layout.SCORE_REPORT)), video.name, acc, fps, steps, events, card.units,
+    score_report(rs.path(_name(layout.SCORE_REPORT)), video.name, acc, fps, steps, events, card.units,
                  rules.threshold)
 
 
+def write_geo_outputs(rs: ResultSet, video: str, steps: pd.DataFrame, events: pd.DataFrame, geo: dict,
+                      track: Track) -> None:
+    """events.geojson, track.geojson and map.png of a scored video with its positions per step."""
+    pieces = track_pieces(steps, events, geo["lat"], geo["lon"])
+    write_geojson(rs.path(_name(layout.SCORE_EVENTS_GEOJSON)), events_collection(events, video))
+    write_geojson(rs.path(_name(layout.SCORE_TRACK_GEOJSON)), track_collection(pieces, geo["lat"], geo["lon"], video))
+    draw_map(rs.path(_name(layout.SCORE_MAP)), video, geo["lat"], geo["lon"], track.lat, track.lon, pieces, events)

@@ -55,8 +55,14 @@ def validate_drive(ds: Dataset, did: str) -> list[str]:
     elif meta.get("identity") != ds.info.identity:
         problems.append(f"{layout.DRIVE_META.at(ds.root, drive_id=did)}: made with other settings than "
                         f"{layout.INFO.path}")
-    for check in [*(lambda t=t: t.read(ds.root, drive_id=did) for t in layout.DRIVE_TABLES),
-                  lambda: ds.events(did), lambda: ds.check_video(did)]:
+    checks = [*(lambda t=t: t.read(ds.root, drive_id=did) for t in layout.DRIVE_TABLES),
+              lambda: ds.events(did), lambda: ds.check_video(did)]
+    if meta is not None and "gps" in meta:  # a drive made with [gps]: its fixes and its GPX
+        from pipeline.gps import read_track
+
+        checks += [lambda: layout.GPS.read(ds.root, drive_id=did),
+                   lambda: read_track(layout.TRACK_GPX.at(ds.root, drive_id=did))]
+    for check in checks:
         try:
             check()
         except InputError as exc:

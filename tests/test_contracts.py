@@ -478,6 +478,9 @@ def black(n):
         yield np.zeros((120, 160, 3), np.uint8)
 
 
+CAMERA_GUESS = "camera not fully described: assumed"
+
+
 def white_noise(n, seed=0):
     rng = np.random.default_rng(seed)
     for _ in range(n):
@@ -491,7 +494,7 @@ def test_featureless_video_is_unknown_with_a_warning(model, tmp_path, capfd, fra
     out = tmp_path / "out"
     assert main(["-q", "score", str(path), "--model", str(model), "--out", str(out)]) == 0
     err = capfd.readouterr().err
-    lines = err.splitlines()
+    lines = [ln for ln in err.splitlines() if CAMERA_GUESS not in ln]  # no camera was described
     assert len(lines) == 1 and lines[0].startswith(f"warning: {path}: "), err
     assert "carry no usable optical flow" in lines[0]
     w = pd.read_parquet(out / "steps.parquet")
@@ -502,6 +505,7 @@ def test_featureless_video_is_unknown_with_a_warning(model, tmp_path, capfd, fra
 def test_textured_moving_video_has_no_unknown_steps(model, clip, tmp_path, capfd):
     out = tmp_path / "out"
     assert main(["-q", "score", str(clip), "--model", str(model), "--out", str(out)]) == 0
-    assert capfd.readouterr().err == ""
+    err = capfd.readouterr().err.splitlines()
+    assert len(err) == 1 and CAMERA_GUESS in err[0], err  # only the camera it had to assume
     w = pd.read_parquet(out / "steps.parquet")
     assert len(w) > 0 and (w.label != "unknown").all() and w.usable.all(), w

@@ -21,7 +21,9 @@ def steps_of(true, pred, drive="d", iri_true=None, iri=None):
 
 
 def events_of(rows):
-    return pd.DataFrame([dict(zip(layout.EVENT_COLUMNS, r, strict=True)) | {"drive_id": "d"} for r in rows])
+    """Events from rows of EVENT_COLUMNS without the trailing position (lat, lon: NaN)."""
+    pad = (np.nan, np.nan)
+    return pd.DataFrame([dict(zip(layout.EVENT_COLUMNS, (*r, *pad), strict=True)) | {"drive_id": "d"} for r in rows])
 
 
 def test_judge_by_hand():
@@ -90,8 +92,9 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"
     direct = tmp_path / "direct"
+    tilt = pd.read_parquet(layout.DRIVES.at(featured_tiny)).set_index("drive_id").loc[did].cam_tilt_deg
     assert main(["-q", "score", str(layout.drive_dir(featured_tiny, did) / "video.mp4"), "--model", str(model),
-                 "--out", str(direct)]) == 0
+                 "--out", str(direct), "--tilt", repr(float(tilt))]) == 0  # evaluate knows the drive's tilt
     pd.testing.assert_frame_equal(layout.SCORE_STEPS.read(direct),
                                   layout.SCORE_STEPS.read(out / layout.EVAL_DRIVE.format(drive_id=did)))
 

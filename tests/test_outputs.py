@@ -174,11 +174,15 @@ def test_same_identity_is_complete_other_needs_force_and_force_spares_user_files
     assert listing(out) == [RECORD, *NAMES, "notes.txt"]  # no lock, log or staging left
 
 
-def test_force_replaces_only_the_new_sets_names(tmp_path):
+def test_force_replaces_the_previous_set_as_a_whole(tmp_path):
+    """A smaller new set leaves none of the old one's other files (no mix of two runs, e.g. a
+    rescore without GPS beside the old map); files that were never a set's stay."""
     out = tmp_path / "out"
     write_set(out, "A")
+    (out / "mine.txt").write_text("the user's")
     write_set(out, "B", force=True, names=("a.txt", "b.txt"))
-    assert tags(out, ("a.txt", "b.txt")) == {"B"} and tags(out, ("c.txt",)) == {"A"}
+    assert tags(out, ("a.txt", "b.txt")) == {"B"} and not (out / "c.txt").exists()
+    assert (out / "mine.txt").read_text() == "the user's"
     assert json.loads((out / RECORD).read_text())["names"] == ["a.txt", "b.txt"]
 
 

@@ -147,4 +147,4 @@ def test_the_decoders_columns_are_the_registrys():
     from models.events import EVENT_COLUMNS, ROUGH_COLUMNS
     from pipeline import layout
 
-    assert set(EVENT_COLUMNS) | set(ROUGH_COLUMNS) == set(layout.EVENT_COLUMNS)
+    assert set(EVENT_COLUMNS) | set(ROUGH_COLUMNS) == set(layout.EVENT_COLUMNS) - set(layout.EVENT_POSITION_COLUMNS)
