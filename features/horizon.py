@@ -60,7 +60,7 @@ class TiltConfig:
     irls_passes: int = field(default=6, metadata={"range": (1, 30)})
     min_pairs: int = field(default=30, metadata={"range": (1, 10000)})
     max_se_deg: float = field(default=0.7, metadata={"range": (0.01, 20.0)})
-    max_pairs: int = field(default=240, metadata={"range": (2, 100000)})
+    max_pairs: int = field(default=120, metadata={"range": (2, 100000)})
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import queue
+import re
 import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -167,6 +168,30 @@ def _decoded(container, stream) -> Iterator:
             yield from packet.decode()
         except av.FFmpegError:
             continue
+
+
+#: mm: the 35 mm-equivalent focal lengths a tag may plausibly hold (8 mm fisheye to 300 mm tele).
+FOCAL_35MM_RANGE = (8.0, 300.0)
+
+
+def focal_length_35mm(path: str | Path) -> float | None:
+    """The lens's 35 mm-equivalent focal length (mm) if the container or the video stream
+    carries one (phones do: QuickTime's ``com.apple.quicktime.camera.focal_length.35mm_equivalent``;
+    EXIF-style ``FocalLengthIn35mmFormat``); None otherwise."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            tags = {**dict(c.metadata), **(dict(c.streams.video[0].metadata) if c.streams.video else {})}
+    except (av.FFmpegError, OSError, ValueError):
+        return None
+    for key, value in tags.items():
+        k = key.lower().replace("_", "").replace(".", "")
+        if "focal" in k and "35mm" in k:
+            match = re.search(r"\d+(\.\d+)?", str(value))
+            if match and FOCAL_35MM_RANGE[0] <= float(match.group()) <= FOCAL_35MM_RANGE[1]:
+                return float(match.group())
+    return None
 
 
 def frame_times(path: str | Path) -> np.ndarray | None:

@@ -29,7 +29,11 @@ LENS_PRESETS: dict[str, tuple[float, float, float] | None] = {
     "wide-dashcam": (120.0, 0.20, 0.2),
     "ultrawide-dashcam": (140.0, 0.28, 0.3),
 }
-GIVEN, ESTIMATED, CARD, DEFAULT = "given", "estimated", "model card", "default"
+GIVEN, ESTIMATED, CARD, DEFAULT, METADATA = "given", "estimated", "model card", "default", "container metadata"
+#: mm: the diagonal of 35 mm film (36 x 24 mm), which a 35 mm-equivalent focal length refers to.
+FILM_DIAGONAL_MM = 43.27
+#: deg: the tilts a road camera can have (--tilt's range); an estimate outside is refused.
+TILT_RANGE_DEG = (-30.0, 45.0)
 #: m/s: steps slower than this are left out of the height estimate (the forward flow is tiny).
 MIN_SPEED_MPS = 3.0
 #: s: the least moving, usable time the height estimate needs.
@@ -65,7 +69,7 @@ class CameraOptions:
         if self.height_m is not None:
             check_float("--camera-height", self.height_m, 0.2, 5.0)
         if self.tilt_deg is not None:
-            check_float("--tilt", self.tilt_deg, -30.0, 45.0)
+            check_float("--tilt", self.tilt_deg, *TILT_RANGE_DEG)
         if self.lens is not None and self.lens not in LENS_PRESETS:
             raise InputError(f"--lens: {self.lens!r} is not a preset; choose from {', '.join(LENS_PRESETS)}")
         return self
@@ -123,14 +127,18 @@ def _hfov(k: Intrinsics) -> float:
 
 
 def choose_camera(opts: CameraOptions, info: VideoInfo, card_intrinsics: Intrinsics, card_mount: Mount,
-                  gps: bool) -> CameraChoice:
-    """The camera for a video of ``info``'s size: the given values, the rest from the card
+                  gps: bool, focal_35mm: float | None = None) -> CameraChoice:
+    """The camera for a video of ``info``'s size: the given values; else the field of view
+    of the container's 35 mm-equivalent focal length (mm) if it has one; else the card's
     (its intrinsics rescaled if the video has their shape, else a default pinhole). The
     tilt and, with ``gps``, the height are left to be estimated (``with_tilt``,
     ``with_height``); until then they are the card's."""
     base = intrinsics_for(info, card_intrinsics, strict=False)
     same_shape = abs(info.height - card_intrinsics.height * info.width / card_intrinsics.width) <= 1
     assumed = CARD if same_shape else DEFAULT
+    if focal_35mm is not None:  # the focal length over the film diagonal is the same share of the image's
+        f = math.hypot(info.width, info.height) * focal_35mm / FILM_DIAGONAL_MM
+        base, assumed = Intrinsics(f, f, info.width / 2, info.height / 2, info.width, info.height), METADATA
     k = base
     preset = LENS_PRESETS.get(opts.lens) if opts.lens is not None else None
     if preset is not None:
@@ -147,10 +155,11 @@ def choose_camera(opts: CameraOptions, info: VideoInfo, card_intrinsics: Intrins
         k = dataclasses.replace(k, k1=opts.k1 if opts.k1 is not None else k.k1,
                                 k2=opts.k2 if opts.k2 is not None else (k.k2 if preset else 0.0))
     sources = {"fov_h_deg": GIVEN if opts.fov_deg is not None or preset else assumed,
-               "lens": GIVEN if opts.lens is not None or opts.k1 is not None or opts.k2 is not None else assumed,
+               "lens": GIVEN if opts.lens is not None or opts.k1 is not None or opts.k2 is not None
+               else (DEFAULT if assumed == METADATA else assumed),
                "lever_m": CARD}
     guesses = {}
-    if sources["fov_h_deg"] != GIVEN:
+    if sources["fov_h_deg"] not in (GIVEN, METADATA):
         guesses["fov_h_deg"] = (f"a {_hfov(k):.0f} deg field of view ({assumed})", "--fov/--lens")
     if sources["lens"] != GIVEN:
         guesses["lens"] = ("no lens distortion" if not (k.k1 or k.k2) else "the card's lens", "--k1/--lens")
@@ -171,11 +180,14 @@ def choose_camera(opts: CameraOptions, info: VideoInfo, card_intrinsics: Intrins
 def with_tilt(choice: CameraChoice, estimate) -> CameraChoice:
     """The choice with the tilt estimated from the video (features.horizon.TiltEstimate), or,
     if the estimate is unreliable, the card's tilt named as a guess with the reason."""
+    why = estimate.why
     if estimate.reliable:
-        mount = dataclasses.replace(choice.mount, tilt_deg=float(estimate.tilt_deg))
-        return dataclasses.replace(choice, mount=mount, sources={**choice.sources, "tilt_deg": ESTIMATED})
-    guess = (f"tilted {choice.mount.tilt_deg:.1f} deg down ({CARD}; not found from the video: {estimate.why})",
-             "--tilt")
+        lo, hi = TILT_RANGE_DEG
+        if lo <= estimate.tilt_deg <= hi:
+            mount = dataclasses.replace(choice.mount, tilt_deg=float(estimate.tilt_deg))
+            return dataclasses.replace(choice, mount=mount, sources={**choice.sources, "tilt_deg": ESTIMATED})
+        why = f"{estimate.tilt_deg:.0f} deg is no road camera's tilt ({lo:g} to {hi:g})"
+    guess = (f"tilted {choice.mount.tilt_deg:.1f} deg down ({CARD}; not found from the video: {why})", "--tilt")
     return dataclasses.replace(choice, guesses={**choice.guesses, "tilt_deg": guess})
 
 

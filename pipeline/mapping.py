@@ -22,6 +22,9 @@ PIECE_M = 100.0
 #: The conditions a track piece can have; bumps and potholes are points on a piece.
 CONDITIONS = ("smooth", "rough", layout.UNKNOWN)
 CONDITION_COLOURS = {"smooth": "tab:green", "rough": "tab:red", layout.UNKNOWN: "0.6"}
+#: A track piece: its span (s), condition, length (m), IRI (m/km, rough only), defect counts
+#: and its first and last step (inclusive).
+PIECE_COLUMNS = ("start_s", "end_s", "condition", "length_m", "iri_m_km", "bumps", "potholes", "i0", "i1")
 
 
 def event_positions(events: pd.DataFrame, lat: np.ndarray, lon: np.ndarray, t: np.ndarray) -> pd.DataFrame:
@@ -55,8 +58,7 @@ def track_pieces(steps: pd.DataFrame, events: pd.DataFrame, lat: np.ndarray, lon
     ok = np.isfinite(lat) & np.isfinite(lon)
     idx = np.flatnonzero(ok)
     if len(idx) < 2:
-        return pd.DataFrame(columns=["start_s", "end_s", "condition", "length_m", "iri_m_km", "bumps", "potholes",
-                                     "i0", "i1"])
+        return pd.DataFrame(columns=PIECE_COLUMNS)
     t, iri = steps.t.to_numpy(float), steps.iri_m_km.to_numpy(float)
     cond = condition(steps)
     defects = events[events.label != "rough"]
@@ -76,7 +78,7 @@ def track_pieces(steps: pd.DataFrame, events: pd.DataFrame, lat: np.ndarray, lon
                          "bumps": int((inside & (defects.label == "bump")).sum()),
                          "potholes": int((inside & (defects.label == "pothole")).sum()), "i0": int(a), "i1": int(b)})
             start = j
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=PIECE_COLUMNS)
 
 
 def events_collection(events: pd.DataFrame, video: str) -> dict:
@@ -113,7 +115,6 @@ def draw_map(path: Path, title: str, lat: np.ndarray, lon: np.ndarray, track_lat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
-    from matplotlib.lines import Line2D
 
     lat0, lon0 = float(track_lat[0]), float(track_lon[0])
     e, n = to_local(lat, lon, lat0, lon0)
@@ -155,14 +156,19 @@ def draw_map(path: Path, title: str, lat: np.ndarray, lon: np.ndarray, track_lat
     ax.set_title(f"{title}: road condition along the GPS track\n(first fix {lat0:.5f}, {lon0:.5f})")
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, shrink=0.7, label="rough road: IRI (m/km)")
-    handles = [Line2D([], [], color=CONDITION_COLOURS["smooth"], lw=3, label="smooth"),
-               Line2D([], [], color=cmap(0.7), lw=4, label="rough (colour: IRI)"),
-               Line2D([], [], color=CONDITION_COLOURS[layout.UNKNOWN], lw=3, ls="--", label="unknown (flow unusable)"),
-               Line2D([], [], color="0.8", lw=1, label="GPS track outside the video")]
-    handles += [Line2D([], [], marker=m, color=c, ls="", markeredgecolor="black", label=f"{k} (size: severity)")
-                for k, (m, c) in marks.items()]
-    ax.legend(handles=handles, loc="best", fontsize=8)
+    ax.legend(handles=_legend(cmap, marks), loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _legend(cmap, marks: dict) -> list:
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=CONDITION_COLOURS["smooth"], lw=3, label="smooth"),
+               Line2D([], [], color=cmap(0.7), lw=4, label="rough (colour: IRI)"),
+               Line2D([], [], color=CONDITION_COLOURS[layout.UNKNOWN], lw=3, ls="--", label="unknown (flow unusable)"),
+               Line2D([], [], color="0.8", lw=1, label="GPS track outside the video")]
+    return handles + [Line2D([], [], marker=m, color=c, ls="", markeredgecolor="black", label=f"{k} (size: severity)")
+                      for k, (m, c) in marks.items()]

@@ -24,7 +24,7 @@ from features.motion import Intrinsics, Mount, acceleration, scale_translation
 from features.quality import mask_unusable, quality_summary
 from features.steps import FRONT_HALF_S, MIN_USABLE, STEP_HZ, camera_steps, step_times, to_steps
 from features.timing import MAX_BRIDGE
-from features.video import VideoError, VideoInfo, probe
+from features.video import VideoError, VideoInfo, focal_length_35mm, probe
 from models import checkpoint
 from models.events import EventRules, defect_events, rough_stretches
 from models.train import StepPrediction, predict_steps
@@ -221,7 +221,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
         choice = known_camera(intrinsics_for(info, camera.intrinsics, strict=False), camera.mount)
     else:
         choice = choose_camera((camera_options or CameraOptions()).check(), info, model.card.intrinsics,
-                               model.card.mount, gps is not None)
+                               model.card.mount, gps is not None, focal_length_35mm(video))
     track, alignment = open_track(gps, video, info) if gps is not None else (None, None)
     identity = json.dumps({"video": file_sha256(video), "model": file_sha256(model.path), "fps": fps,
                            "camera": dataclasses.asdict(choice), "rules": dataclasses.asdict(rules),

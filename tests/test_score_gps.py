@@ -226,3 +226,42 @@ def test_the_tilt_is_estimated_from_the_video_when_not_given(drive_with_track, t
     assert main(["-q", "score", str(video), "--out", str(out), "--fov", f"{hfov:.4f}", "--k1", "0"]) == 0
     tilt = json.loads((out / "calibration.json").read_text())["camera"]["tilt_deg"]
     assert tilt["source"] == "estimated" and tilt["value"] == pytest.approx(row.cam_tilt_deg, abs=1.0)
+
+
+def test_a_phones_35mm_focal_length_tag_gives_the_field_of_view(tmp_path):
+    import av
+
+    from features.video import focal_length_35mm
+
+    path = tmp_path / "phone.mp4"
+    with av.open(str(path), "w", options={"movflags": "use_metadata_tags"}) as c:
+        c.metadata["com.apple.quicktime.camera.focal_length.35mm_equivalent"] = "26"
+        s = c.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt = 320, 180, "yuv420p"
+        for _ in range(3):
+            frame = av.VideoFrame.from_ndarray(np.zeros((180, 320, 3), np.uint8), format="rgb24")
+            for pkt in s.encode(frame):
+                c.mux(pkt)
+        for pkt in s.encode():
+            c.mux(pkt)
+    assert focal_length_35mm(path) == 26.0
+    c = choose_camera(CameraOptions(), _info(1920, 1080), CARD_K, CARD_MOUNT, gps=False, focal_35mm=26.0)
+    # 26 mm on the 43.27 mm film diagonal: a diagonal view of 79.5 deg, 71.9 deg across 16:9.
+    assert c.record()["fov_h_deg"] == {"value": pytest.approx(71.9, abs=0.1), "source": "container metadata"}
+    assert not any("field of view" in w for w in c.warnings)
+    assert focal_length_35mm(tmp_path / "missing.mp4") is None
+
+
+def test_an_impossible_tilt_estimate_keeps_the_cards_tilt():
+    from features.horizon import TiltEstimate
+    from pipeline.camera_setup import with_tilt
+
+    base = choose_camera(CameraOptions(), _info(), CARD_K, CARD_MOUNT, gps=False)
+    good = with_tilt(base, TiltEstimate(tilt_deg=5.5, horizon_row_px=150.0, spread_deg=0.5, n_pairs=100,
+                                        reliable=True))
+    assert (good.mount.tilt_deg, good.sources["tilt_deg"]) == (5.5, "estimated")
+    # A scene that is no road (a texture sliding up the frame) puts the focus of expansion at infinity.
+    odd = with_tilt(base, TiltEstimate(tilt_deg=-84.0, horizon_row_px=2000.0, spread_deg=0.5, n_pairs=100,
+                                       reliable=True))
+    assert odd.mount.tilt_deg == CARD_MOUNT.tilt_deg and odd.sources["tilt_deg"] == "model card"
+    assert "no road camera's tilt" in odd.warnings[0]
