@@ -141,7 +141,7 @@ def small_gray_frames(path: str | Path, size: tuple[int, int]) -> Iterator[np.nd
         stream.thread_type = "AUTO"
         frames = _decoded(container, stream)
         first = next(frames, None)
-    if first is None or first.rotation:
+    if first is None or getattr(first, "rotation", 0):
         if container is not None:
             container.close()
         yield from (cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in gray_frames(path))

@@ -11,6 +11,7 @@ and ``out`` (folder). Both describe the videos of this call.
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -28,7 +29,8 @@ from pipeline.scoring import GpsInput, score_video
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts", ".m2ts", ".ts", ".webm", ".mpg", ".mpeg",
                   ".wmv", ".flv", ".3gp")
 GPS_SUFFIXES = (".gpx", ".nmea", ".nma", ".csv")
-#: The errors a bad video raises: recorded, and the batch goes on (VideoError is a ValueError).
+#: The errors a bad video raises, recorded as they read; any other is recorded with its type
+#: (and the batch goes on either way).
 VIDEO_FAILURES = (InputError, VideoError, ConfigError, OSError)
 
 
@@ -62,11 +64,21 @@ def find_videos(inputs: list[Path]) -> list[Path]:
 
 
 def sidecar_gps(video: Path, gps_dir: Path | None) -> Path | None:
-    """A track with the video's stem, in ``gps_dir`` if given, else beside the video."""
+    """A readable track with the video's stem, in ``gps_dir`` if given, else beside the
+    video. A same-stem file that is no track (say a phone's sensor export, ``x.csv``) is
+    passed over with a warning on stderr, so the video is still scored."""
+    from pipeline.gps import read_track
+
     where = gps_dir if gps_dir is not None else video.parent
     for suffix in GPS_SUFFIXES:
         for cand in (where / (video.stem + suffix), where / (video.stem + suffix.upper())):
             if cand.is_file():
+                try:
+                    read_track(cand)
+                except InputError as exc:
+                    print(f"warning: {video}: the file beside it is no GPS track, scored without one ({exc})",
+                          file=sys.stderr)
+                    continue
                 return cand
     return None
 
@@ -98,7 +110,9 @@ def summary_row(item: BatchItem, out: Path, res: dict | None, error: str) -> dic
     if res.get("complete"):
         steps = layout.SCORE_STEPS.read(folder)
         ev = pd.read_csv(layout.SCORE_EVENTS.at(folder))
+        calibration = json.loads(layout.SCORE_CALIBRATION.at(folder).read_text())
         row.update(status="already scored", duration_s=len(steps) / STEP_HZ,
+                   warnings=" | ".join(calibration["camera"]["warnings"]),
                    unknown_share=float((steps.label == layout.UNKNOWN).mean()) if len(steps) else 0.0)
     else:
         ev = res["events"]
@@ -134,8 +148,10 @@ def score_batch(items: list[BatchItem], out: Path, score_kwargs: dict, gps_offse
             gps = GpsInput(item.gps, gps_offset_s) if item.gps else None
             try:
                 res = score_video(item.video, out=out / item.name, gps=gps, progress=False, **score_kwargs)
-            except VIDEO_FAILURES as exc:
+            except Exception as exc:  # noqa: BLE001 - one video's failure, of any kind, must not stop the rest
                 error = " ".join(str(exc).split()) or type(exc).__name__
+                if not isinstance(exc, VIDEO_FAILURES):
+                    error = f"{type(exc).__name__}: {error}"
                 if str(item.video) not in error:
                     error = f"{item.video}: {error}"
                 print(f"error: {error}", file=sys.stderr)

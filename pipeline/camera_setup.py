@@ -87,24 +87,22 @@ SOURCE_KEYS = ("fov_h_deg", "lens", "camera_height_m", "tilt_deg", "lever_m")
 @dataclasses.dataclass(frozen=True)
 class CameraChoice:
     """The intrinsics (px, at the video's size) and mount a score uses, per value its
-    source, the values it had to assume (``guesses``: key -> (what, the option that says
-    it)) and ``notes`` (why an estimate was not made)."""
+    source, and the values it had to assume (``guesses``: key -> (what, the option that
+    says it)), an estimate that was refused among them with its reason."""
 
     intrinsics: Intrinsics
     mount: Mount
     sources: dict[str, str]
     guesses: dict[str, tuple[str, str]] = dataclasses.field(default_factory=dict)
-    notes: tuple[str, ...] = ()
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """One line naming every guess, then the notes."""
-        head = ()
-        if self.guesses:
-            what = [g for g, _ in self.guesses.values()]
-            head = ("camera not fully described: assumed " + ", ".join(what) + "; give "
-                    + ", ".join(o for _, o in self.guesses.values()),)
-        return head + self.notes
+        """One line naming every guess (none if nothing was guessed)."""
+        if not self.guesses:
+            return ()
+        what = [g for g, _ in self.guesses.values()]
+        return ("camera not fully described: assumed " + ", ".join(what) + "; give "
+                + ", ".join(o for _, o in self.guesses.values()),)
 
     def record(self) -> dict:
         """calibration.json's ``camera``: every value with its source. fov_h_deg is the
@@ -151,12 +149,14 @@ def choose_camera(opts: CameraOptions, info: VideoInfo, card_intrinsics: Intrins
         aspect = info.height / info.width
         fovy = math.degrees(2 * math.atan(math.tan(math.radians(opts.fov_deg) / 2) * aspect))
         k = Intrinsics.from_fov(info.width, info.height, fovy)
+    if opts.lens == "pinhole":
+        k = dataclasses.replace(k, k1=0.0, k2=0.0)
     if opts.k1 is not None or opts.k2 is not None:  # given coefficients replace the preset's
         k = dataclasses.replace(k, k1=opts.k1 if opts.k1 is not None else k.k1,
                                 k2=opts.k2 if opts.k2 is not None else (k.k2 if preset else 0.0))
     sources = {"fov_h_deg": GIVEN if opts.fov_deg is not None or preset else assumed,
                "lens": GIVEN if opts.lens is not None or opts.k1 is not None or opts.k2 is not None
-               else (DEFAULT if assumed == METADATA else assumed),
+               else (assumed if k is base and assumed != METADATA else DEFAULT),
                "lever_m": CARD}
     guesses = {}
     if sources["fov_h_deg"] not in (GIVEN, METADATA):
@@ -189,10 +189,6 @@ def with_tilt(choice: CameraChoice, estimate) -> CameraChoice:
         why = f"{estimate.tilt_deg:.0f} deg is no road camera's tilt ({lo:g} to {hi:g})"
     guess = (f"tilted {choice.mount.tilt_deg:.1f} deg down ({CARD}; not found from the video: {why})", "--tilt")
     return dataclasses.replace(choice, guesses={**choice.guesses, "tilt_deg": guess})
-
-
-def with_note(choice: CameraChoice, note: str) -> CameraChoice:
-    return dataclasses.replace(choice, notes=(*choice.notes, note))
 
 
 def height_factor(camera_speed: np.ndarray, gps_speed: np.ndarray, usable: np.ndarray,

@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from features.video import FPS_RANGE
 from pipeline.camera_setup import LENS_PRESETS, CameraOptions
 from pipeline.config import check_float
 from pipeline.io import InputError
@@ -47,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
     quiet = getattr(args, "quiet", False)
     threshold = None if args.threshold is None else check_float("--threshold", args.threshold, 0.01, 1.0)
     offset = check_float("--gps-offset", args.gps_offset, -86400.0, 86400.0)
+    if args.fps is not None and not FPS_RANGE[0] <= args.fps <= FPS_RANGE[1]:  # NaN fails too
+        raise InputError(f"--fps: {args.fps:g} Hz; give a rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] Hz")
     opts = CameraOptions(args.fov, args.k1, args.lens, args.camera_height, args.tilt, args.k2).check()
     kwargs = {"model_dir": args.model, "fps": args.fps, "force": args.force, "threshold": threshold,
               "camera_options": opts}

@@ -37,7 +37,6 @@ from pipeline.camera_setup import (
     height_factor,
     known_camera,
     with_height,
-    with_note,
     with_tilt,
 )
 from pipeline.card import ModelCard
@@ -279,9 +278,9 @@ def height_from_gps(choice: CameraChoice, motion: pd.DataFrame, acc: pd.DataFram
     cam_speed = to_steps(t_steps, acc.t.to_numpy(), np.where(acc.usable, acc.speed, np.nan))
     factor, why = height_factor(cam_speed, gps_speed, np.isfinite(cam_speed), 1 / STEP_HZ)
     if factor is None:
-        note = (f"camera height not estimated from GPS speed: {why}; assumed {choice.mount.height_m:.2f} m, "
-                "give --camera-height")
-        return with_note(choice, note), motion, False
+        guess = (f"{choice.mount.height_m:.2f} m high (model card; not found from GPS speed: {why})",
+                 "--camera-height")
+        return dataclasses.replace(choice, guesses={**choice.guesses, "camera_height_m": guess}), motion, False
     return with_height(choice, factor), scale_translation(motion, factor), True
 
 

@@ -265,3 +265,14 @@ def test_an_impossible_tilt_estimate_keeps_the_cards_tilt():
                                        reliable=True))
     assert odd.mount.tilt_deg == CARD_MOUNT.tilt_deg and odd.sources["tilt_deg"] == "model card"
     assert "no road camera's tilt" in odd.warnings[0]
+
+
+def test_a_same_stem_file_that_is_no_track_is_passed_over(drive_with_track, tmp_path, capsys):
+    video, _, _, _ = drive_with_track
+    clip = tmp_path / "clip.mp4"
+    shutil.copy(video, clip)
+    (tmp_path / "clip.csv").write_text("time,ax,ay,az\n0,0.1,0.2,9.8\n1,0.1,0.2,9.8\n")  # a phone's sensor export
+    out = tmp_path / "scored"
+    assert main(["-q", "score", str(clip), "--out", str(out), "--tilt", "5"]) == 0
+    assert "no GPS track" in capsys.readouterr().err
+    assert not (out / "map.png").exists() and pd.read_csv(out / "events.csv").lat.isna().all()
