@@ -4,8 +4,8 @@ Folders are searched recursively for video files. Each video is scored into OUT/
 `pipeline score` scores one (so a rerun skips what is done and redoes what is not), with
 its GPS track if one sits beside it with the same stem (A.gpx, A.nmea or A.csv) or in
 ``--gps DIR``. A video that fails is recorded in OUT/summary.csv with its error, and the
-others go on. OUT/events.geojson merges every video's positioned events, each with its ``video`` (path)
-and ``out`` (folder). Both describe the videos of this call.
+others go on. OUT/events.geojson merges every video's positioned events, each with its
+``video`` (path) and ``out`` (folder). Both describe the videos of this call.
 """
 
 from __future__ import annotations
@@ -127,7 +127,6 @@ def _checked(row: dict) -> dict:
     extra = set(row) - {c for c, _ in layout.BATCH_SUMMARY.columns}
     if extra:
         raise ValueError(f"summary row has columns the registry does not: {sorted(extra)}")
-    return row
     return row
 
 

@@ -127,8 +127,8 @@ def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool, came
     return motion, info, k, warnings
 
 
-def motion_acceleration(motion: pd.DataFrame, fps: float, mount: Mount, fy: float, card: ModelCard,
-                        ) -> tuple[pd.DataFrame, str | None]:
+def motion_acceleration(motion: pd.DataFrame, fps: float, mount: Mount, fy: float,
+                        card: ModelCard) -> tuple[pd.DataFrame, str | None]:
     """(acceleration with its usable mask, a quality warning or None) of a video's motion."""
     acc = acceleration(motion, fps, mount, card.calibration_obj(), fy=fy)
     acc = mask_unusable(acc, motion, card.quality)
