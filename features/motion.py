@@ -21,7 +21,8 @@ Two motion models:
   vertical acceleration in m/s^2 and the pitch rate in rad/s.
 
 Image coordinates are x right, y down (px) about the principal point; the camera is tilted
-down by ``tilt_deg``. Angles are right-handed about the car's axes: pitch > 0 is nose down.
+down by ``tilt_deg``, then turned about its own optical axis by ``roll_deg`` (right side down > 0).
+Angles are right-handed about the car's axes: pitch > 0 is nose down.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "8"
+MOTION_MODEL_VERSION = "9"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
@@ -80,12 +81,15 @@ class Intrinsics:
 
 @dataclass(frozen=True)
 class Mount:
-    """Where the camera sits: height above the road (m), downward tilt (deg), and how far
-    ahead of the pitch centre it is (m; used by the pitch-only acceleration term)."""
+    """Where the camera sits: height above the road (m), downward tilt (deg), how far
+    ahead of the pitch centre it is (m; used by the pitch-only acceleration term), and its
+    roll about its own optical axis after the tilt (deg; right side down > 0, so the picture
+    turns anticlockwise: sim.variety's convention)."""
 
     height_m: float = 1.5
     tilt_deg: float = 8.0
     lever_m: float = 2.4
+    roll_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -125,12 +129,21 @@ def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | 
 
 
 def road_rows(k: Intrinsics, mount: Mount, cfg: MotionConfig) -> tuple[float, float]:
-    """Image rows (px) bounding the road band s_min <= s <= s_max."""
+    """Image rows (px) bounding the road band s_min <= s <= s_max. A rolled camera sees
+    s vary along a row: the band's top moves down until s >= s_min across the whole width
+    (no point nears the horizon), its bottom stays (moving it too puts a hood in the band:
+    on bench_tilt's large-roll drives that raised the fit residual)."""
     b = math.radians(mount.tilt_deg)
     # s = u cos b + sin b with u = (y - cy) / fy
     def row(s):
         return k.cy + k.fy * (s - math.sin(b)) / math.cos(b)
-    return max(0.0, row(cfg.s_min)), min(float(k.height), row(cfg.s_max))
+    if mount.roll_deg == 0:
+        return max(0.0, row(cfg.s_min)), min(float(k.height), row(cfg.s_max))
+    # rolled: u = x sin r + y cos r (x, y normalised), so a row's u spans +-|sin r| x_edge
+    r = math.radians(mount.roll_deg)
+    x_edge = max(k.cx, k.width - k.cx) / k.fx
+    top = k.cy + k.fy * ((cfg.s_min - math.sin(b)) / math.cos(b) + abs(math.sin(r)) * x_edge) / math.cos(r)
+    return max(0.0, top), min(float(k.height), row(cfg.s_max))
 
 
 def _rot(axis: int, a: float) -> np.ndarray:
@@ -157,6 +170,8 @@ class RoadPlane:
     def __init__(self, points: np.ndarray, k: Intrinsics, mount: Mount):
         self.points, self.k, self.mount = np.asarray(points, dtype=float), k, mount
         self.r_cw = _rot(0, -math.radians(mount.tilt_deg)).T @ _WORLD_TO_LEVEL_CAMERA
+        if mount.roll_deg != 0:  # then about the tilted optical axis: the camera's x turns towards its y
+            self.r_cw = _rot(2, -math.radians(mount.roll_deg)) @ self.r_cw
         rays_c = np.column_stack([(self.points[:, 0] - k.cx) / k.fx, (self.points[:, 1] - k.cy) / k.fy,
                                   np.ones(len(self.points))])
         rays_w = rays_c @ self.r_cw  # rows: R_cw^T r

@@ -221,6 +221,60 @@ class PairMeasurer:
         return fit, vec, float(np.mean(self.misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))
 
 
+class MotionStream:
+    """The per-pair half of ``estimate_motion``, one frame at a time: ``push`` a frame and get
+    the row (``MOTION_COLUMNS``) of the pair it closes, or None for the first frame. Row
+    times are (i - 0.5) / fps for the i-th frame pushed; only the previous frame is kept.
+    ``pipeline score --live`` feeds it frames as they arrive."""
+
+    def __init__(self, fps: float, k: Intrinsics, mount: Mount, cfg: MotionConfig, flow: Callable | None = None,
+                 paper_flow: Callable | None = None):
+        self.k, self.cfg, self.fps, self.paper_flow = k, cfg, fps, paper_flow
+        self.road = RoadBand.of(k, mount, cfg)
+        self.full_pts = grid(k.width, k.height, cfg.grid_step_px)
+        self.pair = PairMeasurer(k, mount, cfg, flow, fps) if flow is not None else None
+        self.i, self.prev, self.prev_s, self.prev_tex = 0, None, None, np.nan
+
+    def push(self, frame: np.ndarray) -> tuple | None:
+        k, road, cfg, i = self.k, self.road, self.cfg, self.i
+        if frame.shape != (k.height, k.width):
+            raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
+                             f"are for {k.width}x{k.height}")
+        frame_s = quality.smooth(frame[road.top:road.bottom])
+        tex = quality.texture(frame_s[road.band])
+        row = None
+        if self.prev is not None:
+            if self.pair is not None:
+                fit, vec = self.pair.measure(self.prev, frame)
+                inliers = float(np.mean(self.pair.misses(fit, vec) < 3 * cfg.huber_px))  # NaN (failed fit): a miss
+                corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, vec)
+                p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
+            else:
+                p, sd = np.full(len(PARAMS), np.nan), np.full(len(PARAMS), np.nan)
+                resid, n, inliers, corr = np.nan, 0, np.nan, np.nan
+            d = float(np.nanmean(self.paper_flow(self.prev, frame, self.full_pts)[:, 1])) if self.paper_flow else np.nan
+            row = ((i - 0.5) / self.fps, d, *p, resid, n, inliers, min(self.prev_tex, tex), corr,
+                   p[_PITCH], p[_HEAVE], sd[_PITCH], sd[_HEAVE])
+        self.i, self.prev, self.prev_s, self.prev_tex = i + 1, frame, frame_s, tex
+        return row
+
+
+def finish_motion(rows: list[tuple], fps: float, cfg: MotionConfig, clock: FrameClock | None = None,
+                  smooth: bool = True) -> pd.DataFrame:
+    """The motion table of ``MotionStream`` rows: put on ``clock``'s ticks if given
+    (``features.timing.to_clock``), then pitch and heave smoothed (``cfg.smoother``; the raw
+    fits stay in pitch_fit and heave_fit)."""
+    motion = pd.DataFrame(rows, columns=MOTION_COLUMNS)
+    if clock is not None and len(motion):
+        motion = to_clock(motion, clock)
+    if smooth and cfg.smoother and len(motion) >= 3 and np.isfinite(motion.pitch_fit.to_numpy()).any():
+        for name in ("pitch", "heave"):
+            rate, rate_sd = smooth_rate(motion[f"{name}_fit"].to_numpy() * fps,
+                                        motion[f"{name}_sd"].to_numpy() * fps, fps)
+            motion[name], motion[f"{name}_sd"] = rate / fps, rate_sd / fps
+    return motion
+
+
 def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mount: Mount,
                     cfg: MotionConfig, flow: Callable | None = None, paper_flow: Callable | None = None,
                     progress: Callable[[int], None] | None = None, clock: FrameClock | None = None) -> pd.DataFrame:
@@ -238,38 +292,12 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     d_paper is the paper's grid-mean vertical flow (px) over the whole frame. Columns
     without their flow are NaN. texture (gray levels/px) is always measured. Only the
     previous frame is kept."""
-    road = RoadBand.of(k, mount, cfg)
-    top, bottom = road.top, road.bottom
-    full_pts = grid(k.width, k.height, cfg.grid_step_px)
-    pair = PairMeasurer(k, mount, cfg, flow, fps) if flow is not None else None
-    nan = np.full(len(PARAMS), np.nan)
-    rows, prev, prev_s, prev_tex = [], None, None, np.nan
-    for i, frame in enumerate(frames):
-        if frame.shape != (k.height, k.width):
-            raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
-                             f"are for {k.width}x{k.height}")
-        frame_s = quality.smooth(frame[top:bottom])
-        tex = quality.texture(frame_s[road.band])
-        if prev is not None:
-            if pair is not None:
-                fit, vec = pair.measure(prev, frame)
-                inliers = float(np.mean(pair.misses(fit, vec) < 3 * cfg.huber_px))  # NaN (failed fit): a miss
-                corr = quality.match_corr(prev_s, frame_s, road.crop_points, vec)
-                p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
-            else:
-                p, sd, resid, n, inliers, corr = nan, nan, np.nan, 0, np.nan, np.nan
-            d = float(np.nanmean(paper_flow(prev, frame, full_pts)[:, 1])) if paper_flow else np.nan
-            rows.append(((i - 0.5) / fps, d, *p, resid, n, inliers, min(prev_tex, tex), corr,
-                         p[_PITCH], p[_HEAVE], sd[_PITCH], sd[_HEAVE]))
+    stream = MotionStream(fps, k, mount, cfg, flow, paper_flow)
+    rows = []
+    for frame in frames:
+        row = stream.push(frame)
+        if row is not None:
+            rows.append(row)
             if progress:
                 progress(1)
-        prev, prev_s, prev_tex = frame, frame_s, tex
-    motion = pd.DataFrame(rows, columns=MOTION_COLUMNS)
-    if clock is not None and len(motion):
-        motion = to_clock(motion, clock)
-    if pair is not None and cfg.smoother and len(motion) >= 3:
-        for name in ("pitch", "heave"):
-            rate, rate_sd = smooth_rate(motion[f"{name}_fit"].to_numpy() * fps,
-                                        motion[f"{name}_sd"].to_numpy() * fps, fps)
-            motion[name], motion[f"{name}_sd"] = rate / fps, rate_sd / fps
-    return motion
+    return finish_motion(rows, fps, cfg, clock, smooth=flow is not None)

@@ -35,12 +35,13 @@ SCALE_GRID = np.array([1.0, 1.5, 2.2, 3.3, 5.0])
 
 def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float):
     """Kalman filter of the (rate, rate') model for G parameter sets at once.
-    z, r: (n,) measurement and its variance (NaN z = no measurement); q: (G,) process
-    noise densities, or (n, G) for one per step. Returns filtered means (n, G, 2),
+    z: (n,) measurement (NaN = none); r: its variance, (n,) or (n, G) for one per set; q: (G,)
+    process noise densities, or (n, G) for one per step. Returns filtered means (n, G, 2),
     covariances (n, G, 2, 2), the predicted ones, and each step's log-likelihood (n, G)."""
     n = z.size
     q = np.broadcast_to(q, (n, q.shape[-1]))
     g = q.shape[1]
+    r = r[:, None] if r.ndim == 1 else r
     f = np.array([[1.0, dt], [0.0, 1.0]])
     unit_q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     first = np.flatnonzero(np.isfinite(z))
@@ -50,8 +51,9 @@ def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float)
     # of 1e19 beside measurements of 1e-2 leaves nothing but rounding in the update).
     med = np.nanmedian(z) if first.size else 0.0
     spread = (1.4826 * np.nanmedian(np.abs(z - med))) ** 2 if first.size else 0.0
-    big = 1e2 * (spread + np.nanmedian(r) + 1e-12)
-    p = np.tile(np.diag([big, big * 1e2]), (g, 1, 1))
+    big = np.broadcast_to(1e2 * (spread + np.nanmedian(r, axis=0) + 1e-12), (g,))
+    p = np.zeros((g, 2, 2))
+    p[:, 0, 0], p[:, 1, 1] = big, big * 1e2
     xs, ps, xp, pp = (np.empty((n, g, 2)), np.empty((n, g, 2, 2)), np.empty((n, g, 2)), np.empty((n, g, 2, 2)))
     loglik = np.zeros((n, g))
     for k in range(n):
@@ -59,12 +61,13 @@ def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float)
             x = x @ f.T
             p = f @ p @ f.T + q[k][:, None, None] * unit_q
         xp[k], pp[k] = x, p
-        if np.isfinite(z[k]) and np.isfinite(r[k]):
-            s = p[:, 0, 0] + r[k]
+        rk = r[k]
+        if np.isfinite(z[k]) and np.isfinite(rk).all():
+            s = p[:, 0, 0] + rk
             nu = z[k] - x[:, 0]
             m2 = nu**2 / s
             inflate = np.maximum(1.0, np.sqrt(m2) / gate)  # beyond the gate: Huber's weight gate / |m|
-            s_eff = p[:, 0, 0] + r[k] * inflate
+            s_eff = p[:, 0, 0] + rk * inflate
             loglik[k] = -0.5 * (np.log(2 * np.pi * s) + np.minimum(m2, gate * (2 * np.sqrt(m2) - gate)))
             gain = p[:, :, 0] / s_eff[:, None]
             x = x + gain * nu[:, None]
@@ -72,7 +75,7 @@ def _filter(z: np.ndarray, r: np.ndarray, dt: float, q: np.ndarray, gate: float)
             # symmetric and positive however large an innovation or small a variance is.
             a = np.tile(np.eye(2), (g, 1, 1))
             a[:, :, 0] -= gain
-            p = a @ p @ a.transpose(0, 2, 1) + (r[k] * inflate)[:, None, None] * gain[:, :, None] * gain[:, None, :]
+            p = a @ p @ a.transpose(0, 2, 1) + (rk * inflate)[:, None, None] * gain[:, :, None] * gain[:, None, :]
         xs[k], ps[k] = x, p
     return xs, ps, xp, pp, loglik
 
@@ -106,7 +109,10 @@ def smooth_rate(z: np.ndarray, sd: np.ndarray, fps: float, gate: float = 6.0,
     z = np.where(ok, z, np.nan)
     dt = 1.0 / fps
     qs = Q_GRID * float(np.median(sd[ok])) ** 2 * fps**3
-    runs = {scale: _filter(z, (scale * sd) ** 2, dt, qs, gate)[4] for scale in SCALE_GRID}
+    # Every (scale, q) pair filtered in one pass: the loop over pairs costs what one set's does.
+    loglik_all = _filter(z, np.repeat((SCALE_GRID[None, :] * sd[:, None]) ** 2, qs.size, axis=1), dt,
+                         np.tile(qs, SCALE_GRID.size), gate)[4]
+    runs = {scale: loglik_all[:, i * qs.size:(i + 1) * qs.size] for i, scale in enumerate(SCALE_GRID)}
     scale = max(runs, key=lambda c: runs[c].sum(axis=0).max())
     loglik = runs[scale]
     # Local evidence for each q: its innovations' log-likelihood summed over the window.

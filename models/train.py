@@ -14,6 +14,7 @@ from torch.nn import functional as F
 
 from models.data import StepNormaliser, step_s, step_targets
 from models.network import Ensemble, StepNet
+from models.prediction import StepPrediction, iri_from_log  # StepPrediction: re-exported from here too
 
 SEVERITY_HUBER_CM = 1.0  # severity loss: quadratic below 1 cm of error, linear above
 LOG_IRI_HUBER = 0.25  # IRI loss on log(m/km): quadratic below 0.25 (about 28 %)
@@ -44,15 +45,6 @@ class TrainConfig:
     # factor drawn log-uniformly in [1 / (1 + gain_jitter), 1 + gain_jitter], so the network does
     # not lean on an amplitude the estimator's calibration gets wrong from one video to the next.
     gain_jitter: float = field(default=0.25, metadata={"range": (0.0, 3.0)})
-
-
-@dataclass
-class StepPrediction:
-    """Per-step outputs: class probabilities (T, K), severity (T,) cm >= 0, IRI (T,) m/km."""
-
-    probs: np.ndarray
-    severity_cm: np.ndarray
-    iri_m_km: np.ndarray
 
 
 @dataclass
@@ -90,7 +82,7 @@ def predict_steps(model: StepNet | Ensemble, norm: StepNormaliser, df: pd.DataFr
             probs[start:stop] = torch.softmax(logits[0, :, keep], dim=0).T.numpy()
             sev[start:stop], log_iri[start:stop] = s[0, keep].numpy(), r[0, keep].numpy()
     model.train(was_training)
-    return StepPrediction(probs, sev, np.exp(np.clip(log_iri, -5.0, 8.0)))  # an untrained head may say anything
+    return StepPrediction(probs, sev, iri_from_log(log_iri))
 
 
 def class_weights(y: torch.Tensor, n_classes: int, power: float) -> torch.Tensor:

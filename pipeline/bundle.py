@@ -16,6 +16,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -132,6 +133,21 @@ def install(model_dir: Path, install_to: Path) -> None:
             for a in INSTALLED:
                 atomic_write_bytes(rs.path(Path(a.path).name), a.at(model_dir).read_bytes())
     write_card(install_to)
+    export_bundled(install_to)
+
+
+def export_bundled(install_to: Path) -> None:
+    """The installed model's ONNX export beside it (score --runtime onnx), so it never goes
+    stale; without the [onnx] extra the old export is removed, and a warning says so."""
+    from pipeline.export import export_onnx
+
+    onnx = layout.ONNX_MODEL.at(install_to)
+    try:
+        export_onnx(install_to, onnx, force=True)
+    except InputError as exc:
+        for stale in (onnx, layout.onnx_card_path(onnx)):
+            stale.unlink(missing_ok=True)
+        print(f"warning: no ONNX export of the installed model ({exc})", file=sys.stderr)
 
 
 def write_card(model_dir: Path, shift: dict | None = None) -> Path:

@@ -1,12 +1,13 @@
 """The camera a score assumes, and where each value came from.
 
-A user may describe the camera (`score --fov --k1 --k2 --lens --camera-height --tilt`); what
-is not given is the model card's training camera (a guess, warned about), except that the
-tilt is estimated from the video (features.horizon: the focus of expansion lies on the
-horizon) and the camera height from GPS speed when a track is given: the road-plane fit measures every
-translation in units of the camera height (the flow depends on t / h only), so the camera's
-speed over the GPS speed is the assumed height over the true one. Every value used, and its
-source, goes to ``calibration.json``.
+A user may describe the camera (`score --fov --k1 --k2 --lens --camera-height --tilt --roll`);
+what is not given is the model card's training camera (a guess, warned about), except that the
+tilt and roll are estimated from the video (features.horizon: the focus of expansion lies on the
+horizon, and the road's inverse depth falls to zero along it) and the camera height from GPS
+speed when a track is given: the road-plane fit measures every translation in units of the
+camera height (the flow depends on t / h only), so the camera's speed over the GPS speed is the
+assumed height over the true one. Every value used, and its source, goes to
+``calibration.json``.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ GIVEN, ESTIMATED, CARD, DEFAULT, METADATA = "given", "estimated", "model card", 
 FILM_DIAGONAL_MM = 43.27
 #: deg: the tilts a road camera can have (--tilt's range); an estimate outside is refused.
 TILT_RANGE_DEG = (-30.0, 45.0)
+#: deg: the rolls a road camera can have (--roll's range; right side down > 0); likewise.
+ROLL_RANGE_DEG = (-20.0, 20.0)
 #: m/s: steps slower than this are left out of the height estimate (the forward flow is tiny).
 MIN_SPEED_MPS = 3.0
 #: s: the least moving, usable time the height estimate needs.
@@ -50,7 +53,7 @@ MAX_RATIO_SPREAD = 0.15
 class CameraOptions:
     """What the user said of the camera; None means not given. fov_deg is horizontal (deg),
     k1, k2 OpenCV's radial coefficients at the centre focal length, height_m above the road (m),
-    tilt_deg downward (deg)."""
+    tilt_deg downward (deg), roll_deg about the optical axis (deg, right side down > 0)."""
 
     fov_deg: float | None = None
     k1: float | None = None
@@ -58,6 +61,7 @@ class CameraOptions:
     height_m: float | None = None
     tilt_deg: float | None = None
     k2: float | None = None
+    roll_deg: float | None = None
 
     def check(self) -> CameraOptions:
         if self.fov_deg is not None:
@@ -70,6 +74,8 @@ class CameraOptions:
             check_float("--camera-height", self.height_m, 0.2, 5.0)
         if self.tilt_deg is not None:
             check_float("--tilt", self.tilt_deg, *TILT_RANGE_DEG)
+        if self.roll_deg is not None:
+            check_float("--roll", self.roll_deg, *ROLL_RANGE_DEG)
         if self.lens is not None and self.lens not in LENS_PRESETS:
             raise InputError(f"--lens: {self.lens!r} is not a preset; choose from {', '.join(LENS_PRESETS)}")
         return self
@@ -81,7 +87,7 @@ def known_camera(intrinsics: Intrinsics, mount: Mount) -> CameraChoice:
 
 
 #: The values whose source calibration.json records.
-SOURCE_KEYS = ("fov_h_deg", "lens", "camera_height_m", "tilt_deg", "lever_m")
+SOURCE_KEYS = ("fov_h_deg", "lens", "camera_height_m", "tilt_deg", "lever_m", "roll_deg")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,13 +110,23 @@ class CameraChoice:
         return ("camera not fully described: assumed " + ", ".join(what) + "; give "
                 + ", ".join(o for _, o in self.guesses.values()),)
 
+    @property
+    def given_roll(self) -> float | None:
+        """The roll (deg) if the user gave it (the tilt estimate then uses it), else None."""
+        return self.mount.roll_deg if self.sources.get("roll_deg") == GIVEN else None
+
+    @property
+    def from_video(self) -> bool:
+        """Whether the tilt or the roll is left to the video (features.horizon; ``with_tilt``)."""
+        return self.sources.get("tilt_deg") != GIVEN or self.sources.get("roll_deg") != GIVEN
+
     def record(self) -> dict:
         """calibration.json's ``camera``: every value with its source. fov_h_deg is the
         pinhole field of view at the centre focal length (a wide lens sees more at its edges)."""
         k, m = self.intrinsics, self.mount
         values = {"fov_h_deg": _hfov(k), "fov_v_deg": math.degrees(2 * math.atan(k.height / 2 / k.fy)),
                   "k1": k.k1, "k2": k.k2, "camera_height_m": m.height_m, "tilt_deg": m.tilt_deg,
-                  "lever_m": m.lever_m}
+                  "lever_m": m.lever_m, "roll_deg": m.roll_deg}
         return {"image_px": [k.width, k.height], "fx_px": k.fx, "fy_px": k.fy,
                 **{n: {"value": round(float(v), 4), "source": self.sources[_SOURCE_KEY.get(n, n)]}
                    for n, v in values.items()},
@@ -129,7 +145,7 @@ def choose_camera(opts: CameraOptions, info: VideoInfo, card_intrinsics: Intrins
     """The camera for a video of ``info``'s size: the given values; else the field of view
     of the container's 35 mm-equivalent focal length (mm) if it has one; else the card's
     (its intrinsics rescaled if the video has their shape, else a default pinhole). The
-    tilt and, with ``gps``, the height are left to be estimated (``with_tilt``,
+    tilt, roll and, with ``gps``, the height are left to be estimated (``with_tilt``,
     ``with_height``); until then they are the card's."""
     base = intrinsics_for(info, card_intrinsics, strict=False)
     same_shape = abs(info.height - card_intrinsics.height * info.width / card_intrinsics.width) <= 1
@@ -174,21 +190,39 @@ def choose_camera(opts: CameraOptions, info: VideoInfo, card_intrinsics: Intrins
         mount, sources["tilt_deg"] = dataclasses.replace(mount, tilt_deg=opts.tilt_deg), GIVEN
     else:
         sources["tilt_deg"] = CARD
+    if opts.roll_deg is not None:
+        mount, sources["roll_deg"] = dataclasses.replace(mount, roll_deg=opts.roll_deg), GIVEN
+    else:
+        sources["roll_deg"] = CARD
     return CameraChoice(k, mount, sources, guesses)
 
 
 def with_tilt(choice: CameraChoice, estimate) -> CameraChoice:
-    """The choice with the tilt estimated from the video (features.horizon.TiltEstimate), or,
-    if the estimate is unreliable, the card's tilt named as a guess with the reason."""
-    why = estimate.why
-    if estimate.reliable:
-        lo, hi = TILT_RANGE_DEG
-        if lo <= estimate.tilt_deg <= hi:
-            mount = dataclasses.replace(choice.mount, tilt_deg=float(estimate.tilt_deg))
-            return dataclasses.replace(choice, mount=mount, sources={**choice.sources, "tilt_deg": ESTIMATED})
-        why = f"{estimate.tilt_deg:.0f} deg is no road camera's tilt ({lo:g} to {hi:g})"
-    guess = (f"tilted {choice.mount.tilt_deg:.1f} deg down ({CARD}; not found from the video: {why})", "--tilt")
-    return dataclasses.replace(choice, guesses={**choice.guesses, "tilt_deg": guess})
+    """The choice with the tilt and roll estimated from the video (features.horizon.TiltEstimate)
+    where they were not given, or, where an estimate is unreliable, the card's value named as a
+    guess with the reason."""
+    if choice.sources.get("tilt_deg") != GIVEN:
+        choice = _with_estimate(choice, "tilt_deg", estimate.tilt_deg, estimate.reliable, estimate.why,
+                                TILT_RANGE_DEG, "tilt", f"tilted {choice.mount.tilt_deg:.1f} deg down", "--tilt")
+    if choice.sources.get("roll_deg", GIVEN) != GIVEN:
+        roll = getattr(estimate, "roll_deg", math.nan)
+        choice = _with_estimate(choice, "roll_deg", roll, getattr(estimate, "roll_reliable", False),
+                                getattr(estimate, "roll_why", "not estimated"), ROLL_RANGE_DEG, "roll",
+                                f"rolled {choice.mount.roll_deg:.1f} deg", "--roll")
+    return choice
+
+
+def _with_estimate(choice: CameraChoice, key: str, value: float, reliable: bool, why: str,
+                   limits: tuple[float, float], what: str, card_value: str, option: str) -> CameraChoice:
+    """The choice with mount field ``key`` estimated, or the card's named as a guess with the reason."""
+    if reliable:
+        lo, hi = limits
+        if lo <= value <= hi:
+            mount = dataclasses.replace(choice.mount, **{key: float(value)})
+            return dataclasses.replace(choice, mount=mount, sources={**choice.sources, key: ESTIMATED})
+        why = f"{value:.0f} deg is no road camera's {what} ({lo:g} to {hi:g})"
+    guess = (f"{card_value} ({CARD}; not found from the video: {why})", option)
+    return dataclasses.replace(choice, guesses={**choice.guesses, key: guess})
 
 
 def height_factor(camera_speed: np.ndarray, gps_speed: np.ndarray, usable: np.ndarray,

@@ -21,7 +21,7 @@ from pipeline.executor import ExecutorError
 from pipeline.io import InputError
 from pipeline.layout import package_version
 
-VERBS = ("demo", "generate", "features", "train", "bundle", "score", "evaluate", "inspect_drive", "validate")
+VERBS = ("demo", "generate", "features", "train", "bundle", "export", "score", "evaluate", "inspect_drive", "validate")
 QUIET_FLAGS = ("-q", "--quiet")
 
 DESCRIPTION = "roadvib: simulated drives, camera-based road vibration, and a road-defect detector."

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -195,8 +196,11 @@ def intrinsics_of(row) -> Intrinsics:
 
 
 def mount_of(row) -> Mount:
-    """A camera mount from a manifest row (or any object with the cam_* fields)."""
-    return Mount(height_m=float(row.cam_height_m), tilt_deg=float(row.cam_tilt_deg), lever_m=float(row.cam_lever_m))
+    """A camera mount from a manifest row (or any object with the cam_* fields); a row
+    without cam_roll_deg (older manifests) or with it missing is a level camera."""
+    roll = float(getattr(row, "cam_roll_deg", 0.0))
+    return Mount(height_m=float(row.cam_height_m), tilt_deg=float(row.cam_tilt_deg), lever_m=float(row.cam_lever_m),
+                 roll_deg=roll if math.isfinite(roll) else 0.0)
 
 
 def video_fingerprint(path: Path) -> dict:

@@ -161,6 +161,19 @@ METRICS = Artifact("metrics", "metrics.json", "metrics/1")
 TRAIN_CONFIG = Artifact("train_config", "config.json")
 CONFUSION = Artifact("confusion", "confusion.png")
 MODEL_FILES = (MODEL, IMU_MODEL, METRICS, TRAIN_CONFIG, CONFUSION)
+#: The camera net exported by `pipeline export` (score --runtime onnx) and its card beside it:
+#: the checkpoint's card, normaliser and classes, the net's radius, the checkpoint's and the
+#: ONNX file's sha256, the opset. An export named X.onnx has its card in X.card.json.
+ONNX_MODEL = Artifact("onnx_model", "model.onnx")
+ONNX_CARD = Artifact("onnx_card", "model.card.json")  # its schema: models.onnx_runtime.CARD_SCHEMA
+
+
+def onnx_card_path(onnx: Path) -> Path:
+    """The card JSON beside an exported ONNX file: ``<stem>.card.json``."""
+    onnx = Path(onnx)
+    return onnx.with_name(f"{onnx.stem}.card.json")
+
+
 #: The default model `score` and `evaluate` use without --model: a model folder shipped in
 #: the package (its card beside it as CARD.md), built by `pipeline bundle`.
 BUNDLED_MODEL_DIR = Path(__file__).resolve().parent / "bundled"
@@ -194,6 +207,12 @@ SCORE_EVENTS_GEOJSON = Artifact("score_events_geojson", "events.geojson")
 SCORE_TRACK_GEOJSON = Artifact("score_track_geojson", "track.geojson")
 SCORE_MAP = Artifact("score_map", "map.png")
 SCORE_GPS_FILES = (SCORE_EVENTS_GEOJSON, SCORE_TRACK_GEOJSON, SCORE_MAP)
+# `score --live` (pipeline.live), written when the run stops: the score's files over what was
+# seen (events.csv holds the events as they were decided live), every JSON line printed, and
+# the run's record (source, frames read and dropped, latency, why it ended).
+LIVE_EVENTS_JSONL = Artifact("live_events", "events.jsonl")
+LIVE_RECORD = Artifact("live_record", "live.json", "live_run/1")
+LIVE_FILES = (*SCORE_FILES, LIVE_EVENTS_JSONL, LIVE_RECORD)
 
 # --- a batch score folder (pipeline score A B DIR --out OUT): OUT/<name>/ per video ---
 BATCH_SUMMARY = Artifact("batch_summary", "summary.csv", "", _cols(

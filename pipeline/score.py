@@ -22,7 +22,7 @@ from pipeline.scoring import GPS_OUTPUTS, OUTPUTS, GpsInput, score_video
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("score", help="score drive videos for bumps, potholes and rough road")
-    p.add_argument("video", type=Path, nargs="+",
+    p.add_argument("video", type=Path, nargs="*",
                    help="a video OpenCV or PyAV reads; several videos or folders are scored one folder each")
     p.add_argument("--model", type=Path, help="model folder from `pipeline train` (default: the bundled model)")
     p.add_argument("--out", required=True, type=Path, help="folder for the results (created if missing)")
@@ -40,7 +40,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera-height", type=float, help="camera height above the road (m); default: estimated "
                    "from GPS speed with --gps, else the model card's")
     p.add_argument("--tilt", type=float, help="camera tilt below the horizon (deg); default: the model card's")
+    p.add_argument("--roll", type=float, help="camera roll about its optical axis (deg, right side down > 0); "
+                   "default: found from the video")
     p.add_argument("--force", action="store_true", help="replace an earlier result in --out")
+    p.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
+                   help="run the net with torch, or with onnxruntime on an export (`pipeline export`; --model: "
+                   "the .onnx file or its folder, default the bundled model.onnx)")
+    p.add_argument("--live", metavar="SOURCE",
+                   help="score as frames arrive, printing each event as a JSON line: a camera index (0), a device "
+                   "(/dev/video0), a stream URL (rtsp://, http://, udp://...) or a file; stop with Ctrl-C")
+    p.add_argument("--realtime", action="store_true", help="with --live FILE: read the file at its own frame rate")
+    p.add_argument("--gps-live", metavar="NMEA", help="with --live: a live NMEA source for the events' positions, "
+                   "tcp://HOST:PORT or a serial device, named pipe or growing file")
+    p.add_argument("--lag", type=float, help="with --live: seconds of video after a crossing before its event is "
+                   "decided (default 0.6; longer lets the network see more of the road after it)")
     p.set_defaults(run=run)
 
 
@@ -50,9 +63,18 @@ def run(args: argparse.Namespace) -> int:
     offset = check_float("--gps-offset", args.gps_offset, -86400.0, 86400.0)
     if args.fps is not None and not FPS_RANGE[0] <= args.fps <= FPS_RANGE[1]:  # NaN fails too
         raise InputError(f"--fps: {args.fps:g} Hz; give a rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] Hz")
-    opts = CameraOptions(args.fov, args.k1, args.lens, args.camera_height, args.tilt, args.k2).check()
+    opts = CameraOptions(args.fov, args.k1, args.lens, args.camera_height, args.tilt, args.k2, args.roll).check()
     kwargs = {"model_dir": args.model, "fps": args.fps, "force": args.force, "threshold": threshold,
-              "camera_options": opts}
+              "camera_options": opts, "runtime": args.runtime}
+    if args.live is not None:
+        from pipeline.live_score import run_live
+
+        return run_live(args, opts, threshold, offset, quiet)
+    for flag, value in (("--realtime", args.realtime), ("--lag", args.lag), ("--gps-live", args.gps_live)):
+        if value is not None and value is not False:
+            raise InputError(f"{flag}: only with --live")
+    if not args.video:
+        raise InputError("score: give a video, several videos or a folder, or --live SOURCE")
     if len(args.video) > 1 or args.video[0].is_dir():
         return run_batch(args, kwargs, offset, quiet)
     track = args.gps
@@ -86,7 +108,7 @@ def run_batch(args: argparse.Namespace, kwargs: dict, offset: float, quiet: bool
 
     if args.gps is not None and not args.gps.is_dir():
         raise InputError(f"--gps {args.gps}: with several videos, --gps names a folder of tracks named as the videos")
-    load_model(args.model)  # a bad model is one error before any video, not one per video
+    load_model(args.model, args.runtime)  # a bad model is one error before any video, not one per video
     items = plan_batch(args.video, args.gps)
     summary = score_batch(items, args.out, kwargs, offset, progress=not quiet)
     failed = summary[summary.status == "failed"]

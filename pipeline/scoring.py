@@ -25,9 +25,8 @@ from features.quality import mask_unusable, quality_summary
 from features.steps import FRONT_HALF_S, MIN_USABLE, STEP_HZ, camera_steps, step_times, to_steps
 from features.timing import MAX_BRIDGE
 from features.video import VideoError, VideoInfo, focal_length_35mm, probe
-from models import checkpoint
 from models.events import EventRules, defect_events, rough_stretches
-from models.train import StepPrediction, predict_steps
+from models.prediction import StepPrediction
 from pipeline import layout
 from pipeline.camera_setup import (
     GIVEN,
@@ -59,33 +58,68 @@ class CameraSpec:
     mount: Mount
 
 
+#: How `score` runs the net: torch on the checkpoint, or onnxruntime on its export (no torch).
+RUNTIMES = ("torch", "onnx")
+
+
 @dataclasses.dataclass
 class LoadedModel:
-    net: object
+    net: object  # torch: the StepNet or Ensemble; onnx: a models.onnx_runtime.OnnxStepNet
     normaliser: object
     card: ModelCard
-    path: Path
+    path: Path  # the checkpoint, or the .onnx file
+    runtime: str = "torch"
+
+    def predict(self, steps: pd.DataFrame) -> StepPrediction:
+        """Per-step class probabilities, severity and IRI of a step table, by either runtime."""
+        if self.runtime == "onnx":
+            return self.net.predict(steps)
+        from models.train import predict_steps
+
+        return predict_steps(self.net, self.normaliser, steps)
 
 
-def load_model(model_dir: Path | None) -> LoadedModel:
+def load_model(model_dir: Path | None, runtime: str = "torch") -> LoadedModel:
     """The camera model of ``model_dir`` (None: the bundled default) and its checked card,
-    or one InputError line."""
-    if model_dir is None:
-        model_dir = layout.BUNDLED_MODEL_DIR
-        if not layout.MODEL.at(model_dir).is_file():
-            raise InputError(f"{model_dir}: this install has no bundled model; build it with `pipeline bundle` "
-                             "or pass --model")
-    path = layout.MODEL.at(Path(model_dir))
+    or one InputError line. ``runtime`` "onnx": ``model_dir`` is the exported .onnx file or a
+    folder holding model.onnx (pipeline.export.open_onnx), run without torch."""
+    if runtime not in RUNTIMES:
+        raise InputError(f"--runtime {runtime}: choose one of {', '.join(RUNTIMES)}")
+    if runtime == "onnx":
+        from pipeline.export import open_onnx
+
+        net, payload, path = open_onnx(model_dir)
+        norm = net.normaliser
+    else:
+        if model_dir is None:
+            model_dir = layout.BUNDLED_MODEL_DIR
+            if not layout.MODEL.at(model_dir).is_file():
+                raise InputError(f"{model_dir}: this install has no bundled model; build it with `pipeline bundle` "
+                                 "or pass --model")
+        path = layout.MODEL.at(Path(model_dir))
+        net, norm, payload = load_checkpoint(path)
+    return LoadedModel(net, norm, camera_card(payload, norm, path), path, runtime)
+
+
+def load_checkpoint(path: Path) -> tuple:
+    """(net, normaliser, payload) of a torch checkpoint, or one InputError line."""
+    from models import checkpoint
+
     try:
-        net, norm, payload = checkpoint.load(path)
+        return checkpoint.load(path)
     except checkpoint.CheckpointError as exc:
         raise InputError(str(exc)) from None
+
+
+def camera_card(payload: dict, norm, path: Path) -> ModelCard:
+    """The checked card of a model's metadata: a camera model whose inputs are its normaliser's."""
     card = ModelCard.from_dict(payload.get("card"), path)
     if card.inputs_from != "camera":
-        raise InputError(f"{path}: a model of {card.inputs_from} features cannot score a video")
+        raise InputError(f"{path}: a model of {card.inputs_from} features cannot score a video; "
+                         "use the camera model (model.pt)")
     if list(norm.channels) != list(card.channels):
         raise InputError(f"{path}: the card's input columns differ from the network's; retrain with `pipeline train`")
-    return LoadedModel(net, norm, card, path)
+    return card
 
 
 #: s: the shortest video a score reads (the network needs some context around a step).
@@ -146,7 +180,7 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     steps = camera_steps(acc, motion, duration_s, fps)
     if len(steps) < 2:
         raise VideoError(f"{name}: {duration_s:.2f} s is shorter than the {MIN_SCORE_S:g} s a score needs")
-    pred = predict_steps(model.net, model.normaliser, steps)
+    pred = model.predict(steps)
     usable = steps.usable.to_numpy() >= MIN_USABLE
     probs = np.where(usable[:, None], pred.probs, np.nan)
     t, speed = steps.t.to_numpy(), steps.speed.to_numpy()
@@ -203,16 +237,18 @@ class GpsInput:
 
 def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | None = None, progress: bool = True,
                 force: bool = False, camera: CameraSpec | None = None, threshold: float | None = None,
-                camera_options: CameraOptions | None = None, gps: GpsInput | None = None) -> dict:
+                camera_options: CameraOptions | None = None, gps: GpsInput | None = None,
+                runtime: str = "torch") -> dict:
     """Score ``video`` into ``out`` with the model of ``model_dir`` (None: the bundled one);
     ``threshold`` replaces the card's least defect probability for an event. The camera is
     ``camera`` if known exactly, else ``camera_options`` completed from the card (and its
     height from GPS speed when ``gps`` is given and no height is). With ``gps`` the events
     get positions and the GeoJSON files and map are written too. A truncated video is scored
     as far as it decodes (``warnings`` says so). The model, the video, the track and the
-    output folder are all checked before the video is streamed."""
+    output folder are all checked before the video is streamed. ``runtime`` "onnx" runs the
+    exported net of ``model_dir`` (a .onnx file or a folder holding model.onnx) without torch."""
     video, out = Path(video), Path(out)
-    model = load_model(model_dir)
+    model = load_model(model_dir, runtime)
     rules = model.card.rules if threshold is None else dataclasses.replace(model.card.rules, threshold=threshold)
     info = probe(video, fps)
     _check_length(video, info)
@@ -225,14 +261,18 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
     identity = json.dumps({"video": file_sha256(video), "model": file_sha256(model.path), "fps": fps,
                            "camera": dataclasses.asdict(choice), "rules": dataclasses.asdict(rules),
                            "gps": None if gps is None else {"sha256": file_sha256(gps.path), "offset_s": gps.offset_s},
-                           "version": layout.package_version()}, sort_keys=True, default=str)
+                           "version": layout.package_version(),
+                           **({} if runtime == "torch" else  # "model" is then the .onnx file's sha256
+                              {"runtime": runtime, "onnx_card": file_sha256(layout.onnx_card_path(model.path))})},
+                          sort_keys=True, default=str)
     names = OUTPUTS + (GPS_OUTPUTS if gps is not None else ())
     with ResultSet(out, names, identity, force) as rs:
         if rs.complete:
             return {"video": str(video), "complete": True, "out": str(out)}
         t0 = time.perf_counter()
-        if choice.sources["tilt_deg"] != GIVEN:
-            choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion))
+        if choice.from_video:
+            choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion,
+                                                       choice.given_roll))
         motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
         duration = (len(motion) + 1) / info.fps
         acc, line = motion_acceleration(motion, info.fps, choice.mount, k.fy, model.card)
@@ -262,12 +302,13 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             "model": str(model.path), "camera": choice.record(), "gps": calibration["gps"]}
 
 
-def tilt_from_video(video: Path, k: Intrinsics, fps: float, motion_cfg) -> TiltEstimate:
-    """The camera tilt from the video's first seconds of driving (features.horizon), on the
-    frames the estimator sees (undistorted, at the working size)."""
+def tilt_from_video(video: Path, k: Intrinsics, fps: float, motion_cfg, roll_deg: float | None = None) -> TiltEstimate:
+    """The camera tilt and roll from the video's first seconds of driving (features.horizon),
+    on the frames the estimator sees (undistorted, at the working size); the tilt with
+    ``roll_deg`` (deg) if given."""
     pinhole = working_intrinsics(k, motion_cfg)
     with contextlib.closing(working_frames(video, k, pinhole)) as frames:
-        return estimate_tilt(frames, pinhole, fps)
+        return estimate_tilt(frames, pinhole, fps, roll_deg=roll_deg)
 
 
 def height_from_gps(choice: CameraChoice, motion: pd.DataFrame, acc: pd.DataFrame, gps_speed: np.ndarray,

@@ -58,9 +58,9 @@ def test_score_rebuilds_a_non_default_estimator_from_the_card(trained, tmp_path)
     assert card.motion.grid_step_px == 12 and card.motion.s_max == 0.30
     test = pd.read_parquet(layout.DRIVES.at(data)).query("split == 'test'").drive_id.iloc[0]
     out = tmp_path / "scored"
-    # The card's tilt given, as the features stage used it (score would otherwise estimate it).
+    # The card's tilt and roll given, as the features stage used them (score would otherwise estimate them).
     assert main(["score", str(layout.drive_dir(data, test) / "video.mp4"), "--model", str(model),
-                 "--out", str(out), "--tilt", repr(card.mount.tilt_deg)]) == 0
+                 "--out", str(out), "--tilt", repr(card.mount.tilt_deg), "--roll", repr(card.mount.roll_deg)]) == 0
     scored = pd.read_parquet(layout.SCORE_ACCEL.at(out))
     featured = layout.ACCEL.read(data, method="dis", drive_id=test)
     # The same video through the same settings: the same acceleration, sample for sample.

@@ -40,7 +40,7 @@ def test_every_verb_parser_shows_defaults():
     parser = build_parser()
     verbs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
     assert set(verbs) == {"demo", "generate", "features", "train", "bundle", "score", "evaluate", "inspect",
-                          "validate"}
+                          "validate", "export"}
     assert all(p.formatter_class is HelpFormatter for p in verbs.values())
 
 

@@ -92,9 +92,10 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"
     direct = tmp_path / "direct"
-    tilt = pd.read_parquet(layout.DRIVES.at(featured_tiny)).set_index("drive_id").loc[did].cam_tilt_deg
+    row = pd.read_parquet(layout.DRIVES.at(featured_tiny)).set_index("drive_id").loc[did]
     assert main(["-q", "score", str(layout.drive_dir(featured_tiny, did) / "video.mp4"), "--model", str(model),
-                 "--out", str(direct), "--tilt", repr(float(tilt))]) == 0  # evaluate knows the drive's tilt
+                 "--out", str(direct), "--tilt", repr(float(row.cam_tilt_deg)),
+                 "--roll", repr(float(row.cam_roll_deg))]) == 0  # evaluate knows the drive's tilt and roll
     pd.testing.assert_frame_equal(layout.SCORE_STEPS.read(direct),
                                   layout.SCORE_STEPS.read(out / layout.EVAL_DRIVE.format(drive_id=did)))
 

@@ -23,13 +23,17 @@ def _texture(seed: int = 0) -> np.ndarray:
     return 255 * (tex - tex.min()) / np.ptp(tex)
 
 
-def render(tilt_deg: float, n: int, step_m: float, height_m: float = 1.4, cell_m: float = 0.02) -> list[np.ndarray]:
-    """Frames of a ground plane (z = 0) seen from ``height_m`` by a camera tilted down ``tilt_deg``
-    driving forward ``step_m`` per frame; the sky above the horizon is flat grey."""
+def render(tilt_deg: float, n: int, step_m: float, height_m: float = 1.4, cell_m: float = 0.02,
+           roll_deg: float = 0.0) -> list[np.ndarray]:
+    """Frames of a ground plane (z = 0) seen from ``height_m`` by a camera tilted down ``tilt_deg``,
+    then rolled ``roll_deg`` about its optical axis (right side down > 0), driving forward
+    ``step_m`` per frame; the sky above the horizon is flat grey."""
     tex = _texture()
-    b = math.radians(tilt_deg)
+    b, r = math.radians(tilt_deg), math.radians(roll_deg)
     y, x = np.mgrid[0:K.height, 0:K.width].astype(np.float64) + 0.5
-    dx, dy = (x - K.cx) / K.fx, (y - K.cy) / K.fy
+    xr, yr = (x - K.cx) / K.fx, (y - K.cy) / K.fy
+    # the rolled camera's x axis points right and down in the unrolled one by r
+    dx, dy = math.cos(r) * xr - math.sin(r) * yr, math.sin(r) * xr + math.cos(r) * yr
     fwd = math.cos(b) - dy * math.sin(b)
     down = dy * math.cos(b) + math.sin(b)
     ground = down > 1e-3
@@ -76,3 +80,22 @@ def test_wrong_frame_size_and_fps_are_errors():
         estimate_tilt([np.zeros((10, 10), np.uint8)] * 3, K, FPS)
     with pytest.raises(ValueError, match="fps"):
         estimate_tilt([], K, 0.0)
+
+
+@pytest.mark.parametrize("tilt, roll", [(8.0, 6.0), (4.0, -3.0)])
+def test_roll_and_tilt_of_a_rolled_ground_plane(tilt, roll):
+    est = estimate_tilt(render(tilt, 41, 0.25, roll_deg=roll), K, FPS, TiltConfig(seconds=4.0, min_pairs=20))
+    assert est.reliable and est.roll_reliable, (est.why, est.roll_why)
+    assert abs(est.roll_deg - roll) < 0.5
+    assert est.roll_used_deg == est.roll_deg
+    assert abs(est.tilt_deg - tilt) < 0.5
+    # A roll given is the one the tilt uses.
+    given = estimate_tilt(render(tilt, 41, 0.25, roll_deg=roll), K, FPS, TiltConfig(seconds=4.0, min_pairs=20),
+                          roll_deg=roll)
+    assert given.roll_used_deg == roll and abs(given.tilt_deg - tilt) < 0.5
+
+
+def test_level_ground_plane_has_no_roll():
+    est = estimate_tilt(render(6.0, 41, 0.25), K, FPS, TiltConfig(seconds=4.0, min_pairs=20))
+    assert est.roll_reliable, est.roll_why
+    assert abs(est.roll_deg) < 0.3

@@ -21,7 +21,8 @@ def loaded_after_help(verb):
 def test_a_verb_imports_only_its_own_stack():
     assert loaded_after_help("generate")["torch"] is False
     # scipy (~60 MB resident) serves only the IMU side; the camera path is numpy.
-    assert loaded_after_help("score") == {"torch": True, "mujoco": False, "scipy": False}
+    # torch loads only when a torch model is (score --runtime onnx never loads it).
+    assert loaded_after_help("score") == {"torch": False, "mujoco": False, "scipy": False}
 
 
 def test_chunked_window_features_equal_one_pass():

@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 TEXT = (ROOT / "README.md").read_text(encoding="utf-8")
 FENCE = re.compile(r"^```(\w*)[ \t]*\n(.*?)^```[ \t]*$", re.S | re.M)
 ARTIFACTS = [v for v in vars(layout).values() if isinstance(v, layout.Artifact)]
-INSTALL = "python3 -m venv .venv && . .venv/bin/activate && pip install -e '.[dev]' && pipeline demo --out runs/demo"
+INSTALL = ("python3 -m venv .venv && . .venv/bin/activate && pip install -e '.[dev,onnx]' && "
+           "pipeline demo --out runs/demo")
 CPU_TORCH = "--index-url https://download.pytorch.org/whl/cpu"
 
 
@@ -178,7 +179,7 @@ def test_quick_start_is_the_one_ci_runs():
     cpu = next(b for b in bash if CPU_TORCH in b)
     assert cpu.index(CPU_TORCH) < cpu.index("pip install -e '.[dev]'")  # torch first, then roadvib
     ci = (ROOT / ".ci" / "run").read_text()
-    assert "pip install -q -e '.[dev]'" in ci and "python -m pytest -q" in ci
+    assert "pip install -q -e '.[dev,onnx]'" in ci and "python -m pytest -q" in ci
     assert "`.ci/run`" in TEXT
 
 
