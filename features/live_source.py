@@ -151,8 +151,8 @@ class LiveSource:
                 if self.realtime:  # a recording standing in for a camera
                     wall0 = arrival if wall0 is None else wall0
                     wait = wall0 + (t - t0) - arrival
-                    if wait > 0:
-                        time.sleep(wait)
+                    if wait > 0 and self._stop.wait(wait):
+                        break
                     arrival = time.monotonic()
                 image = self._to_array(raw, size)
                 if transform is not None:

@@ -204,11 +204,9 @@ def with_tilt(choice: CameraChoice, estimate) -> CameraChoice:
     if choice.sources.get("tilt_deg") != GIVEN:
         choice = _with_estimate(choice, "tilt_deg", estimate.tilt_deg, estimate.reliable, estimate.why,
                                 TILT_RANGE_DEG, "tilt", f"tilted {choice.mount.tilt_deg:.1f} deg down", "--tilt")
-    if choice.sources.get("roll_deg", GIVEN) != GIVEN:
-        roll = getattr(estimate, "roll_deg", math.nan)
-        choice = _with_estimate(choice, "roll_deg", roll, getattr(estimate, "roll_reliable", False),
-                                getattr(estimate, "roll_why", "not estimated"), ROLL_RANGE_DEG, "roll",
-                                f"rolled {choice.mount.roll_deg:.1f} deg", "--roll")
+    if choice.sources.get("roll_deg") != GIVEN:
+        choice = _with_estimate(choice, "roll_deg", estimate.roll_deg, estimate.roll_reliable, estimate.roll_why,
+                                ROLL_RANGE_DEG, "roll", f"rolled {choice.mount.roll_deg:.1f} deg", "--roll")
     return choice
 
 

@@ -118,6 +118,7 @@ class LiveDetector:
         self.decided: list[dict] = []
         self._next_decision = cfg.decide_every_s
         self._rough_until = -math.inf
+        self._rough_closed = True  # the last rough piece printed ended its run
 
     @property
     def slots(self) -> np.ndarray:
@@ -146,14 +147,18 @@ class LiveDetector:
         if last is not None and slot <= last:
             self.duplicates += 1  # a second frame on one tick of the clock
             return []
+        before_gap = []
+        if last is not None and (slot - last) / self.fps > self.cfg.span_s - self.cfg.edge_s - self.cfg.lag_s:
+            # A gap the next window cannot see across: what came before it is decided now, as at a stop.
+            before_gap = self.finish()
         row = self.stream.push(frame.image)
         self._frames.append((slot, frame.arrival_s))
         if row is not None:
             self._rows.append(row)
         if self.now_s < max(self._next_decision, MIN_SCORE_S):  # too little context for the network before
-            return []
+            return before_gap
         self._next_decision = self.now_s + self.cfg.decide_every_s
-        return self._decide(final=False)
+        return before_gap + self._decide(final=False)
 
     def finish(self) -> list[dict]:
         """The events still pending, decided with the stream seen so far."""
@@ -188,7 +193,7 @@ class LiveDetector:
         events, _ = self.decode(t, pred, usable, steps.speed.to_numpy())
         horizon = math.inf if final else self.now_s - self.cfg.lag_s
         earliest = t_off + self.cfg.edge_s if t_off > 0 else -math.inf
-        rough = self._new_rough(events, horizon, t, pred, usable, steps.speed.to_numpy(), final)
+        rough = self._new_rough(events, earliest, horizon, t, pred, usable, steps.speed.to_numpy(), final)
         new = [*self._new_defects(events, earliest, horizon), *rough]
         return [self._record(e, final) for e in sorted(new, key=lambda e: e["start_s"])]
 
@@ -203,22 +208,25 @@ class LiveDetector:
             out.append(e)
         return out
 
-    def _new_rough(self, events: pd.DataFrame, horizon: float, t: np.ndarray, pred, usable: np.ndarray,
-                   speed: np.ndarray, final: bool) -> list[dict]:
+    def _new_rough(self, events: pd.DataFrame, earliest: float, horizon: float, t: np.ndarray, pred,
+                   usable: np.ndarray, speed: np.ndarray, final: bool) -> list[dict]:
         """Rough road not yet printed: the part of each rough run (the decoded pieces, joined)
-        after the last printed piece, once the run has ended before the lag's ``horizon`` (s)
-        or, while it goes on, once piece_s of it lies before the horizon."""
+        after the last printed piece and the window's ``earliest`` time (s), once the run has
+        ended before the lag's ``horizon`` (s) or, while it goes on, once piece_s of it lies
+        before the horizon. The rest of a run printed piece by piece is printed however short;
+        a run that was closed and then turns out longer is a new run."""
         out = []
         pieces = events[events.label == "rough"]
         for a, b in _joined(pieces.start_s.to_numpy(float), pieces.end_s.to_numpy(float)):
-            start = max(a, self._rough_until)
+            start = max(a, self._rough_until, earliest)
             ended = b <= horizon or final  # the lag has passed its end: it is over
             end = b if ended else horizon
-            shortest = self.cfg.piece_s if not ended else 1e-9 if start > a else self.rules.rough_min_s / 2
-            if end - start < shortest:  # the rest of a run already printed in part is printed however short
+            rest = start > a and not self._rough_closed  # the rest of a run printed in part
+            shortest = self.cfg.piece_s if not ended else 1e-9 if rest else self.rules.rough_min_s / 2
+            if end - start < shortest:
                 continue
             out.append(self._rough_piece(start, end, t, pred, usable, speed))
-            self._rough_until = end
+            self._rough_until, self._rough_closed = end, ended
         return out
 
     def _rough_piece(self, start: float, end: float, t: np.ndarray, pred, usable: np.ndarray,
@@ -278,7 +286,8 @@ def _mean(x: np.ndarray) -> float:
 
 
 def json_line(record: dict) -> str:
-    """One event as printed: NaN as null, times to ms, sizes to 0.1 mm, positions to 1 cm."""
+    """One event as printed: NaN as null, times (s) to 1 ms, positions to 7 decimals (1 cm),
+    the rest to 4 decimals."""
     def clean(key, v):
         if isinstance(v, float):
             if not math.isfinite(v):

@@ -39,9 +39,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lens", help=f"a named lens, field of view and distortion: {', '.join(LENS_PRESETS)}")
     p.add_argument("--camera-height", type=float, help="camera height above the road (m); default: estimated "
                    "from GPS speed with --gps, else the model card's")
-    p.add_argument("--tilt", type=float, help="camera tilt below the horizon (deg); default: the model card's")
+    p.add_argument("--tilt", type=float, help="camera tilt below the horizon (deg); default: found from the video, "
+                   "else the model card's")
     p.add_argument("--roll", type=float, help="camera roll about its optical axis (deg, right side down > 0); "
-                   "default: found from the video")
+                   "default: found from the video, else level")
     p.add_argument("--force", action="store_true", help="replace an earlier result in --out")
     p.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
                    help="run the net with torch, or with onnxruntime on an export (`pipeline export`; --model: "

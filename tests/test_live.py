@@ -423,3 +423,33 @@ def test_live_decisions_print_every_bump_once_and_rough_road_in_pieces_at_any_la
     assert all(e - s <= cfg.piece_s + cfg.decide_every_s + 0.06 for s, e in rough[:-1])  # pieces as the run went on
     lengths = [e["length_m"] for e in printed if e["label"] == "rough"]
     assert sum(lengths) == pytest.approx(10.0 * (ROUGH_S[1] - ROUGH_S[0]), rel=0.02)
+
+
+def test_rough_road_seen_only_at_a_windows_edge_is_never_printed():
+    from features.motion import MotionConfig
+    from models.events import EventRules
+    from models.prediction import StepPrediction
+    from pipeline import layout as lay
+    from pipeline.live import LiveDetector
+    from pipeline.scoring import decode
+
+    def edgy_net(steps):  # 'rough' in the first 3 s of whatever it is given: an edge effect, no road
+        t = steps.t.to_numpy()
+        rough = np.where(t < t[0] + 3.0, 0.9, 0.0)
+        return StepPrediction(np.column_stack([1 - rough, rough, np.zeros_like(t), np.zeros_like(t)]),
+                              np.zeros(len(t)), np.full(len(t), 2.0))
+
+    fps, rules = 10.0, EventRules()
+
+    def accelerate(m):
+        return pd.DataFrame({"t": m.t, "a_z": 0.0, "pitch_rate": 0.0, "roll_rate": 0.0, "speed": 10.0,
+                             "usable": True, "a_z_px": np.nan})
+
+    det = LiveDetector(_StillStream(fps), fps, MotionConfig(), edgy_net,
+                       lambda t, p, u, v: decode(t, p, u, v, lay.CLASSES, lay.DEFECTS, rules), accelerate, rules)
+    printed = []
+    for i in range(int(30 * fps)):
+        printed += det.push(LiveFrame(i / fps, float(i), np.zeros((2, 2), np.uint8)))
+    # Only the first window starts at the stream's start, where there is no earlier window: its
+    # 3 s may be printed once; every later window's edge is left out.
+    assert all(e["end_s"] <= 3.05 for e in printed), printed
