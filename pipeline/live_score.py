@@ -44,17 +44,13 @@ from pipeline.scoring import (
     decode,
     detect,
     event_labels,
+    file_name,
     load_model,
     motion_acceleration,
     write_outputs,
 )
 
-
-def _names(artifacts) -> tuple[str, ...]:
-    return tuple(Path(a.path).name for a in artifacts)
-
-
-LIVE_OUTPUTS = _names(layout.LIVE_FILES)
+LIVE_OUTPUTS = tuple(file_name(a) for a in layout.LIVE_FILES)
 
 
 def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | None = None, realtime: bool = False,
@@ -101,7 +97,7 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
             if receiver is not None:
                 gps_record = {"live": gps_live, "fixes": receiver.fixes, "error": receiver.error or None}
             record.update(started_utc=started_utc.isoformat(timespec="seconds"), gps=gps_record)
-            atomic_write_text(rs.path(_names([layout.LIVE_RECORD])[0]), json.dumps(record, indent=2))
+            atomic_write_text(rs.path(file_name(layout.LIVE_RECORD)), json.dumps(record, indent=2))
     finally:
         source.close()
         if receiver is not None:
@@ -157,7 +153,7 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
     acc, steps = _run_tables(detector, model, mount, pinhole.fy, rules, events, fps, duration, name)
     calibration = {"schema": layout.SCORE_CALIBRATION.schema, "video": spec, "camera": choice.record(), "gps": None}
     write_outputs(rs, Path(name), card, acc, steps, events, fps, rules, calibration)
-    atomic_write_text(rs.path(_names([layout.LIVE_EVENTS_JSONL])[0]), "".join(f"{line}\n" for line in lines))
+    atomic_write_text(rs.path(file_name(layout.LIVE_EVENTS_JSONL)), "".join(f"{line}\n" for line in lines))
     return {"schema": layout.LIVE_RECORD.schema, "source": spec, "kind": source.kind, "fps": fps,
             "width": source.width, "height": source.height, "realtime": source.realtime,
             "duration_s": duration, "wall_s": wall, "rtf": duration / wall if wall > 0 else None,

@@ -45,8 +45,14 @@ from pipeline.io import InputError, atomic_write_text, file_sha256
 from pipeline.mapping import draw_map, event_positions, events_collection, track_collection, track_pieces
 from pipeline.outputs import ResultSet
 
-OUTPUTS = tuple(Path(a.path).name for a in layout.SCORE_FILES)
-GPS_OUTPUTS = tuple(Path(a.path).name for a in layout.SCORE_GPS_FILES)
+
+def file_name(a: layout.Artifact) -> str:
+    """The file name of a result-folder artifact (its path's last part)."""
+    return Path(a.path).name
+
+
+OUTPUTS = tuple(file_name(a) for a in layout.SCORE_FILES)
+GPS_OUTPUTS = tuple(file_name(a) for a in layout.SCORE_GPS_FILES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,20 +356,16 @@ def event_csv(events: pd.DataFrame) -> str:
     return events.round(digits).to_csv(index=False)
 
 
-def _name(a: layout.Artifact) -> str:
-    return Path(a.path).name
-
-
 def write_outputs(rs: ResultSet, video: Path, card: ModelCard, acc: pd.DataFrame, steps: pd.DataFrame,
                   events: pd.DataFrame, fps: float, rules: EventRules, calibration: dict) -> None:
-    layout.SCORE_ACCEL.write_to(acc[[c for c, _ in layout.SCORE_ACCEL.columns]], rs.path(_name(layout.SCORE_ACCEL)),
+    layout.SCORE_ACCEL.write_to(acc[[c for c, _ in layout.SCORE_ACCEL.columns]], rs.path(file_name(layout.SCORE_ACCEL)),
                                 {"units": card.units})
-    layout.SCORE_STEPS.write_to(steps, rs.path(_name(layout.SCORE_STEPS)))
-    atomic_write_text(rs.path(_name(layout.SCORE_EVENTS)), event_csv(events))
-    atomic_write_text(rs.path(_name(layout.SCORE_CALIBRATION)), json.dumps(calibration, indent=2))
+    layout.SCORE_STEPS.write_to(steps, rs.path(file_name(layout.SCORE_STEPS)))
+    atomic_write_text(rs.path(file_name(layout.SCORE_EVENTS)), event_csv(events))
+    atomic_write_text(rs.path(file_name(layout.SCORE_CALIBRATION)), json.dumps(calibration, indent=2))
     from pipeline.report import score_report
 
-    score_report(rs.path(_name(layout.SCORE_REPORT)), video.name, acc, fps, steps, events, card.units,
+    score_report(rs.path(file_name(layout.SCORE_REPORT)), video.name, acc, fps, steps, events, card.units,
                  rules.threshold)
 
 
@@ -371,6 +373,7 @@ def write_geo_outputs(rs: ResultSet, video: str, steps: pd.DataFrame, events: pd
                       track: Track) -> None:
     """events.geojson, track.geojson and map.png of a scored video with its positions per step."""
     pieces = track_pieces(steps, events, geo["lat"], geo["lon"])
-    write_geojson(rs.path(_name(layout.SCORE_EVENTS_GEOJSON)), events_collection(events, video))
-    write_geojson(rs.path(_name(layout.SCORE_TRACK_GEOJSON)), track_collection(pieces, geo["lat"], geo["lon"], video))
-    draw_map(rs.path(_name(layout.SCORE_MAP)), video, geo["lat"], geo["lon"], track.lat, track.lon, pieces, events)
+    write_geojson(rs.path(file_name(layout.SCORE_EVENTS_GEOJSON)), events_collection(events, video))
+    write_geojson(rs.path(file_name(layout.SCORE_TRACK_GEOJSON)),
+                  track_collection(pieces, geo["lat"], geo["lon"], video))
+    draw_map(rs.path(file_name(layout.SCORE_MAP)), video, geo["lat"], geo["lon"], track.lat, track.lon, pieces, events)

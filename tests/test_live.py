@@ -229,16 +229,23 @@ def test_a_hold_queues_frames_and_after_it_the_backlog_drains_or_frames_drop(dri
     source.stop()
 
 
-def test_dropped_frames_leave_their_ticks_missing_and_are_bridged(drive):
+def measuring_detector(video):
+    """A source and a detector that measures its frames with the real estimator but decides
+    nothing in the first 5 s (no network is needed)."""
     from features.extract import get_method
     from features.motion import Intrinsics, MotionConfig, Mount
     from features.road_tracker import MotionStream
     from pipeline.live import LiveDetector
 
-    source = open_source(str(drive["video"]))
+    source = open_source(str(video))
     k = Intrinsics.from_fov(source.width, source.height, 60.0)
     stream = MotionStream(source.fps, k, Mount(), MotionConfig(), get_method("dis").make()[0])
-    det = LiveDetector(stream, source.fps, MotionConfig(), None, None, None, None, LiveConfig(decide_every_s=5.0))
+    return source, LiveDetector(stream, source.fps, MotionConfig(), None, None, None, None,
+                                LiveConfig(decide_every_s=5.0))
+
+
+def test_dropped_frames_leave_their_ticks_missing_and_are_bridged(drive):
+    source, det = measuring_detector(drive["video"])
     for i, f in enumerate(source.frames((source.width, source.height))):
         if i >= 90:  # 3 s: no decision is due yet
             break
@@ -253,16 +260,9 @@ def test_dropped_frames_leave_their_ticks_missing_and_are_bridged(drive):
 def test_a_jump_of_the_streams_clock_is_a_short_unknown_gap_not_hours_of_ticks(drive):
     import dataclasses
 
-    from features.extract import get_method
-    from features.motion import Intrinsics, MotionConfig, Mount
-    from features.road_tracker import MotionStream
     from features.timing import MAX_BRIDGE
-    from pipeline.live import LiveDetector
 
-    source = open_source(str(drive["video"]))
-    k = Intrinsics.from_fov(source.width, source.height, 60.0)
-    stream = MotionStream(source.fps, k, Mount(), MotionConfig(), get_method("dis").make()[0])
-    det = LiveDetector(stream, source.fps, MotionConfig(), None, None, None, None, LiveConfig(decide_every_s=5.0))
+    source, det = measuring_detector(drive["video"])
     for i, f in enumerate(source.frames((source.width, source.height))):
         if i >= 60:
             break
@@ -391,22 +391,29 @@ def scripted_net(steps):
     return StepPrediction(probs, np.full(len(t), 6.0), np.full(len(t), 8.0))
 
 
-@pytest.mark.parametrize("lag", [1.0, 7.0])
-def test_live_decisions_print_every_bump_once_and_rough_road_in_pieces_at_any_lag(lag):
+def scripted_detector(net, fps: float, cfg: LiveConfig | None = None):
+    """A detector over still frames whose network is ``net`` and whose acceleration is flat,
+    decoding events with the default rules: what it prints depends on ``net`` alone."""
     from features.motion import MotionConfig
     from models.events import EventRules
-    from pipeline import layout as lay
     from pipeline.live import LiveDetector
     from pipeline.scoring import decode
 
-    fps, rules, cfg = 10.0, EventRules(), LiveConfig(lag_s=lag)
+    rules = EventRules()
 
     def accelerate(m):
         return pd.DataFrame({"t": m.t, "a_z": 0.0, "pitch_rate": 0.0, "roll_rate": 0.0, "speed": 10.0,
                              "usable": True, "a_z_px": np.nan})
 
-    det = LiveDetector(_StillStream(fps), fps, MotionConfig(), scripted_net,
-                       lambda t, p, u, v: decode(t, p, u, v, lay.CLASSES, lay.DEFECTS, rules), accelerate, rules, cfg)
+    return LiveDetector(_StillStream(fps), fps, MotionConfig(), net,
+                        lambda t, p, u, v: decode(t, p, u, v, layout.CLASSES, layout.DEFECTS, rules), accelerate,
+                        rules, cfg or LiveConfig())
+
+
+@pytest.mark.parametrize("lag", [1.0, 7.0])
+def test_live_decisions_print_every_bump_once_and_rough_road_in_pieces_at_any_lag(lag):
+    fps, cfg = 10.0, LiveConfig(lag_s=lag)
+    det = scripted_detector(scripted_net, fps, cfg)
     printed = []
     image = np.zeros((2, 2), np.uint8)
     for i in range(int(38 * fps)):
@@ -426,12 +433,7 @@ def test_live_decisions_print_every_bump_once_and_rough_road_in_pieces_at_any_la
 
 
 def test_rough_road_seen_only_at_a_windows_edge_is_never_printed():
-    from features.motion import MotionConfig
-    from models.events import EventRules
     from models.prediction import StepPrediction
-    from pipeline import layout as lay
-    from pipeline.live import LiveDetector
-    from pipeline.scoring import decode
 
     def edgy_net(steps):  # 'rough' in the first 3 s of whatever it is given: an edge effect, no road
         t = steps.t.to_numpy()
@@ -439,14 +441,8 @@ def test_rough_road_seen_only_at_a_windows_edge_is_never_printed():
         return StepPrediction(np.column_stack([1 - rough, rough, np.zeros_like(t), np.zeros_like(t)]),
                               np.zeros(len(t)), np.full(len(t), 2.0))
 
-    fps, rules = 10.0, EventRules()
-
-    def accelerate(m):
-        return pd.DataFrame({"t": m.t, "a_z": 0.0, "pitch_rate": 0.0, "roll_rate": 0.0, "speed": 10.0,
-                             "usable": True, "a_z_px": np.nan})
-
-    det = LiveDetector(_StillStream(fps), fps, MotionConfig(), edgy_net,
-                       lambda t, p, u, v: decode(t, p, u, v, lay.CLASSES, lay.DEFECTS, rules), accelerate, rules)
+    fps = 10.0
+    det = scripted_detector(edgy_net, fps)
     printed = []
     for i in range(int(30 * fps)):
         printed += det.push(LiveFrame(i / fps, float(i), np.zeros((2, 2), np.uint8)))
