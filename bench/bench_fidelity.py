@@ -14,7 +14,8 @@ dataset under runs/shift/, from bench/bench_shift.py, named by its folder). Per 
 - r, lag (s), amplitude error (%) against cam_acc_z, 0.5-8 Hz (features.fidelity);
 - noise floor: std (m/s^2) of the 0.5-8 Hz camera a_z and IMU cam_acc_z over smooth ISO
   class A road, 1.5 s clear of every event and 1 s clear of the drive ends (NaN if under
-  2 s remain), and their ratio camera / IMU (1 = the camera adds no noise of its own);
+  2 s remain), their ratio camera / IMU (1 = the camera adds no noise of its own), and
+  ``nf_err``, the std of camera minus IMU there: the camera's error on smooth road;
 - unusable_share: the share of frame pairs features.quality calls unusable;
   usable_drive = unusable_share < 0.2.
 
@@ -141,14 +142,16 @@ def quiet_mask(t: np.ndarray, segments: pd.DataFrame, truth: pd.DataFrame, event
     return keep & (t >= truth.t.iloc[0] + END_S) & (t <= truth.t.iloc[-1] - END_S)
 
 
-def noise_floor(t: np.ndarray, a_z: np.ndarray, fps: float, imu: pd.DataFrame, keep: np.ndarray) -> tuple[float, float]:
-    """Std (m/s^2) of the band-passed camera a_z and IMU cam_acc_z (at the camera's times) over ``keep``."""
-    if keep.sum() < MIN_QUIET_S * fps:
-        return np.nan, np.nan
+def noise_floor(t: np.ndarray, a_z: np.ndarray, fps: float, imu: pd.DataFrame,
+                keep: np.ndarray) -> tuple[float, float, float]:
+    """Std (m/s^2) of the band-passed camera a_z, of the IMU cam_acc_z (at the camera's
+    times) and of their difference (the camera's error), over ``keep``."""
+    if keep.sum() < MIN_QUIET_S * fps or not np.isfinite(a_z).any():
+        return np.nan, np.nan, np.nan
     good = np.isfinite(a_z)
     cam = bandpass(np.interp(t, t[good], a_z[good]), fps, *FIDELITY_BAND)
     ref = imu_target(imu, t, fps, FIDELITY_BAND)
-    return float(np.std(cam[keep])), float(np.std(ref[keep]))
+    return float(np.std(cam[keep])), float(np.std(ref[keep])), float(np.std(cam[keep] - ref[keep]))
 
 
 def drive_figures(ds: Dataset, d, motion: pd.DataFrame, cal: Calibration, cfg: MotionConfig) -> dict:
@@ -163,10 +166,10 @@ def drive_figures(ds: Dataset, d, motion: pd.DataFrame, cal: Calibration, cfg: M
         f = {"r": np.nan, "lag_s": np.nan, "amplitude_err_pct": np.nan}
     truth = layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did)
     keep = quiet_mask(t, layout.SEGMENTS.read(ds.root, drive_id=did), truth, ds.events(did))
-    nf_cam, nf_imu = noise_floor(t, a, fps, imu, keep)
+    nf_cam, nf_imu, nf_err = noise_floor(t, a, fps, imu, keep)
     unusable = float(np.mean(~mask_unusable(acc, motion, QualityConfig()).usable.to_numpy()))
     return {"r": f["r"], "lag_s": f["lag_s"], "amp_err_pct": f["amplitude_err_pct"], "quiet_s": keep.sum() / fps,
-            "nf_cam": nf_cam, "nf_imu": nf_imu, "nf_ratio": nf_cam / nf_imu if nf_imu > 0 else np.nan,
+            "nf_cam": nf_cam, "nf_imu": nf_imu, "nf_err": nf_err, "nf_ratio": nf_cam / nf_imu if nf_imu > 0 else np.nan,
             "unusable_share": unusable, "usable_drive": unusable < MAX_UNUSABLE}
 
 
@@ -221,7 +224,8 @@ def summary(df: pd.DataFrame) -> dict:
     return {"n": len(df), "r_median": df.r.median(), "r_mean": df.r.mean(), "share_r_ge_0.9": (df.r >= 0.9).mean(),
             "r_median_usable_drives": use.r.median(), "n_usable_drives": len(use),
             "amp_err_pct_median": df.amp_err_pct.median(), "nf_cam_median": df.nf_cam.median(),
-            "nf_imu_median": df.nf_imu.median(), "nf_ratio_median": df.nf_ratio.median(),
+            "nf_imu_median": df.nf_imu.median(), "nf_err_median": df.nf_err.median(),
+            "nf_ratio_median": df.nf_ratio.median(),
             "unusable_share_median": df.unusable_share.median()}
 
 
@@ -232,7 +236,8 @@ def print_report(summaries: dict, extra: dict, slices: list[dict], variants: lis
         print(f"\n[{v}] {s['n']} held-out drives: r median {s['r_median']:.3f}, mean {s['r_mean']:.3f}, "
               f"r>=0.9 {s['share_r_ge_0.9']:.0%}; usable drives {s['n_usable_drives']} r median "
               f"{s['r_median_usable_drives']:.3f}; amplitude err median {s['amp_err_pct_median']:+.0f}%\n"
-              f"  noise floor (smooth class A) camera {s['nf_cam_median']:.4f} vs IMU {s['nf_imu_median']:.4f} m/s^2 "
+              f"  noise floor (smooth class A) camera {s['nf_cam_median']:.4f} vs IMU {s['nf_imu_median']:.4f} m/s^2, "
+              f"error std(camera - IMU) {s['nf_err_median']:.4f} "
               f"(ratio median {s['nf_ratio_median']:.2f}); unusable pairs median {s['unusable_share_median']:.1%}; "
               f"stage RTF {rtf['overall']:.2f}x overall, {r320} at 320x240 ({rtf['n_drives']} drives, "
               f"{rtf['wall_s']:.0f} s wall; {rtf['n_computed_this_run']} computed this run)")

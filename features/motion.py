@@ -36,7 +36,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "9"
+MOTION_MODEL_VERSION = "11"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
@@ -338,10 +338,21 @@ def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
     return np.column_stack(cols)
 
 
+#: The most the calibration scales least squares' gains up to the IMU's RMS: a fit that
+#: explains under half of the target's amplitude is mostly noise, not worth amplifying.
+MAX_RMS_FACTOR = 2.0
+
+
 def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], names: list[str],
                     bands: tuple[tuple[float, float], ...] = BANDS, ridge: float = 1e-5) -> Calibration:
-    """Least-squares band gains mapping each drive's components to its IMU target
-    (camera-mount acc_z, band-passed, at the pair times). Ridge keeps an empty band tame."""
+    """Band gains mapping each drive's components to its IMU target (camera-mount acc_z,
+    band-passed, at the pair times): least squares (ridge keeps an empty band tame), then
+    all scaled by one common factor, at most MAX_RMS_FACTOR, so the calibrated a_z has the
+    target's RMS over the fitted samples. Least squares alone shrinks the estimate by its
+    correlation R with the target (about a third on varied drives), reading every bump low;
+    the factor 1 / R leaves each band's share, and so the correlation, as least squares chose
+    them, but raises the per-sample error (mean square 2 - 2R instead of 1 - R^2 of the
+    target's variance) and the noise on smooth road with the signal."""
     x = np.vstack(components)
     y = np.concatenate(targets)
     ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
@@ -351,6 +362,10 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
     norm = np.sqrt(np.mean(x**2, axis=0)) + 1e-12
     xn = x / norm
     c = np.linalg.solve(xn.T @ xn + ridge * y.size * np.eye(x.shape[1]), xn.T @ y) / norm
+    with np.errstate(all="ignore"):
+        factor = np.sqrt(np.mean(y**2) / np.mean((x @ c) ** 2))
+    if np.isfinite(factor) and factor > 0:
+        c = c * min(float(factor), MAX_RMS_FACTOR)
     return Calibration(bands=bands, gain_pitch=tuple(float(v) for v in c[0::2]),
                        gain_heave=tuple(float(v) for v in c[1::2]), fitted_on=tuple(names))
 

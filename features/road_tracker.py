@@ -18,7 +18,8 @@ Per pair (``MotionConfig`` switches each step):
    ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
    our speed), or that stay still where the road moves (a hood, a burned-in timestamp),
    are left out of the fit; they return when they agree again.
-3. **The robust fit** (``features.motion.fit_motion``) with standard errors.
+3. **The robust fit** (``features.motion.fit_motion``) with standard errors. A fit far
+   faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
 
 After the stream, pitch and heave rates are smoothed (``smoother``; features.smoother)
 with each pair weighted by its fit's standard error.
@@ -58,6 +59,14 @@ STILL_SHARE = 0.2  # ...and under this share of a road point's at its depth is s
 SEARCH_SPEEDS_MPS = (2.0, 5.0, 9.0, 14.0, 20.0, 27.0, 35.0)  # m/s: first guesses when lost
 SEARCH_BELOW = 0.3  # a fit explaining less than this share of the points counts as lost...
 SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often (s)
+#: A fit this far beyond what a road vehicle does has diverged and counts as failed: rad/s
+#: for pitch, yaw and roll, m/s for heave, forward and lateral (PARAMS order), read as one
+#: measured pair's step times the clock's rate at the assumed camera height. A car pitches
+#: at under 1 rad/s even over a harsh bump and drives under 70 m/s; the bounds are those
+#: (4 rad/s, 5, 70 and 10 m/s) times 7.5, because one pair may span 3 ticks of a clock
+#: that dropped frames (features.timing.MAX_BRIDGE) and the camera height from GPS may
+#: rescale translations by up to 2.5x afterwards. A diverged solve reads far beyond them.
+MAX_RATES = (30.0, 30.0, 30.0, 37.5, 525.0, 75.0)
 _PITCH, _YAW, _HEAVE, _FORWARD, _LATERAL = (PARAMS.index(n) for n in ("pitch", "yaw", "heave", "forward", "lateral"))
 
 
@@ -161,6 +170,16 @@ class RoadBand:
                    points - np.array([0, top], dtype=np.float32))
 
 
+def plausible(fit: Fit, fps: float) -> Fit:
+    """``fit`` (per-pair steps at ``fps`` Hz), or a failed fit (NaN parameters and sd) if any
+    rate exceeds MAX_RATES: a diverged solve (one read 4e13 m/s) would otherwise be the next
+    pair's first guess and poison every band-limited trace of the video."""
+    if np.isfinite(fit.p).all() and np.all(np.abs(fit.p) * fps <= np.array(MAX_RATES)):
+        return fit
+    nan = np.full(len(PARAMS), np.nan)
+    return Fit(nan, nan.copy(), np.nan, fit.n_used)
+
+
 class PairMeasurer:
     """Flow on the road band of a frame pair, then the rigid fit (steps 1-3 above)."""
 
@@ -215,7 +234,7 @@ class PairMeasurer:
         vec = self._flow(prev, frame, p0)
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(vec), bool)
         self.plane.last_forward = float(p0[_FORWARD])
-        fit = fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg)
+        fit = plausible(fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg), self.fps)
         if not np.isfinite(fit.p).all():
             return fit, vec, -1.0
         return fit, vec, float(np.mean(self.misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))

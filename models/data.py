@@ -8,6 +8,7 @@ sequences only and travel with the checkpoint as plain lists.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -17,6 +18,7 @@ import torch
 
 LABELS = ("y", "severity_cm", "iri_m_km")
 MIN_IRI_M_KM = 0.01  # IRI targets are clipped here before the log
+FAR_IQR = 50.0  # interquartile ranges from the median beyond which a value is left out of the statistics
 
 
 def _require(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
@@ -73,6 +75,15 @@ class StepNormaliser:
             _require(df, channels, "input")
         x = np.concatenate([_compress(df, channels, logs) for df in seqs])
         x[~np.isfinite(x)] = np.nan
+        # A value more than FAR_IQR interquartile ranges from its channel's median is left out
+        # of the statistics: a failed fit's 1e12 must not set the scale every step is read on.
+        # (It also leaves out the rarest real jolts: 14 of 79,000 a_z samples of 150 varied
+        # drives, 3 % of the sd. A channel with no spread, IQR 0, keeps every value.)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN channel (the paper's method)
+            q1, med, q3 = np.nanpercentile(x, [25, 50, 75], axis=0)
+        far = np.abs(x - med) > FAR_IQR * np.where(q3 > q1, q3 - q1, np.inf)
+        x[far] = np.nan
         n = np.sum(np.isfinite(x), axis=0)
         mean = np.where(n > 0, np.nansum(x, axis=0) / np.maximum(n, 1), 0.0)
         var = np.where(n > 0, np.nansum((x - mean) ** 2, axis=0) / np.maximum(n, 1), 1.0)

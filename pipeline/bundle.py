@@ -37,7 +37,7 @@ class DataRecipe:
     """The varied dataset the default model learns from: `pipeline generate` with the
     default scenario (pipeline/configs/scenario.toml), or ``scenario`` if given."""
 
-    drives: int = field(default=300, metadata={"range": (3, 100000)})
+    drives: int = field(default=400, metadata={"range": (3, 100000)})
     seed: int = field(default=2027, metadata={"range": (0, 2**31 - 1)})
     duration_s: float = field(default=20.0, metadata={"range": (6.0, 3600.0)})
     scenario: str = ""  # path of a scenario TOML; "" is the default scenario

@@ -266,6 +266,24 @@ def test_normaliser_compresses_logs_standardises_and_zeroes_missing():
         StepNormaliser.fit([df], ["a"], ["e"])
 
 
+def test_a_failed_fits_huge_value_does_not_set_the_scale():
+    rng = np.random.default_rng(3)
+    a = rng.normal(0.2, 1.5, 5000)
+    wild = a.copy()
+    wild[[100, 2000]] = [1.3e12, -4e13]  # a diverged fit's rates
+    t = np.arange(a.size) * 0.05
+    clean = StepNormaliser.fit([pd.DataFrame({"t": t, "a": a})], ["a"], [])
+    norm = StepNormaliser.fit([pd.DataFrame({"t": t, "a": wild})], ["a"], [])
+    assert norm.mean[0] == pytest.approx(clean.mean[0], abs=0.01)
+    assert norm.std[0] == pytest.approx(clean.std[0], rel=0.01)
+    assert clean.std[0] == pytest.approx(1.5, rel=0.05)
+    # A constant channel with a rare departure keeps its statistics (no spread to judge by).
+    flag = np.ones(a.size)
+    flag[:50] = 0.0
+    kept = StepNormaliser.fit([pd.DataFrame({"t": t, "u": flag})], ["u"], [])
+    assert kept.mean[0] == pytest.approx(0.99)
+
+
 def test_a_missing_input_column_is_an_error_not_dropped(quick):
     df = sequence(5, 10.0).drop(columns=["speed"])
     with pytest.raises(ValueError, match="speed"):

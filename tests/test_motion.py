@@ -158,3 +158,30 @@ def test_calibration_recovers_band_gains():
     acc = acceleration(motion, fps, MOUNT, fit)
     np.testing.assert_allclose(acc.a_z, target, atol=0.05 * np.std(target))
     assert Calibration.from_dict(fit.to_dict()) == fit
+
+
+def test_calibration_keeps_the_targets_amplitude_where_the_estimate_is_noisy():
+    """Least squares on a noisy estimate shrinks it by its noise share; the calibrated a_z
+    has the target's RMS instead, and the same correlation with it."""
+    from features.motion import band_components
+
+    rng = np.random.default_rng(5)
+    n, fps = 3000, 30.0
+    true_pitch = np.cumsum(rng.normal(0, 1e-4, n))  # rad per pair: a smooth random walk
+    motion = pd.DataFrame({"t": (np.arange(n) + 0.5) / fps, "pitch": true_pitch, "heave": 0.0,
+                           "d_paper": np.nan, "roll": 0.0, "forward": 0.4})
+    target = band_components(motion, fps, MOUNT) @ Calibration(gain_pitch=(1.0,) * 5,
+                                                                gain_heave=(0.0,) * 5).coefficients()
+    noisy = motion.assign(pitch=true_pitch + rng.normal(0, 1e-4, n))  # most of the estimate is noise
+    comps = band_components(noisy, fps, MOUNT)
+    fit = fit_calibration([comps], [target], ["d0"])
+    a_z = comps @ fit.coefficients()
+    assert np.std(a_z) == pytest.approx(np.std(target), rel=0.01)
+    ls = np.linalg.lstsq(comps, target, rcond=None)[0]
+    assert np.std(comps @ ls) < 0.8 * np.std(target)  # what least squares alone reads
+    assert np.corrcoef(a_z, target)[0, 1] == pytest.approx(np.corrcoef(comps @ ls, target)[0, 1], abs=0.01)
+    # An estimate of pure noise is not blown up to the target's amplitude: at most 2x least squares.
+    unrelated = band_components(motion.assign(pitch=rng.normal(0, 1e-4, n)), fps, MOUNT)
+    guess = unrelated @ fit_calibration([unrelated], [target], ["d0"]).coefficients()
+    ls_guess = unrelated @ np.linalg.lstsq(unrelated, target, rcond=None)[0]
+    assert np.std(guess) == pytest.approx(2.0 * np.std(ls_guess), rel=0.02) and np.std(guess) < 0.5 * np.std(target)

@@ -92,3 +92,43 @@ def test_a_far_road_point_at_low_speed_moves_little_but_as_its_depth_says_and_st
         flow[5] = 0.0  # a hood at the bottom
         mask.update(np.full(6, 0.1), flow)
     assert mask.masked().tolist() == [False, False, False, False, False, True]
+
+
+def test_a_diverged_fit_is_a_failed_fit_and_a_cars_motion_is_kept():
+    from features.motion import Fit
+    from features.road_tracker import MAX_RATES, plausible
+
+    fps = 30.0
+    car = np.array([0.5, 0.2, 0.3, 0.4, 25.0, 1.0]) / fps  # rad/s and m/s as per-pair steps
+    sd = np.full(6, 1e-4)
+    # A hard drive (3 rad/s, 4 m/s heave, 60 m/s, 8 m/s sideways) read over one pair spanning 3
+    # ticks of a clock that dropped frames, by a camera 2.5x lower than assumed, is kept.
+    hard = np.array([3.0, 3.0, 3.0, 4.0, 60.0, 8.0]) * 3 * 2.5 / fps
+    np.testing.assert_array_equal(plausible(Fit(hard, sd, 0.3, 200), fps).p, hard)
+    kept = plausible(Fit(car, sd, 0.3, 200), fps)
+    np.testing.assert_array_equal(kept.p, car)
+    # One read 4e13 m/s on a real drive; each parameter just past its bound fails alone.
+    for i in range(6):
+        wild = car.copy()
+        wild[i] = 1.01 * MAX_RATES[i] / fps
+        failed = plausible(Fit(wild, sd, 0.3, 200), fps)
+        assert np.isnan(failed.p).all() and np.isnan(failed.sd).all() and failed.n_used == 200
+    # The bounds are rates: a 2 m step per pair is 60 m/s at 30 fps (kept), 600 m/s at 300 fps.
+    fast = car.copy()
+    fast[4] = 60.0 / 30.0
+    assert np.isfinite(plausible(Fit(fast, sd, 0.3, 200), 30.0).p).all()
+    assert np.isnan(plausible(Fit(fast, sd, 0.3, 200), 300.0).p).all()
+
+
+def test_a_diverged_solve_is_not_the_next_pairs_first_guess(monkeypatch):
+    """The tracker asks plausible(): a pair whose solve ran away is a failed fit, and the next
+    pair starts from no guess rather than from it."""
+    from features import road_tracker
+    from features.motion import Fit
+
+    wild = np.array([0.0, 0.0, 0.0, 0.0, 4.6e13 / 30.0, 0.0])  # the 4.6e13 m/s of a real drive
+    monkeypatch.setattr(road_tracker, "fit_motion", lambda plane, flow, cfg: Fit(wild, np.full(6, 1e-3), 0.2, 200))
+    pm = road_tracker.PairMeasurer(K, MOUNT, MotionConfig(), make_flow("dis", preset="medium"), 30.0)
+    img = random_texture((K.height, K.width))
+    fit, _ = pm.measure(img, img)
+    assert np.isnan(fit.p).all() and pm.last is None and pm.score == -1.0
