@@ -225,13 +225,7 @@ def estimate_tilt(frames: Iterable[np.ndarray], k: Intrinsics, fps: float,
         tilts = np.degrees(np.arctan(-(sr * (cols_px - k.cx) / k.fx + cr * (rows_px - k.cy) / k.fy)))
         tilt = math.degrees(math.atan(-(sr * (float(np.median(cols_px)) - k.cx) / k.fx
                                         + cr * (row - k.cy) / k.fy)))
-    spread = float(1.4826 * np.median(np.abs(tilts - np.median(tilts))))
-    se = 1.2533 * spread / math.sqrt(len(rows))
-    why = []
-    if len(rows) < cfg.min_pairs:
-        why.append(f"only {len(rows)} usable frame pairs (< {cfg.min_pairs})")
-    if se > cfg.max_se_deg:
-        why.append(f"per-pair tilts too scattered (standard error {se:.2f} deg > {cfg.max_se_deg})")
+    spread, why = _doubts(tilts, cfg.min_pairs, cfg.max_se_deg, "usable frame pairs", "tilts")
     return TiltEstimate(tilt, row, spread, len(rows), not why, "; ".join(why), roll, roll_spread, n_roll,
                         not roll_why, roll_why, float(used))
 
@@ -241,12 +235,21 @@ def _median_roll(rolls: np.ndarray, cfg: TiltConfig) -> tuple[float, float, int,
     rolls = rolls[np.isfinite(rolls)]
     if not len(rolls):
         return math.nan, math.nan, 0, "no frame pair with enough road below the horizon"
-    roll = float(np.median(rolls))
-    spread = float(1.4826 * np.median(np.abs(rolls - roll)))
-    se = 1.2533 * spread / math.sqrt(len(rolls))
+    spread, why = _doubts(rolls, cfg.min_pairs, cfg.max_roll_se_deg, "frame pairs with road below the horizon",
+                          "rolls")
+    return float(np.median(rolls)), spread, len(rolls), "; ".join(why)
+
+
+def _doubts(values: np.ndarray, min_pairs: int, max_se_deg: float, counted: str,
+            scattered: str) -> tuple[float, list[str]]:
+    """The robust spread (deg, 1.4826 x the median absolute deviation) of per-pair values, and
+    why their median is not to be trusted: fewer than ``min_pairs`` of them, or a standard
+    error of the median (1.2533 x spread / sqrt(n)) above ``max_se_deg``."""
+    spread = float(1.4826 * np.median(np.abs(values - np.median(values))))
+    se = 1.2533 * spread / math.sqrt(len(values))
     why = []
-    if len(rolls) < cfg.min_pairs:
-        why.append(f"only {len(rolls)} frame pairs with road below the horizon (< {cfg.min_pairs})")
-    if se > cfg.max_roll_se_deg:
-        why.append(f"per-pair rolls too scattered (standard error {se:.2f} deg > {cfg.max_roll_se_deg})")
-    return roll, spread, len(rolls), "; ".join(why)
+    if len(values) < min_pairs:
+        why.append(f"only {len(values)} {counted} (< {min_pairs})")
+    if se > max_se_deg:
+        why.append(f"per-pair {scattered} too scattered (standard error {se:.2f} deg > {max_se_deg})")
+    return spread, why
