@@ -16,6 +16,11 @@ dataset under runs/shift/, from bench/bench_shift.py, named by its folder). Per 
   class A road, 1.5 s clear of every event and 1 s clear of the drive ends (NaN if under
   2 s remain), their ratio camera / IMU (1 = the camera adds no noise of its own), and
   ``nf_err``, the std of camera minus IMU there: the camera's error on smooth road;
+- r_pitch: r of the camera's pitch rate against the IMU's gyro (pitch axis), 0.5-8 Hz at
+  zero lag: how much of a_z's loss is the rotation estimate itself;
+- speed_err_pct: the median over pairs of |camera speed / true speed - 1| (%), the speed
+  read from the forward step (what the rear-axle rule, the 100 m rough pieces and the GPS
+  height use), the truth's odometry at the pair times (pairs under 1 m/s true left out);
 - unusable_share: the share of frame pairs features.quality calls unusable;
   usable_drive = unusable_share < 0.2.
 
@@ -63,6 +68,8 @@ from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_pa
 
 VARIANTS = {
     "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False},
+    "no heave prior": {"heave_prior_mps": 0.0},
+    "heave prior 0.3 m/s": {"heave_prior_mps": 0.3},
     "current": {},
 }
 METHOD = METHODS[DEFAULT_METHOD]
@@ -164,12 +171,22 @@ def drive_figures(ds: Dataset, d, motion: pd.DataFrame, cal: Calibration, cfg: M
         f = fidelity(t, a, fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), FIDELITY_BAND)
     except ValueError:  # too few finite camera samples
         f = {"r": np.nan, "lag_s": np.nan, "amplitude_err_pct": np.nan}
-    truth = layout.TRUTH.read(ds.root, columns=["t", "x"], drive_id=did)
+    truth = layout.TRUTH.read(ds.root, columns=["t", "x", "speed"], drive_id=did)
     keep = quiet_mask(t, layout.SEGMENTS.read(ds.root, drive_id=did), truth, ds.events(did))
     nf_cam, nf_imu, nf_err = noise_floor(t, a, fps, imu, keep)
     unusable = float(np.mean(~mask_unusable(acc, motion, QualityConfig()).usable.to_numpy()))
+    pitch_rate = acc.pitch_rate.to_numpy()
+    good_pitch = np.isfinite(pitch_rate)
+    gyro = np.interp(t, imu.t.to_numpy(), imu.gyro_y.to_numpy())
+    r_pitch = float(np.corrcoef(bandpass(np.interp(t, t[good_pitch], pitch_rate[good_pitch]), fps, *FIDELITY_BAND),
+                                bandpass(gyro, fps, *FIDELITY_BAND))[0, 1]) if good_pitch.sum() > 8 else np.nan
+    true_speed = np.interp(t, truth.t.to_numpy(), truth.speed.to_numpy())
+    moving = true_speed >= 1.0
+    speed_err = float(np.nanmedian(np.abs(acc.speed.to_numpy()[moving] / true_speed[moving] - 1))) * 100 \
+        if moving.any() else np.nan
     return {"r": f["r"], "lag_s": f["lag_s"], "amp_err_pct": f["amplitude_err_pct"], "quiet_s": keep.sum() / fps,
             "nf_cam": nf_cam, "nf_imu": nf_imu, "nf_err": nf_err, "nf_ratio": nf_cam / nf_imu if nf_imu > 0 else np.nan,
+            "r_pitch": r_pitch, "speed_err_pct": speed_err,
             "unusable_share": unusable, "usable_drive": unusable < MAX_UNUSABLE}
 
 
@@ -225,7 +242,9 @@ def summary(df: pd.DataFrame) -> dict:
             "r_median_usable_drives": use.r.median(), "n_usable_drives": len(use),
             "amp_err_pct_median": df.amp_err_pct.median(), "nf_cam_median": df.nf_cam.median(),
             "nf_imu_median": df.nf_imu.median(), "nf_err_median": df.nf_err.median(),
-            "nf_ratio_median": df.nf_ratio.median(),
+            "nf_ratio_median": df.nf_ratio.median(), "r_pitch_median": df.r_pitch.median(),
+            "speed_err_pct_median": df.speed_err_pct.median(),
+            "share_speed_within_10pct": (df.speed_err_pct <= 10).mean(),
             "unusable_share_median": df.unusable_share.median()}
 
 
@@ -238,7 +257,10 @@ def print_report(summaries: dict, extra: dict, slices: list[dict], variants: lis
               f"{s['r_median_usable_drives']:.3f}; amplitude err median {s['amp_err_pct_median']:+.0f}%\n"
               f"  noise floor (smooth class A) camera {s['nf_cam_median']:.4f} vs IMU {s['nf_imu_median']:.4f} m/s^2, "
               f"error std(camera - IMU) {s['nf_err_median']:.4f} "
-              f"(ratio median {s['nf_ratio_median']:.2f}); unusable pairs median {s['unusable_share_median']:.1%}; "
+              f"(ratio median {s['nf_ratio_median']:.2f}); pitch rate r vs gyro median {s['r_pitch_median']:.3f}; "
+              f"speed error median {s['speed_err_pct_median']:.1f}% "
+              f"(within 10% on {s['share_speed_within_10pct']:.0%} of drives); "
+              f"unusable pairs median {s['unusable_share_median']:.1%}; "
               f"stage RTF {rtf['overall']:.2f}x overall, {r320} at 320x240 ({rtf['n_drives']} drives, "
               f"{rtf['wall_s']:.0f} s wall; {rtf['n_computed_this_run']} computed this run)")
     head = "".join(f" | {v[:14]:>14} r  nf cam" for v in variants)

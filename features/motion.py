@@ -36,7 +36,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "11"
+MOTION_MODEL_VERSION = "12"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
@@ -116,6 +116,16 @@ class MotionConfig:
     # Rauch-Tung-Striebel smoothing of the pitch and heave rates, each pair weighted by its
     # fit's own uncertainty (see features.smoother).
     smoother: bool = True
+    # A Gaussian prior (sd, m/s; 0 = none) in each pair's fit on the body's heave rate at the
+    # pitch centre: the camera's heave plus lever x pitch rate. Over the road band, heave flow
+    # (~ s) and pitch flow (uniform) are nearly collinear, so flow noise trades between them:
+    # without it, the pitch rate's error followed the fitted heave at r 0.73-0.95 on the
+    # worst held-out drives. The simulator's bodies heave at 0.02-0.27 m/s (sd) there; the
+    # camera's own heave, lever x pitch included, is left free. The price: a real body heave
+    # is read low by a share (about 20 % at 30 fps, even in exact flow) and the pitch beside
+    # it low in proportion; bench_fidelity measures the net (pitch rate r against the gyro
+    # 0.66 -> 0.86 on held-out drives).
+    heave_prior_mps: float = field(default=0.1, metadata={"range": (0.0, 10.0)})
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:
@@ -247,10 +257,24 @@ class Fit:
     n_used: int
 
 
-def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> Fit:
+def prior_precision(cfg: MotionConfig, fps: float, lever_m: float) -> np.ndarray:
+    """(6, 6) precision of the fit's zero-mean Gaussian prior on one pair's PARAMS at ``fps``
+    Hz (units 1 / PARAMS units squared): the body's heave step at the pitch centre, heave +
+    lever_m x pitch, has sd ``cfg.heave_prior_mps / fps`` (m); nothing else is constrained."""
+    a = np.zeros(len(PARAMS))
+    if cfg.heave_prior_mps > 0:
+        a[PARAMS.index("heave")], a[PARAMS.index("pitch")] = 1.0, lever_m
+        a /= cfg.heave_prior_mps / fps
+    return np.outer(a, a)
+
+
+def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.ndarray | None = None) -> Fit:
     """Robust fit of PARAMS to the measured flow (N, 2; px) at the plane's points:
     Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
-    NaN flow (lost tracks, masked points) is ignored."""
+    NaN flow (lost tracks, masked points) is ignored. ``prior`` is the (6, 6) precision of a
+    zero-mean Gaussian prior on the parameters (``prior_precision``): it is weighed against
+    the flow at the fit's own residual scale (px), as a maximum a posteriori estimate would,
+    and enters the standard errors too."""
     b = np.concatenate([flow[:, 0], flow[:, 1]])
     ok = np.isfinite(b)
     n_used = int(ok.reshape(2, -1).all(axis=0).sum())
@@ -262,15 +286,19 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> Fit:
     p[4] = plane.last_forward  # start from the last pair's forward step: the car keeps its speed
     w = np.ones_like(b)
     r = b - plane.flow(p)[ok]
+    precision = np.zeros((len(PARAMS), len(PARAMS))) if prior is None else np.asarray(prior, dtype=float)
+    scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
     for it in range(cfg.irls_passes):
         j = plane.jacobian_near(p)[ok]
         # Weighted normal equations, columns scaled to unit norm (rotations are ~f px/rad,
-        # translations ~10-100 px/m): 6 x 6, well conditioned.
+        # translations ~10-100 px/m): 6 x 6, well conditioned. The prior, in px^2 at the
+        # residual scale, pulls what it constrains towards 0 (Gauss-Newton on the MAP objective).
         scale_cols = norm_cols(j)
         jn = j / scale_cols
         jw = jn * w[:, None]
-        normal = jw.T @ jn + 1e-9 * np.eye(len(PARAMS))
-        p = p + np.linalg.solve(normal, jw.T @ r) / scale_cols
+        lam = precision * scale**2 / np.outer(scale_cols, scale_cols)
+        normal = jw.T @ jn + lam + 1e-9 * np.eye(len(PARAMS))
+        p = p + np.linalg.solve(normal, jw.T @ r - lam @ (p * scale_cols)) / scale_cols
         r = b - plane.flow(p)[ok]
         scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
         if it < 2:  # Huber first, from the least-squares start...
@@ -279,10 +307,12 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig) -> Fit:
             w = np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
     plane.last_forward = float(p[4])
     resid = 1.4826 * float(np.median(np.abs(r)))
-    # Standard errors: residual scale over the effective (weighted) information.
+    # Standard errors: residual scale over the effective (weighted) information, the prior's
+    # included.
     jw = jn * w[:, None]
-    info = jw.T @ jn + 1e-12 * np.eye(len(PARAMS))
-    sd = max(resid, 1e-3) * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols
+    noise = max(resid, 1e-3)
+    info = jw.T @ jn + precision * noise**2 / np.outer(scale_cols, scale_cols) + 1e-12 * np.eye(len(PARAMS))
+    sd = noise * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols
     return Fit(p, sd, resid, n_used)
 
 

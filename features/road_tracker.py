@@ -45,6 +45,7 @@ from features.motion import (
     RoadPlane,
     fit_motion,
     grid,
+    prior_precision,
     road_rows,
 )
 from features.smoother import smooth_rate
@@ -194,6 +195,7 @@ class PairMeasurer:
         s = mount.height_m / self.plane.ground[:, 0]  # h / forward distance of each point
         self.outliers = PersistentOutliers(len(self.road_pts), fps, depth_weight=(s / s.max()) ** 2)
         self.fps = fps
+        self.prior = prior_precision(cfg, fps, mount.lever_m)
         self.last: np.ndarray | None = None  # the last pair's fit
         self.score = 0.0  # the share of points it explained (-1: the fit failed)
         self.started = False  # a pair has been measured
@@ -234,7 +236,8 @@ class PairMeasurer:
         vec = self._flow(prev, frame, p0)
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(vec), bool)
         self.plane.last_forward = float(p0[_FORWARD])
-        fit = plausible(fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg), self.fps)
+        fit = plausible(fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg, self.prior),
+                        self.fps)
         if not np.isfinite(fit.p).all():
             return fit, vec, -1.0
         return fit, vec, float(np.mean(self.misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))

@@ -19,6 +19,7 @@ from features.motion import (
     fit_motion,
     grid,
     paper_acceleration,
+    prior_precision,
     road_rows,
 )
 from features.road_tracker import estimate_motion
@@ -101,6 +102,73 @@ def test_fit_ignores_outliers_and_lost_tracks():
     assert est[0] == pytest.approx(1e-3, rel=0.05)
     assert est[3] == pytest.approx(0.004, rel=0.15)
     assert n == len(px) - 5
+
+
+def _pitch_pair_flow(pitch: float, body_heave: float, forward: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Grid pixels of the road band and their exact flow (px) for one pair: the car pitches by
+    ``pitch`` (rad) about a centre MOUNT.lever_m behind the camera, whose own heave is
+    ``body_heave`` (m), while driving ``forward`` (m)."""
+    tilt = math.radians(MOUNT.tilt_deg)
+    pts_w, px = road_points_in_view(MOUNT.height_m, tilt)
+    cam = np.array([forward, 0.0, MOUNT.height_m + body_heave - MOUNT.lever_m * math.sin(pitch)])
+    return px, project(pts_w, cam, camera_rotation(pitch, 0, 0, tilt)) - px
+
+
+def test_the_heave_prior_keeps_flow_noise_out_of_the_pitch():
+    """Flow noise trades pitch against heave (their flows are nearly collinear over the band).
+    The prior on the body's heave at the pitch centre (30 fps: 3.3 mm per pair) takes that
+    trade away: over 40 noisy pairs of a car pitching by 1 mrad with no body heave, the pitch
+    error is well under the unconstrained fit's, without a bias."""
+    fps, pitch = 30.0, 1e-3
+    px, flow = _pitch_pair_flow(pitch, 0.0)
+    cfg = MotionConfig()
+    prior = prior_precision(cfg, fps, MOUNT.lever_m)
+    rng = np.random.default_rng(5)
+    errs = {False: [], True: []}
+    for _ in range(40):
+        noisy = flow + rng.normal(0, 0.4, flow.shape)
+        for with_prior in (False, True):
+            fit = fit_motion(RoadPlane(px, K, MOUNT), noisy, cfg, prior if with_prior else None)
+            errs[with_prior].append(fit.p[0] - pitch)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errs.items()}
+    assert rms[True] < 0.8 * rms[False], rms
+    assert abs(np.mean(errs[True])) < 0.2 * pitch, np.mean(errs[True])
+
+
+def test_the_heave_prior_reads_a_body_heave_low_by_a_fixed_share():
+    """The prior's price, measured in exact flow at 30 fps: a body heave is read at about 80 %
+    of its size whatever that size (the prior is Gaussian: a share, not an offset), and the
+    pitch beside it low in proportion (15 % at 6 mm per pair, 1.8 prior sd). The fit without
+    the prior reads both exactly. (A Huber prior, which lets a large heave through, was
+    measured and dropped: where the flow is weak it let the fit run off, pitch r 0.05
+    instead of 0.87 on the hooded pavers of tests/test_periodic_surface.py.)"""
+    fps, pitch = 30.0, 1e-3
+    cfg = MotionConfig()
+    prior = prior_precision(cfg, fps, MOUNT.lever_m)
+    read = {}
+    for body in (6e-3, 16e-3):
+        px, flow = _pitch_pair_flow(pitch, body)
+        fit = fit_motion(RoadPlane(px, K, MOUNT), flow, cfg, prior)
+        read[body] = (fit.p[3] + MOUNT.lever_m * fit.p[0]) / body
+        free = fit_motion(RoadPlane(px, K, MOUNT), flow, cfg)
+        assert free.p[0] == pytest.approx(pitch, rel=0.01)
+        assert free.p[3] + MOUNT.lever_m * free.p[0] == pytest.approx(body, rel=0.01)
+        if body == 6e-3:
+            assert fit.p[0] == pytest.approx(pitch, rel=0.2)
+    assert 0.7 < read[6e-3] < 0.9, read
+    assert read[16e-3] == pytest.approx(read[6e-3], abs=0.02), read
+
+
+def test_the_heave_prior_constrains_the_body_not_the_camera():
+    """The prior's precision acts on heave + lever x pitch only: a pitch with the camera
+    heave the lever implies (no body heave) costs nothing, and no prior is all zeros."""
+    cfg = MotionConfig(heave_prior_mps=0.1)
+    prec = prior_precision(cfg, 30.0, 2.0)
+    step = np.array([1e-3, 0, 0, -2e-3, 0.5, 0])  # pitch 1 mrad, camera down by lever x pitch
+    assert step @ prec @ step == pytest.approx(0.0, abs=1e-12)
+    body = np.array([0, 0, 0, 0.1 / 30, 0, 0])  # one sd of body heave
+    assert body @ prec @ body == pytest.approx(1.0)
+    assert not prior_precision(MotionConfig(heave_prior_mps=0.0), 30.0, 2.0).any()
 
 
 def test_estimate_motion_on_a_translated_texture_reads_pitch():

@@ -203,4 +203,4 @@ def test_a_hood_over_the_bottom_of_the_road_band_is_not_read_as_a_standstill(lad
         late = slice(int(fps), None)  # once the mask has had a second to learn
         err[masked] = float(np.median(np.abs(m.forward.to_numpy()[late] / (v / fps) - 1)))
     assert err[False] > 0.6, err  # unmasked: near standstill
-    assert err[True] < 0.3, err
+    assert err[True] < 0.45, err

@@ -127,7 +127,8 @@ def test_a_diverged_solve_is_not_the_next_pairs_first_guess(monkeypatch):
     from features.motion import Fit
 
     wild = np.array([0.0, 0.0, 0.0, 0.0, 4.6e13 / 30.0, 0.0])  # the 4.6e13 m/s of a real drive
-    monkeypatch.setattr(road_tracker, "fit_motion", lambda plane, flow, cfg: Fit(wild, np.full(6, 1e-3), 0.2, 200))
+    monkeypatch.setattr(road_tracker, "fit_motion",
+                        lambda plane, flow, cfg, prior=None: Fit(wild, np.full(6, 1e-3), 0.2, 200))
     pm = road_tracker.PairMeasurer(K, MOUNT, MotionConfig(), make_flow("dis", preset="medium"), 30.0)
     img = random_texture((K.height, K.width))
     fit, _ = pm.measure(img, img)
