@@ -2,8 +2,9 @@
 
 Inputs are one drive on a uniform time grid ``t`` (s, increasing, ~20 Hz): class probabilities
 ``probs`` (n, k) in ``classes`` order, per-step estimates (severity in cm, IRI in m/km), the
-estimated speed (m/s, NaN = unknown) and ``usable`` (the flow is usable at that step). Unusable
-steps are unknown: they never produce events and never count as rough.
+estimated speed (m/s, NaN = unknown; under ``min_speed_mps`` it is read as unknown too) and
+``usable`` (the flow is usable at that step). Unusable steps are unknown: they never produce
+events and never count as rough.
 
 Defects (bump, pothole) are found class-blind: peaks of p_bump + p_pothole, so a mixed bump/
 pothole response is one event, labelled with the larger class at the peak. The network fires at
@@ -48,6 +49,10 @@ class EventRules:
     rough_merge_gap_s: float = _f(1.0, 0.0, 60.0)  # s: rough runs this close (no unknown between) merge
     segment_m: float = _f(100.0, 1.0, 10000.0)  # m: rough pieces per this much road where speed is known
     segment_s: float = _f(10.0, 0.5, 3600.0)  # s: ... and per this much time where it is not
+    # m/s: a speed under this is unknown. The camera reads a standstill wherever the road band
+    # barely changes between frames (dusk; a codec copying flat blocks) while the car drives on,
+    # and a rear axle wheelbase / 0.05 m/s later, or 100 m pieces, would never come.
+    min_speed_mps: float = _f(1.0, 0.0, 10.0)
 
 
 DEFAULT_RULES = EventRules()
@@ -110,6 +115,7 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
     confidence (the label's probability at the peak) and severity_cm (the defect-probability-
     weighted mean of ``severity_cm`` over usable steps within +-0.1 s of the peak; NaN if none)."""
     t, usable, _, (sev, speed) = _grid(t, usable, ("severity_cm", severity_cm), ("speed_mps", speed_mps))
+    speed = _known_speed(speed, rules)
     per = np.stack(_class_probs(probs, classes, defects, t.size), axis=1) if t.size else np.zeros((0, len(defects)))
     p = np.where(usable, np.nan_to_num(per.sum(axis=1), nan=0.0), 0.0)
 
@@ -132,6 +138,11 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
         s = float(np.average(sev[near], weights=p[near])) if near.any() else float("nan")
         rows.append((float(t[i]), float(t[lo]), float(t[hi]), defects[k], float(per[i, k]), s))
     return pd.DataFrame(rows, columns=EVENT_COLUMNS)
+
+
+def _known_speed(speed: np.ndarray, rules: EventRules) -> np.ndarray:
+    """The speed (m/s) with what ``rules`` calls unknown (under min_speed_mps) set to NaN."""
+    return np.where(speed >= rules.min_speed_mps, speed, np.nan)
 
 
 def _is_rear(dt: float, v: float, rules: EventRules) -> bool:
@@ -167,6 +178,7 @@ def rough_stretches(t, probs, classes, iri_m_km, speed_mps, usable,
     step adds speed*dt / segment_m) or, where the speed is unknown, every segment_s (dt / segment_s).
     """
     t, usable, dt, (iri, speed) = _grid(t, usable, ("iri_m_km", iri_m_km), ("speed_mps", speed_mps))
+    speed = _known_speed(speed, rules)
     if t.size == 0:
         return pd.DataFrame(columns=ROUGH_COLUMNS)
     (pr,) = _class_probs(probs, classes, ("rough",), t.size)
@@ -181,7 +193,7 @@ def rough_stretches(t, probs, classes, iri_m_km, speed_mps, usable,
         else:
             runs.append([a, b])
 
-    known = np.isfinite(speed) & (speed >= 0)
+    known = np.isfinite(speed)
     step_m = np.where(known, speed * dt, np.nan)
     progress = np.where(known, step_m / rules.segment_m, dt / rules.segment_s)
     rows = []

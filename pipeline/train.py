@@ -80,6 +80,10 @@ def load_windows(ds: Dataset, method: str) -> WindowTable:
 
 #: Event thresholds tried on the val split (the least peak defect probability).
 THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+#: Val event F1 this close to the best is a tie, and the tie goes to the highest threshold: on
+#: 60 val drives seeds alone move F1 by about 0.02, while one threshold step up roughly halves
+#: the false alarms on smooth road (bundled model: 108 -> 59 per hour for 0.608 -> 0.607).
+F1_TIE = 0.01
 INPUT_CHANNELS = {"camera": CAMERA_CHANNELS, "imu": IMU_CHANNELS}
 #: The motion signals whose gain training varies (TrainConfig.gain_jitter), where a kind has them.
 SIGNALS = ("a_z", "pitch_rate", "roll_rate", "heave_rate", "pitch_rate_fit", "heave_rate_fit")
@@ -114,14 +118,14 @@ def val_figure(res: dict) -> float:
 def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
                      rules: EventRules | None = None) -> EventRules:
     """The rules (default: EventRules()) with the threshold of the best class-blind event F1
-    on ``seqs`` (ties: the higher threshold, fewer false alarms)."""
+    on ``seqs``: the highest threshold within F1_TIE of the best (fewer false alarms)."""
     rules = rules or EventRules()
     if not seqs:
         return rules
     preds = [predict(s) for s in seqs]
     scores = [judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds),
                     truth)["event"]["defect"]["f1"] for th in THRESHOLDS]
-    best = max(range(len(THRESHOLDS)), key=lambda i: (round(scores[i], 6), THRESHOLDS[i]))
+    best = max(i for i in range(len(THRESHOLDS)) if scores[i] >= max(scores) - F1_TIE)
     return dataclasses.replace(rules, threshold=THRESHOLDS[best])
 
 

@@ -85,6 +85,18 @@ def test_rear_axle_window_follows_the_speed_beyond_min_gap():
     assert len(events(t, speed=np.nan, bump=trace, rules=EventRules(rear_gap_s=0.42))) == 2
 
 
+def test_a_camera_speed_near_a_standstill_is_read_as_unknown():
+    """Where the road band barely changes between frames (dusk, a codec copying flat blocks)
+    the camera reads 0.05 m/s while the car drives on: taken at its word, the rear axle would
+    come 44-66 s later and the echo 0.47 s after the front would be a second defect. Under
+    min_speed_mps (1 m/s) the speed is unknown, so the echo falls within rear_gap_s."""
+    t = grid(10.0)
+    trace = gauss(t, 5.0, 0.9) + gauss(t, 5.47, 0.6)
+    assert len(events(t, speed=0.05, bump=trace)) == 1
+    assert len(events(t, speed=0.05, bump=trace, rules=EventRules(min_speed_mps=0.0))) == 2
+    assert len(events(t, speed=6.0, bump=trace)) == 1  # a real 6 m/s is kept: window 0.22-0.70 s
+
+
 def test_a_stronger_later_peak_is_not_an_echo():
     t = grid(10.0)
     assert len(events(t, speed=6.0, bump=gauss(t, 5.0, 0.6) + gauss(t, 5.47, 0.9))) == 2
@@ -154,6 +166,15 @@ def test_faster_speed_gives_shorter_pieces():
     _, r = rough_case(20.0)  # 100 m every 5 s
     assert (r.end_s - r.start_s).iloc[0] == pytest.approx(5.0)
     assert len(r) == 7
+
+
+def test_rough_at_a_standstill_reading_is_cut_every_10_s():
+    """A camera reading 0.05 m/s would make one 35 s piece of 1.75 m; read as unknown, the
+    run is cut every segment_s like any run of unknown speed."""
+    _, r = rough_case(0.05)
+    assert len(r) == 4
+    assert (r.end_s - r.start_s).iloc[:3].tolist() == pytest.approx([10.0] * 3)
+    assert r.length_m.isna().all()
 
 
 def test_short_rough_blip_is_dropped_and_short_gaps_merge():
@@ -244,3 +265,23 @@ def test_iri_metrics_against_overlapping_truth():
     assert m["n"] == 2
     assert m["median_abs_error_m_km"] == pytest.approx(1.5)
     assert m["median_rel_error"] == pytest.approx(0.25)
+
+
+# --- the threshold chosen on val ---
+
+@pytest.mark.parametrize(("f1", "chosen"), [
+    ((0.54, 0.60, 0.608, 0.607, 0.57, 0.50), 0.6),  # 0.607 ties 0.608: the higher threshold
+    ((0.54, 0.60, 0.620, 0.600, 0.57, 0.50), 0.5),  # 0.02 lower is not a tie
+    ((0.50, 0.50, 0.50, 0.50, 0.50, 0.50), 0.8),
+])
+def test_the_val_threshold_is_the_highest_within_a_tie_of_the_best_f1(monkeypatch, f1, chosen):
+    """choose_threshold tries each of THRESHOLDS on val and keeps the highest whose class-blind
+    event F1 is within F1_TIE (0.01) of the best: fewer false alarms for a difference that is
+    noise on a val split."""
+    from pipeline import train as train_stage
+
+    by_threshold = dict(zip(train_stage.THRESHOLDS, f1, strict=True))
+    monkeypatch.setattr(train_stage, "predict_events", lambda predict, seqs, rules, preds: (rules.threshold, None))
+    monkeypatch.setattr(train_stage, "judge", lambda th, events, truth: {"event": {"defect": {"f1": by_threshold[th]}}})
+    rules = train_stage.choose_threshold(lambda seq: None, [pd.DataFrame()], pd.DataFrame())
+    assert rules.threshold == chosen
