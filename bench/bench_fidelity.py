@@ -67,7 +67,7 @@ from pipeline.features import FIDELITY_BAND, calibrate, imu_target, motion_ident
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, save_png, write_parquet  # noqa: E402
 
 VARIANTS = {
-    "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False},
+    "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False, "heave_prior_mps": 0.0},
     "no heave prior": {"heave_prior_mps": 0.0},
     "heave prior 0.3 m/s": {"heave_prior_mps": 0.3},
     "current": {},
@@ -77,6 +77,7 @@ CACHE = ROOT / "runs/bench_fidelity"
 MIN_TRAIN = 3  # train drives kept under --drives, for the calibration
 EVENT_PAD_S, END_S, MIN_QUIET_S = 1.5, 1.0, 2.0
 MAX_UNUSABLE = 0.2
+MIN_TRUE_SPEED_MPS = 1.0  # pairs slower than this (true) are left out of the speed error
 FACTORS = ["split", "vehicle", "fps", "width", "height", "surface", "traffic", "crf", "codec", "overlay", "dusk",
            "lens", "noise_sigma", "speed_mps", "duration_s"]
 SLICES = ["dataset", "surface", "traffic", "overlay", "crf_bin", "fps", "size", "dusk", "lens"]
@@ -181,7 +182,7 @@ def drive_figures(ds: Dataset, d, motion: pd.DataFrame, cal: Calibration, cfg: M
     r_pitch = float(np.corrcoef(bandpass(np.interp(t, t[good_pitch], pitch_rate[good_pitch]), fps, *FIDELITY_BAND),
                                 bandpass(gyro, fps, *FIDELITY_BAND))[0, 1]) if good_pitch.sum() > 8 else np.nan
     true_speed = np.interp(t, truth.t.to_numpy(), truth.speed.to_numpy())
-    moving = true_speed >= 1.0
+    moving = true_speed >= MIN_TRUE_SPEED_MPS
     speed_err = float(np.nanmedian(np.abs(acc.speed.to_numpy()[moving] / true_speed[moving] - 1))) * 100 \
         if moving.any() else np.nan
     return {"r": f["r"], "lag_s": f["lag_s"], "amp_err_pct": f["amplitude_err_pct"], "quiet_s": keep.sum() / fps,

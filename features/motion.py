@@ -122,9 +122,13 @@ class MotionConfig:
     # without it, the pitch rate's error followed the fitted heave at r 0.73-0.95 on the
     # worst held-out drives. The simulator's bodies heave at 0.02-0.27 m/s (sd) there; the
     # camera's own heave, lever x pitch included, is left free. The price: a real body heave
-    # is read low by a share (about 20 % at 30 fps, even in exact flow) and the pitch beside
-    # it low in proportion; bench_fidelity measures the net (pitch rate r against the gyro
-    # 0.66 -> 0.86 on held-out drives).
+    # is read low by a share that grows with the fit's residual scale, at which the prior is
+    # weighed (at 30 fps about 20 % at the 0.3 px floor, about 80 % at 1 px), and the pitch
+    # beside it low in proportion; bench_fidelity measures the net (pitch rate r against the
+    # gyro 0.66 -> 0.86 on held-out drives). The first reweighting pass weighs the prior at
+    # the start point's residual, so it needs irls_passes >= 3 to settle. The prior is
+    # per tick of the clock and in units of the assumed camera height: a pair bridging
+    # dropped frames (up to 3 ticks: 3x the step) or a height rescaled from GPS sees it too tight.
     heave_prior_mps: float = field(default=0.1, metadata={"range": (0.0, 10.0)})
 
 
@@ -249,7 +253,8 @@ def norm_cols(a: np.ndarray) -> np.ndarray:
 class Fit:
     """One pair's rigid-motion fit: parameters p (PARAMS; rad, rad, rad, m, m, m), their
     standard errors sd (same units; from the robust residual scale and the reweighted
-    normal equations), the robust residual scale (px) and the points with flow."""
+    normal equations, the prior's information included), the robust residual scale (px)
+    and the points with flow."""
 
     p: np.ndarray
     sd: np.ndarray

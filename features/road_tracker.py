@@ -18,8 +18,9 @@ Per pair (``MotionConfig`` switches each step):
    ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
    our speed), or that stay still where the road moves (a hood, a burned-in timestamp),
    are left out of the fit; they return when they agree again.
-3. **The robust fit** (``features.motion.fit_motion``) with standard errors. A fit far
-   faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
+3. **The robust fit** (``features.motion.fit_motion``) with standard errors, and a prior on
+   the body's heave (``MotionConfig.heave_prior_mps``, ``features.motion.prior_precision``).
+   A fit far faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
 
 After the stream, pitch and heave rates are smoothed (``smoother``; features.smoother)
 with each pair weighted by its fit's standard error.

@@ -115,7 +115,7 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
     confidence (the label's probability at the peak) and severity_cm (the defect-probability-
     weighted mean of ``severity_cm`` over usable steps within +-0.1 s of the peak; NaN if none)."""
     t, usable, _, (sev, speed) = _grid(t, usable, ("severity_cm", severity_cm), ("speed_mps", speed_mps))
-    speed = _known_speed(speed, rules)
+    speed = known_speed(speed, rules)
     per = np.stack(_class_probs(probs, classes, defects, t.size), axis=1) if t.size else np.zeros((0, len(defects)))
     p = np.where(usable, np.nan_to_num(per.sum(axis=1), nan=0.0), 0.0)
 
@@ -140,7 +140,7 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
     return pd.DataFrame(rows, columns=EVENT_COLUMNS)
 
 
-def _known_speed(speed: np.ndarray, rules: EventRules) -> np.ndarray:
+def known_speed(speed: np.ndarray, rules: EventRules) -> np.ndarray:
     """The speed (m/s) with what ``rules`` calls unknown (under min_speed_mps) set to NaN."""
     return np.where(speed >= rules.min_speed_mps, speed, np.nan)
 
@@ -178,7 +178,7 @@ def rough_stretches(t, probs, classes, iri_m_km, speed_mps, usable,
     step adds speed*dt / segment_m) or, where the speed is unknown, every segment_s (dt / segment_s).
     """
     t, usable, dt, (iri, speed) = _grid(t, usable, ("iri_m_km", iri_m_km), ("speed_mps", speed_mps))
-    speed = _known_speed(speed, rules)
+    speed = known_speed(speed, rules)
     if t.size == 0:
         return pd.DataFrame(columns=ROUGH_COLUMNS)
     (pr,) = _class_probs(probs, classes, ("rough",), t.size)

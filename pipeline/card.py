@@ -96,8 +96,15 @@ class ModelCard:
         return self
 
 
+#: Motion settings added after cards were first written, with the value a card without them
+#: was trained on (the estimator had no such setting then; the field's default is for new work).
+MOTION_BEFORE = {"heave_prior_mps": 0.0}
+
+
 def _from_plain(data: dict) -> ModelCard:
     data = json.loads(json.dumps(data))  # a private copy of plain values
+    if isinstance(data.get("motion"), dict):
+        data["motion"] = {**MOTION_BEFORE, **data["motion"]}
     calibration = data.pop("calibration", None)
     if not isinstance(calibration, dict):
         raise ConfigError("calibration: missing or not a table")

@@ -34,7 +34,7 @@ from features.motion import MOTION_COLUMNS
 from features.road_tracker import MotionStream, finish_motion
 from features.steps import MIN_USABLE, STEP_HZ, camera_steps
 from features.timing import MAX_BRIDGE, FrameClock
-from models.events import EventRules
+from models.events import EventRules, known_speed
 from pipeline import layout
 from pipeline.scoring import MIN_SCORE_S
 
@@ -236,7 +236,7 @@ class LiveDetector:
         dt = 1.0 / STEP_HZ
         sel = (t >= start - 1e-9) & (t < end - 1e-9)  # each step in one piece: pieces meet anywhere
         u = sel & usable
-        v = speed[sel]
+        v = known_speed(speed[sel], self.rules)
         return {"t_s": math.nan, "start_s": start, "end_s": end, "label": "rough",
                 "confidence": _mean(pred.probs[u, self.rough]), "severity_cm": math.nan,
                 "iri_m_km": _mean(pred.iri_m_km[u]),

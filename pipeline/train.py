@@ -82,7 +82,8 @@ def load_windows(ds: Dataset, method: str) -> WindowTable:
 THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 #: Val event F1 this close to the best is a tie, and the tie goes to the highest threshold: on
 #: 60 val drives seeds alone move F1 by about 0.02, while one threshold step up roughly halves
-#: the false alarms on smooth road (bundled model: 108 -> 59 per hour for 0.608 -> 0.607).
+#: the false alarms on smooth road (val split of the 4a50e54e bundle: 0.5 -> 0.6 took them from
+#: 108 to 59 per hour for an F1 of 0.608 -> 0.607).
 F1_TIE = 0.01
 INPUT_CHANNELS = {"camera": CAMERA_CHANNELS, "imu": IMU_CHANNELS}
 #: The motion signals whose gain training varies (TrainConfig.gain_jitter), where a kind has them.
@@ -125,7 +126,7 @@ def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
     preds = [predict(s) for s in seqs]
     scores = [judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds),
                     truth)["event"]["defect"]["f1"] for th in THRESHOLDS]
-    best = max(i for i in range(len(THRESHOLDS)) if scores[i] >= max(scores) - F1_TIE)
+    best = max(i for i in range(len(THRESHOLDS)) if scores[i] >= max(scores) - F1_TIE - 1e-9)
     return dataclasses.replace(rules, threshold=THRESHOLDS[best])
 
 

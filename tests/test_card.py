@@ -92,6 +92,9 @@ def test_card_round_trip_and_refusals(trained):
     assert ModelCard.from_dict(json.loads(json.dumps(card.to_dict())), "m") == card
     assert card.training_data.identity == json.loads((model.parent / "data" / "meta" / "info.json").read_text())[
         "config_hash"] + "-5"
+    older = json.loads(json.dumps(card.to_dict()))
+    del older["motion"]["heave_prior_mps"]  # a card from before the heave prior: trained without it
+    assert ModelCard.from_dict(older, "m").motion.heave_prior_mps == 0.0
     bad = json.loads(json.dumps(card.to_dict()))
     bad["motion"]["grid_step_px"] = -3
     with pytest.raises(InputError, match=r"m: invalid model card: motion.grid_step_px: -3 is outside"):

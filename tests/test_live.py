@@ -391,9 +391,9 @@ def scripted_net(steps):
     return StepPrediction(probs, np.full(len(t), 6.0), np.full(len(t), 8.0))
 
 
-def scripted_detector(net, fps: float, cfg: LiveConfig | None = None):
-    """A detector over still frames whose network is ``net`` and whose acceleration is flat,
-    decoding events with the default rules: what it prints depends on ``net`` alone."""
+def scripted_detector(net, fps: float, cfg: LiveConfig | None = None, speed: float = 10.0):
+    """A detector over still frames whose network is ``net`` and whose acceleration is flat at
+    ``speed`` (m/s), decoding events with the default rules: what it prints depends on ``net``."""
     from features.motion import MotionConfig
     from models.events import EventRules
     from pipeline.live import LiveDetector
@@ -402,7 +402,7 @@ def scripted_detector(net, fps: float, cfg: LiveConfig | None = None):
     rules = EventRules()
 
     def accelerate(m):
-        return pd.DataFrame({"t": m.t, "a_z": 0.0, "pitch_rate": 0.0, "roll_rate": 0.0, "speed": 10.0,
+        return pd.DataFrame({"t": m.t, "a_z": 0.0, "pitch_rate": 0.0, "roll_rate": 0.0, "speed": speed,
                              "usable": True, "a_z_px": np.nan})
 
     return LiveDetector(_StillStream(fps), fps, MotionConfig(), net,
@@ -430,6 +430,21 @@ def test_live_decisions_print_every_bump_once_and_rough_road_in_pieces_at_any_la
     assert all(e - s <= cfg.piece_s + cfg.decide_every_s + 0.06 for s, e in rough[:-1])  # pieces as the run went on
     lengths = [e["length_m"] for e in printed if e["label"] == "rough"]
     assert sum(lengths) == pytest.approx(10.0 * (ROUGH_S[1] - ROUGH_S[0]), rel=0.02)
+
+
+def test_live_rough_pieces_at_a_standstill_reading_have_no_length():
+    """A camera reading 0.05 m/s (a codec or dusk that hides the road's motion) is an unknown
+    speed to the event rules, live as offline: the rough pieces still print, every 10 s of
+    road time at most, and none claims a length."""
+    fps = 10.0
+    det = scripted_detector(scripted_net, fps, speed=0.05)
+    image = np.zeros((2, 2), np.uint8)
+    printed = []
+    for i in range(int(38 * fps)):
+        printed += det.push(LiveFrame(i / fps, float(i), image))
+    printed += det.finish()
+    rough = [e for e in printed if e["label"] == "rough"]
+    assert rough and all(np.isnan(e["length_m"]) for e in rough), rough
 
 
 def test_rough_road_seen_only_at_a_windows_edge_is_never_printed():

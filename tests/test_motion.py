@@ -136,10 +136,11 @@ def test_the_heave_prior_keeps_flow_noise_out_of_the_pitch():
 
 
 def test_the_heave_prior_reads_a_body_heave_low_by_a_fixed_share():
-    """The prior's price, measured in exact flow at 30 fps: a body heave is read at about 80 %
-    of its size whatever that size (the prior is Gaussian: a share, not an offset), and the
-    pitch beside it low in proportion (15 % at 6 mm per pair, 1.8 prior sd). The fit without
-    the prior reads both exactly. (A Huber prior, which lets a large heave through, was
+    """The prior's price, measured in exact flow at 30 fps (the fit's 0.3 px residual floor,
+    where the prior is weakest; it grows with the residual): a body heave is read at about
+    80 % of its size whatever that size (the prior is Gaussian: a share, not an offset), and
+    the pitch beside it low in proportion (15 % at 6 mm per pair, 1.8 prior sd). The fit
+    without the prior reads both exactly. (A Huber prior, which lets a large heave through, was
     measured and dropped: where the flow is weak it let the fit run off, pitch r 0.05
     instead of 0.87 on the hooded pavers of tests/test_periodic_surface.py.)"""
     fps, pitch = 30.0, 1e-3

@@ -187,8 +187,9 @@ def test_a_hood_over_the_bottom_of_the_road_band_is_not_read_as_a_standstill(lad
     """A static hood (its own texture: reflections) covers the nearest 30 % of the road
     band's rows, where the road moves most. Unmasked, the fit explains the hood as a car
     standing still; masked, the speed comes from the road above it. (Without the near
-    rows the forward step trades off against heave and pitch, so it is read within 30 %
-    and the pitch less well than on the whole band: a limit of a hood, not of the mask.)"""
+    rows the forward step trades off against heave and pitch. The heave prior holds the
+    heave, so the forward step takes the trade: read within 45 %, against 18 % without the
+    prior, while the pitch reads at r 0.87 against 0.71: a limit of a hood, not of the mask.)"""
     v, fps = 15.0, 30.0
     frames, pitch, _ = footage(ladder, v, fps, 2.0)
     y0, y1 = road_rows(K, MOUNT, MotionConfig())

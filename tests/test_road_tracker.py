@@ -133,3 +133,24 @@ def test_a_diverged_solve_is_not_the_next_pairs_first_guess(monkeypatch):
     img = random_texture((K.height, K.width))
     fit, _ = pm.measure(img, img)
     assert np.isnan(fit.p).all() and pm.last is None and pm.score == -1.0
+
+
+def test_each_pair_is_fitted_with_the_heave_prior_of_its_rate_and_lever(monkeypatch):
+    """The tracker hands fit_motion the prior of its clock and the mount's lever, and none
+    when heave_prior_mps is 0."""
+    from features import road_tracker
+    from features.motion import Fit, prior_precision
+
+    seen = []
+
+    def fake_fit(plane, flow, cfg, prior=None):
+        seen.append(prior)
+        return Fit(np.zeros(6), np.full(6, 1e-3), 0.2, 200)
+
+    monkeypatch.setattr(road_tracker, "fit_motion", fake_fit)
+    img = random_texture((K.height, K.width))
+    for cfg, fps in ((MotionConfig(), 24.0), (MotionConfig(heave_prior_mps=0.0), 30.0)):
+        seen.clear()
+        road_tracker.PairMeasurer(K, MOUNT, cfg, make_flow("dis", preset="medium"), fps).measure(img, img)
+        assert seen and all(np.array_equal(p, prior_precision(cfg, fps, MOUNT.lever_m)) for p in seen)
+    assert not seen[0].any()  # no prior: a zero precision
