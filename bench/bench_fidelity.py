@@ -57,7 +57,7 @@ from features.extract import DEFAULT_METHOD, METHODS, video_motion, working_intr
 from features.fidelity import fidelity  # noqa: E402
 from features.motion import Calibration, MotionConfig, acceleration  # noqa: E402
 from features.quality import QualityConfig, mask_unusable  # noqa: E402
-from features.signal import bandpass  # noqa: E402
+from features.signal import bandpass, bridged_bandpass  # noqa: E402
 from features.video import VideoError  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.config import ConfigError  # noqa: E402
@@ -156,8 +156,7 @@ def noise_floor(t: np.ndarray, a_z: np.ndarray, fps: float, imu: pd.DataFrame,
     times) and of their difference (the camera's error), over ``keep``."""
     if keep.sum() < MIN_QUIET_S * fps or not np.isfinite(a_z).any():
         return np.nan, np.nan, np.nan
-    good = np.isfinite(a_z)
-    cam = bandpass(np.interp(t, t[good], a_z[good]), fps, *FIDELITY_BAND)
+    cam = bridged_bandpass(t, a_z, fps, *FIDELITY_BAND)
     ref = imu_target(imu, t, fps, FIDELITY_BAND)
     return float(np.std(cam[keep])), float(np.std(ref[keep])), float(np.std(cam[keep] - ref[keep]))
 
@@ -177,10 +176,10 @@ def drive_figures(ds: Dataset, d, motion: pd.DataFrame, cal: Calibration, cfg: M
     nf_cam, nf_imu, nf_err = noise_floor(t, a, fps, imu, keep)
     unusable = float(np.mean(~mask_unusable(acc, motion, QualityConfig()).usable.to_numpy()))
     pitch_rate = acc.pitch_rate.to_numpy()
-    good_pitch = np.isfinite(pitch_rate)
     gyro = np.interp(t, imu.t.to_numpy(), imu.gyro_y.to_numpy())
-    r_pitch = float(np.corrcoef(bandpass(np.interp(t, t[good_pitch], pitch_rate[good_pitch]), fps, *FIDELITY_BAND),
-                                bandpass(gyro, fps, *FIDELITY_BAND))[0, 1]) if good_pitch.sum() > 8 else np.nan
+    r_pitch = float(np.corrcoef(bridged_bandpass(t, pitch_rate, fps, *FIDELITY_BAND),
+                                bandpass(gyro, fps, *FIDELITY_BAND))[0, 1]) \
+        if np.isfinite(pitch_rate).sum() > 8 else np.nan
     true_speed = np.interp(t, truth.t.to_numpy(), truth.speed.to_numpy())
     moving = true_speed >= MIN_TRUE_SPEED_MPS
     speed_err = float(np.nanmedian(np.abs(acc.speed.to_numpy()[moving] / true_speed[moving] - 1))) * 100 \

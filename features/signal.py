@@ -59,6 +59,13 @@ def bandpass(x: np.ndarray, fs: float, lo: float, hi: float, order: int = 4) -> 
     return signal.sosfiltfilt(sos, np.asarray(x, dtype=float))
 
 
+def bridged_bandpass(t: np.ndarray, x: np.ndarray, fs: float, lo: float, hi: float) -> np.ndarray:
+    """``x`` sampled at times ``t`` (s) with its NaN samples bridged linearly from their
+    finite neighbours, then band-passed (``bandpass``); needs one finite sample."""
+    good = np.isfinite(x)
+    return bandpass(np.interp(t, t[good], x[good]), fs, lo, hi)
+
+
 def resample_to(t_new: np.ndarray, t: np.ndarray, x: np.ndarray, fs_new: float) -> np.ndarray:
     """x(t) at times t_new: low-passed below fs_new's Nyquist first when x is faster, so
     the result does not alias."""

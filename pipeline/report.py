@@ -13,7 +13,7 @@ import pandas as pd  # noqa: E402
 
 from features.extract import Method  # noqa: E402
 from features.fidelity import hann_spectrum, peak_frequency  # noqa: E402
-from features.signal import bandpass, dynamic_acc, nyquist_cap  # noqa: E402
+from features.signal import bridged_bandpass, dynamic_acc, nyquist_cap  # noqa: E402
 from models.events import unknown_spans  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.io import save_png  # noqa: E402
@@ -43,9 +43,7 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
                      band: tuple[float, float]) -> list[Path]:
     """fig3_timeline.png (camera a_z against IMU a_z) and fig4_spectrum.png (FFT peaks)."""
     t = accel.t.to_numpy()
-    a = accel.a_z.to_numpy()
-    good = np.isfinite(a)
-    cam = bandpass(np.interp(t, t[good], a[good]), fps, *band)
+    cam = bridged_bandpass(t, accel.a_z.to_numpy(), fps, *band)
     mount = dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
     cg = dynamic_acc(imu.t.to_numpy(), imu.acc_z.to_numpy(), band, t, fps)
     cm, fc = fid["camera_mount"], fid["cg"]

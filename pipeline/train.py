@@ -126,8 +126,8 @@ def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
     preds = [predict(s) for s in seqs]
     scores = [judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds),
                     truth)["event"]["defect"]["f1"] for th in THRESHOLDS]
-    best = max(i for i in range(len(THRESHOLDS)) if scores[i] >= max(scores) - F1_TIE - 1e-9)
-    return dataclasses.replace(rules, threshold=THRESHOLDS[best])
+    best = max(th for th, f1 in zip(THRESHOLDS, scores, strict=True) if f1 >= max(scores) - F1_TIE - 1e-9)
+    return dataclasses.replace(rules, threshold=best)
 
 
 def confusion_figure(path: Path, results: dict[str, dict]) -> None:

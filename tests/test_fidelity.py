@@ -53,3 +53,19 @@ def test_too_short_a_trace_is_refused():
     t, cam, t_imu, imu = traces()
     with pytest.raises(ValueError, match="at least 4 s"):
         fidelity(t[:60], cam[:60], 30.0, t_imu, imu)
+
+
+def test_bridged_bandpass_fills_gaps_from_neighbours_then_filters():
+    """A NaN gap is bridged linearly before the band-pass: a 2 Hz sine with 0.1 s missing
+    (a fifth of a period) comes back as the band-passed complete sine within the chord's
+    error, and NaN never spreads through the filter."""
+    from features.signal import bandpass, bridged_bandpass
+
+    fs = 50.0
+    t = np.arange(0, 10, 1 / fs)
+    x = np.sin(2 * np.pi * 2.0 * t)
+    gappy = x.copy()
+    gappy[200:205] = np.nan
+    out = bridged_bandpass(t, gappy, fs, 0.5, 8.0)
+    assert np.isfinite(out).all()
+    assert np.max(np.abs(out - bandpass(x, fs, 0.5, 8.0))) < 0.15
