@@ -37,7 +37,7 @@ from models.metrics import event_metrics, match_events  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.camera_setup import CameraOptions  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
-from pipeline.io import atomic_write_text  # noqa: E402
+from pipeline.io import atomic_write_text, file_sha256  # noqa: E402
 from pipeline.live import LiveConfig  # noqa: E402
 from pipeline.live_score import score_live  # noqa: E402
 from pipeline.scoring import score_video  # noqa: E402
@@ -138,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         med, p90, top = (r["latency"][k] or float("nan") for k in ("median_s", "p90_s", "max_s"))
         print(f"{'':11}{r['drive']:12} {r['size']:>10} {r['fps']:>4g} {r['dropped_frames']:>4}/{r['frames_read']:<4}"
               f"{r['cpu_cores_busy']:>6.2f} {med:>12.2f} {p90:>6.2f} {top:>6.2f}")
+    sha = file_sha256(layout.MODEL.at(layout.BUNDLED_MODEL_DIR))  # the model both parts scored with
+    for part in ([dec] if dec else []) + rt:
+        part["model_sha256"] = sha
     RESULTS.parent.mkdir(exist_ok=True)
     old = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
     # A part not run this time (--n 0, or --realtime with no drives) keeps its last figures.

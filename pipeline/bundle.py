@@ -189,8 +189,9 @@ def write_card(model_dir: Path, shift: dict | None = None) -> Path:
 KNOWN_LIMITS = (
     "Trained on simulated drives only (MuJoCo scenes, procedural textures); real footage differs in ways the "
     "simulator does not model (rain, night, compression artefacts of specific dashcams, rolling shutter).",
-    "The camera's speed estimate feeds the rear-axle rule and the IRI segmenting; a hood or overlay that biases "
-    "the forward step (see the estimator's fidelity bench) biases both.",
+    "The camera's speed estimate feeds the rear-axle rule and the IRI segmenting (a GPS receiver's speed replaces "
+    "it in `score --gps`); a hood or overlay that biases the forward step (see the estimator's fidelity bench) "
+    "biases both.",
     "Severity is the height or depth the network infers from the car's response; a car much stiffer or softer "
     "than the training range reads defects too large or too small.",
     "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",

@@ -338,6 +338,20 @@ def positions_at(track: Track, alignment: Alignment, t_video_s) -> tuple[np.ndar
     return lat, lon, interp(_fix_speeds(track, east, north))
 
 
+def receiver_speed_at(track: Track, alignment: Alignment, t_video_s) -> np.ndarray:
+    """The receiver's own speed (m/s) at video times ``t_video_s`` (s), linearly interpolated
+    between the fixes that report one; NaN outside their span, and everywhere if the track
+    reports none. Speed differenced from positions is left out: from 1-10 Hz fixes with
+    metres of error it reads a parked car at a median 0.7-17 m/s."""
+    t = np.asarray(t_video_s, dtype=float) + alignment.offset_s
+    speed = track.speed_mps
+    ok = np.zeros(len(track.t_s), bool) if speed is None else np.isfinite(speed)
+    if ok.sum() < 2:
+        return np.full(t.shape, np.nan)
+    ts, vs = track.t_s[ok], speed[ok]
+    return np.where((t >= ts[0]) & (t <= ts[-1]), np.interp(t, ts, vs), np.nan)
+
+
 def coverage(track: Track, alignment: Alignment, t0: float, t1: float) -> float:
     """Share of the video span [t0, t1] (s) that the track covers, in [0, 1]."""
     if t1 < t0:

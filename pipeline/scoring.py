@@ -40,7 +40,7 @@ from pipeline.camera_setup import (
 )
 from pipeline.card import ModelCard
 from pipeline.geojson import write_geojson
-from pipeline.gps import Alignment, Track, align, coverage, positions_at, read_track, video_start_utc
+from pipeline.gps import Alignment, Track, align, coverage, positions_at, read_track, receiver_speed_at, video_start_utc
 from pipeline.io import InputError, atomic_write_text, file_sha256
 from pipeline.mapping import draw_map, event_positions, events_collection, track_collection, track_pieces
 from pipeline.outputs import ResultSet
@@ -176,11 +176,15 @@ def motion_acceleration(motion: pd.DataFrame, fps: float, mount: Mount, fy: floa
 
 
 def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: float, duration_s: float,
-           name: str, rules: EventRules | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+           name: str, rules: EventRules | None = None,
+           rule_speed: np.ndarray | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(steps, events): the bumps and potholes at their front-axle times and the rough
     stretches with their IRI, by the card's event rules (or ``rules``); per step the class
     probabilities, severity and IRI, and the label the events give it (``unknown`` where
-    the flow is unusable)."""
+    the flow is unusable). ``rule_speed`` (m/s per step, e.g. a GPS receiver's) replaces the
+    camera's speed in the event rules (rear-axle gap, IRI segments per 100 m) where it is
+    finite; the network reads the camera's, as it was trained, and so does the steps'
+    ``speed``."""
     card = model.card
     rules = rules or card.rules
     steps = camera_steps(acc, motion, duration_s, fps)
@@ -190,7 +194,12 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     usable = steps.usable.to_numpy() >= MIN_USABLE
     probs = np.where(usable[:, None], pred.probs, np.nan)
     t, speed = steps.t.to_numpy(), steps.speed.to_numpy()
-    events, labels = decode(t, pred, usable, speed, card.classes, card.defects, rules)
+    if rule_speed is not None:
+        if len(rule_speed) != len(t):
+            raise ValueError(f"rule_speed has {len(rule_speed)} steps, the video {len(t)}")
+        rule_speed = np.where(np.isfinite(rule_speed), rule_speed, speed)
+    events, labels = decode(t, pred, usable, speed if rule_speed is None else rule_speed, card.classes,
+                            card.defects, rules)
     out = pd.DataFrame({"t": t, "label": labels,
                         "confidence": np.where(usable, pred.probs.max(axis=1), np.nan), "usable": usable,
                         "severity_cm": np.where(usable, pred.severity_cm, np.nan),
@@ -266,7 +275,8 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
     track, alignment = open_track(gps, video, info) if gps is not None else (None, None)
     identity = json.dumps({"video": file_sha256(video), "model": file_sha256(model.path), "fps": fps,
                            "camera": dataclasses.asdict(choice), "rules": dataclasses.asdict(rules),
-                           "gps": None if gps is None else {"sha256": file_sha256(gps.path), "offset_s": gps.offset_s},
+                           "gps": None if gps is None else {"sha256": file_sha256(gps.path), "offset_s": gps.offset_s,
+                                                            "rule_speed": "receiver"},
                            "version": layout.package_version(),
                            **({} if runtime == "torch" else  # "model" is then the .onnx file's sha256
                               {"runtime": runtime, "onnx_card": file_sha256(layout.onnx_card_path(model.path))})},
@@ -282,22 +292,26 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
         motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
         duration = (len(motion) + 1) / info.fps
         acc, line = motion_acceleration(motion, info.fps, choice.mount, k.fy, model.card)
-        geo = None
+        geo, rule_speed = None, None
         if track is not None:
             t_steps = step_times(duration)
             geo = dict(zip(("lat", "lon", "speed"), positions_at(track, alignment, t_steps), strict=True))
+            rule_speed = receiver_speed_at(track, alignment, t_steps)
             if choice.sources["camera_height_m"] != GIVEN:
                 choice, motion, rescaled = height_from_gps(choice, motion, acc, geo["speed"], t_steps)
                 if rescaled:
                     acc, line = motion_acceleration(motion, info.fps, choice.mount, k.fy, model.card)
         if line is not None:
             warnings.append(f"{video}: {line}")
-        steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules)
+        # The receiver's speed, where the track reports it, stands in for the camera's in the
+        # event rules: the camera's reads a standstill on many dusk and low-bitrate videos.
+        steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules, rule_speed)
         if geo is not None:
             events = event_positions(events, geo["lat"], geo["lon"], steps.t.to_numpy())
         wall = time.perf_counter() - t0
         calibration = {"schema": layout.SCORE_CALIBRATION.schema, "video": video.name, "camera": choice.record(),
-                       "gps": None if track is None else track_record(track, alignment, duration)}
+                       "gps": None if track is None else track_record(track, alignment, duration)
+                       | {"rules_speed_share": float(np.isfinite(rule_speed).mean())}}
         write_outputs(rs, video, model.card, acc, steps, events, info.fps, rules, calibration)
         if track is not None:
             write_geo_outputs(rs, video.name, steps, events, geo, track)

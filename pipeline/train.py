@@ -117,17 +117,23 @@ def val_figure(res: dict) -> float:
 
 
 def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
-                     rules: EventRules | None = None) -> EventRules:
+                     rules: EventRules | None = None) -> tuple[EventRules, list[dict]]:
     """The rules (default: EventRules()) with the threshold of the best class-blind event F1
-    on ``seqs``: the highest threshold within F1_TIE of the best (fewer false alarms)."""
+    on ``seqs``: the highest threshold within F1_TIE of the best (fewer false alarms); and
+    what each of THRESHOLDS scored there (threshold, event_f1, false_per_smooth_hour), so a
+    model's metrics show how close the choice was."""
     rules = rules or EventRules()
     if not seqs:
-        return rules
+        return rules, []
     preds = [predict(s) for s in seqs]
-    scores = [judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds),
-                    truth)["event"]["defect"]["f1"] for th in THRESHOLDS]
-    best = max(th for th, f1 in zip(THRESHOLDS, scores, strict=True) if f1 >= max(scores) - F1_TIE - 1e-9)
-    return dataclasses.replace(rules, threshold=best)
+    tried = []
+    for th in THRESHOLDS:
+        m = judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds), truth)
+        tried.append({"threshold": th, "event_f1": m["event"]["defect"]["f1"],
+                      "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
+    top = max(t["event_f1"] for t in tried)
+    best = max(t["threshold"] for t in tried if t["event_f1"] >= top - F1_TIE - 1e-9)
+    return dataclasses.replace(rules, threshold=best), tried
 
 
 def confusion_figure(path: Path, results: dict[str, dict]) -> None:
@@ -220,11 +226,12 @@ def _train_into(rs: ResultSet, ds: Dataset, wt: WindowTable, method: str, cfg: T
             trained = train(seqs["train"], seqs["val"], list(channels), [c for c, log in channels.items() if log],
                             CLASSES, cfg, progress=bar.update, val_score=val_score,
                             jitter_channels=[c for c in SIGNALS if c in channels])
-        rules = choose_threshold(trained.predict, val, val_truth)
+        rules, tried = choose_threshold(trained.predict, val, val_truth)
         res = judge(*predict_events(trained.predict, seqs[evaluated], rules), truth[evaluated])
         n_train = int(sum(len(s) for s in seqs["train"]))
         res |= {"best_epoch": trained.best_epoch, "epochs_run": len(trained.history),
-                "train_s": time.perf_counter() - t0, "rules": dataclasses.asdict(rules), "history": trained.history}
+                "train_s": time.perf_counter() - t0, "rules": dataclasses.asdict(rules), "val_thresholds": tried,
+                "history": trained.history}
         results[kind] = res
         card = make_card(ds, wt, method, kind, rules, n_train, recipe)
         file = layout.MODEL if kind == "camera" else layout.IMU_MODEL

@@ -282,6 +282,11 @@ def test_the_val_threshold_is_the_highest_within_a_tie_of_the_best_f1(monkeypatc
 
     by_threshold = dict(zip(train_stage.THRESHOLDS, f1, strict=True))
     monkeypatch.setattr(train_stage, "predict_events", lambda predict, seqs, rules, preds: (rules.threshold, None))
-    monkeypatch.setattr(train_stage, "judge", lambda th, events, truth: {"event": {"defect": {"f1": by_threshold[th]}}})
-    rules = train_stage.choose_threshold(lambda seq: None, [pd.DataFrame()], pd.DataFrame())
+    monkeypatch.setattr(train_stage, "judge", lambda th, events, truth: {
+        "event": {"defect": {"f1": by_threshold[th]}}, "false_events_per_smooth_hour": 100 * (1 - th)})
+    rules, tried = train_stage.choose_threshold(lambda seq: None, [pd.DataFrame()], pd.DataFrame())
     assert rules.threshold == chosen
+    # Every threshold tried is on record with its val figures, for the model's metrics.json.
+    assert [t["threshold"] for t in tried] == list(train_stage.THRESHOLDS)
+    assert [t["event_f1"] for t in tried] == list(f1)
+    assert tried[0]["false_per_smooth_hour"] == pytest.approx(70.0)

@@ -16,6 +16,7 @@ from pipeline.gps import (
     coverage,
     positions_at,
     read_track,
+    receiver_speed_at,
     video_start_utc,
     write_gpx,
 )
@@ -255,6 +256,19 @@ def test_positions_at_uses_the_offset_and_the_tracks_own_speed():
     east, _ = geodesy.to_local(lat, lon, 45.0, 7.0)
     np.testing.assert_allclose(east, [35.0, np.nan], atol=0.01)  # video 8.5 s is track 10.5 s: outside
     assert speed[0] == pytest.approx(9.0 * 0.5 + 10.0 * 0.5)  # fix 4 has no speed: derived (10) there
+
+
+def test_receiver_speed_is_the_receivers_own_never_differenced_positions():
+    """The event rules' GPS speed: the receiver's reported speed, interpolated over fixes that
+    lack it, NaN beyond the fixes that have it; a track of positions only gives none (its
+    differenced speed reads a parked car as moving)."""
+    speed = np.where(np.arange(11) == 4, np.nan, 9.0 + 0.1 * np.arange(11))
+    speed[9:] = np.nan
+    track = straight_track(speed=speed)
+    v = receiver_speed_at(track, Alignment(2.0, "first_fix", 2.0), np.array([-3.0, 1.5, 2.0, 5.5, 7.0]))
+    assert np.isnan(v[0]) and np.isnan(v[4])  # track -1 s and 9 s: beyond the fixes with a speed
+    np.testing.assert_allclose(v[1:4], [9.35, 9.4, 9.75])  # fix 4's gap bridged from fixes 3 and 5
+    assert np.isnan(receiver_speed_at(straight_track(), Alignment(0.0, "relative", 0.0), [1.0, 5.0])).all()
 
 
 def test_align_creation_time_first_fix_and_relative():

@@ -126,6 +126,7 @@ def test_score_with_gps_places_events_on_the_track_and_writes_the_map(drive_with
     assert {"events.geojson", "track.geojson", "map.png", "calibration.json"} <= names
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["gps"]["alignment"] == "first_fix" and cal["gps"]["coverage"] > 0.9
+    assert cal["gps"]["rules_speed_share"] > 0.9  # the simulated receiver reports its speed
     height = cal["camera"]["camera_height_m"]
     assert height["source"] == "estimated"
     assert height["value"] == pytest.approx(row.cam_height_m, rel=0.15)  # the camera's speed is biased a few %
@@ -276,3 +277,48 @@ def test_a_same_stem_file_that_is_no_track_is_passed_over(drive_with_track, tmp_
     assert main(["-q", "score", str(clip), "--out", str(out), "--tilt", "5"]) == 0
     assert "no GPS track" in capsys.readouterr().err
     assert not (out / "map.png").exists() and pd.read_csv(out / "events.csv").lat.isna().all()
+
+
+def test_a_gps_speed_stands_in_for_a_collapsed_camera_speed_in_the_event_rules():
+    """On dusk and low-bitrate video the camera reads a standstill while driving. Given a GPS
+    receiver's speed per step (20 m/s here), the rules cut a rough stretch every 100 m of road
+    (5 s) with its length; the camera's 0.05 m/s alone is unknown to the rules, so the same
+    stretch is cut every 10 s with no length, and so it is where the receiver has no speed.
+    The network and the steps' speed are the camera's either way."""
+    from types import SimpleNamespace
+
+    from models.events import EventRules
+    from models.prediction import StepPrediction
+    from pipeline.scoring import detect
+
+    fps, duration = 20.0, 20.0
+    t = (np.arange(int(duration * fps) - 1) + 0.5) / fps
+    acc = pd.DataFrame({"t": t, "a_z": 0.0, "pitch_rate": 0.0, "roll_rate": 0.0, "speed": 0.05, "usable": True})
+    seen = []
+
+    def predict(steps):
+        seen.append(steps.speed.to_numpy())
+        probs = np.tile([0.05, 0.9, 0.03, 0.02], (len(steps), 1))
+        return StepPrediction(probs, np.zeros(len(steps)), np.full(len(steps), 6.0))
+
+    model = SimpleNamespace(card=SimpleNamespace(classes=layout.CLASSES, defects=layout.DEFECTS, rules=EventRules()),
+                            predict=predict)
+    motion = pd.DataFrame(index=range(len(t)))
+    steps, events = detect(model, acc, motion, fps, duration, "drive", rule_speed=np.full(400, 20.0))
+    rough = events[events.label == "rough"]
+    assert len(rough) == 4 and rough.length_m.to_numpy() == pytest.approx(100.0, abs=1.0)
+    speed = steps.speed.to_numpy()
+    assert np.isfinite(speed).mean() > 0.99 and np.allclose(speed[np.isfinite(speed)], 0.05)
+    _, alone = detect(model, acc, motion, fps, duration, "drive")
+    rough = alone[alone.label == "rough"]
+    assert len(rough) == 2 and rough.length_m.isna().all()
+    # No receiver speed over the second half: the camera's, unknown to the rules, there.
+    half = np.where(np.arange(400) < 200, 20.0, np.nan)
+    _, mixed = detect(model, acc, motion, fps, duration, "drive", rule_speed=half)
+    rough = mixed[mixed.label == "rough"]
+    assert rough.length_m.notna().sum() >= 1 and rough.length_m.isna().sum() >= 1
+    assert (rough[rough.length_m.isna()].start_s >= 9.5).all()
+    with pytest.raises(ValueError, match="rule_speed has 3 steps"):
+        detect(model, acc, motion, fps, duration, "drive", rule_speed=np.full(3, 20.0))
+    # The network read the camera's speed both times (NaN only past the last frame pair).
+    assert all(np.isfinite(s).mean() > 0.99 and np.allclose(s[np.isfinite(s)], 0.05) for s in seen)
