@@ -24,7 +24,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -33,7 +32,7 @@ import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.config import ConfigError, check_int  # noqa: E402
-from pipeline.evaluate import drive_table, evaluate_task, flat_row  # noqa: E402
+from pipeline.evaluate import evaluate_task, flat_row, scored_tables  # noqa: E402
 from pipeline.executor import Executor, run_tasks  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, file_sha256  # noqa: E402
 from pipeline.judge import judge  # noqa: E402
@@ -108,7 +107,7 @@ def main() -> None:
     except (ConfigError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    truth = true_defects(ds, ids)
+    n_true = len(true_defects(ds, ids))
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in (ORIGINAL, *PERTURBATIONS):
@@ -119,10 +118,7 @@ def main() -> None:
                       str(model.path.parent), str(folder / layout.EVAL_DRIVE.format(drive_id=did)),
                       CameraSpec(ds.intrinsics(did), ds.mount(did))) for did in ids]
             run_tasks(perturbed_score, tasks, Executor(workers=args.workers), ds.root)
-            tables = [drive_table(ds, did, folder) for did in ids]
-            m = judge(pd.concat([t[0] for t in tables], ignore_index=True),
-                      pd.concat([t[1] for t in tables], ignore_index=True), truth)
-            row = flat_row("copy", name, len(ids), m)
+            row = flat_row("copy", name, len(ids), judge(*scored_tables(ds, ids, folder)))
             results[name] = {k: row[k] for k in FIGURES}
             print(f"{name:>16}: macro-F1 {row['macro_f1']:.3f}, event F1 {row['event_f1']:.3f}", flush=True)
     base = results[ORIGINAL]
@@ -136,7 +132,7 @@ def main() -> None:
     verdict = "MET" if worst <= TARGET_LOSS else "NOT MET"
     print(f"largest macro-F1 loss {worst:.3f} (target <= {TARGET_LOSS}): {verdict}")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "data": str(args.data),
-            "model_sha256": file_sha256(model.path), "test_drives": ids, "true_defects": int(len(truth))}
+            "model_sha256": file_sha256(model.path), "test_drives": ids, "true_defects": n_true}
     atomic_write_text(args.out, json.dumps({"meta": meta, "results": results, "losses": losses,
                                             "largest_loss": worst}, indent=2))
     print(f"wrote {args.out}")

@@ -111,12 +111,17 @@ def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test",
     return result
 
 
+def scored_tables(ds: Dataset, ids: list[str], out: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """(steps, events, true defects) of the drives ``ids`` scored under ``out``, as ``judge``
+    takes them."""
+    tables = [drive_table(ds, did, out) for did in ids]
+    return (pd.concat([t[0] for t in tables], ignore_index=True),
+            pd.concat([t[1] for t in tables], ignore_index=True), true_defects(ds, ids))
+
+
 def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_dir: Path) -> tuple[dict, list[dict]]:
     """metrics.json's content and slices.csv's rows from the scored drives."""
-    tables = {did: drive_table(ds, did, out) for did in ids}
-    steps = pd.concat([t[0] for t in tables.values()], ignore_index=True)
-    events = pd.concat([t[1] for t in tables.values()], ignore_index=True)
-    truth = true_defects(ds, ids)
+    steps, events, truth = scored_tables(ds, ids, out)
     result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
               "model": str(Path(model_dir).resolve()), "rules": model.card.to_dict()["rules"], "n_drives": len(ids),
               "overall": judge(steps, events, truth), "slices": {}}

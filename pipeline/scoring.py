@@ -194,12 +194,12 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     usable = steps.usable.to_numpy() >= MIN_USABLE
     probs = np.where(usable[:, None], pred.probs, np.nan)
     t, speed = steps.t.to_numpy(), steps.speed.to_numpy()
+    rules_speed = speed
     if rule_speed is not None:
         if len(rule_speed) != len(t):
             raise ValueError(f"rule_speed has {len(rule_speed)} steps, the video {len(t)}")
-        rule_speed = np.where(np.isfinite(rule_speed), rule_speed, speed)
-    events, labels = decode(t, pred, usable, speed if rule_speed is None else rule_speed, card.classes,
-                            card.defects, rules)
+        rules_speed = np.where(np.isfinite(rule_speed), rule_speed, speed)
+    events, labels = decode(t, pred, usable, rules_speed, card.classes, card.defects, rules)
     out = pd.DataFrame({"t": t, "label": labels,
                         "confidence": np.where(usable, pred.probs.max(axis=1), np.nan), "usable": usable,
                         "severity_cm": np.where(usable, pred.severity_cm, np.nan),
