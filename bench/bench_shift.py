@@ -101,6 +101,9 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
                       "defect_precision": e["defect"]["precision"], "defect_recall": e["defect"]["recall"],
                       "time_error_median_s": e["time_error_s"]["median"], "time_error_p90_s": e["time_error_s"]["p90"],
                       "severity_error_cm": e["severity"]["median_abs_error_cm"],
+                      "severity_mae_cm": e["severity"]["mean_abs_error_cm"], "severity_r": e["severity"]["r"],
+                      "severity_constant_mae_cm": e["severity"]["constant_mae_cm"],
+                      "pothole_severity_r": e["severity"]["per_class"].get("pothole", {}).get("r"),
                       "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
                       "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"],
                       "n_true_events": m["n_true_events"], "n_pred_events": m["n_pred_events"],
@@ -108,21 +111,24 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
         if layout.IMU_MODEL.at(model).is_file():
             ref = imu_reference(model, folder / "data")
             rows[name] |= {"imu_macro_f1": ref["step"]["macro_f1"], "imu_event_f1": ref["event"]["defect"]["f1"],
-                           "imu_severity_error_cm": ref["event"]["severity"]["median_abs_error_cm"]}
+                           "imu_severity_error_cm": ref["event"]["severity"]["median_abs_error_cm"],
+                           "imu_severity_mae_cm": ref["event"]["severity"]["mean_abs_error_cm"],
+                           "imu_severity_r": ref["event"]["severity"]["r"]}
         print(f"{name}: event F1 {rows[name]['event_f1']:.2f}", flush=True)
     return rows
 
 
 def fmt(v, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
+    return "-".rjust(int(spec.split(".")[0])) if v is None else format(v, spec)
 
 
 def print_table(rows: dict) -> None:
     print(f"\n{'dataset':>16} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} {'t err p50':>9} "
-          f"{'sev cm':>6} {'false/h':>7} {'unknown':>7} {'IMU ev F1':>9}  moved")
+          f"{'sev MAE':>7} {'sev r':>5} {'false/h':>7} {'unknown':>7} {'IMU ev F1':>9}  moved")
     for name, r in rows.items():
         print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:8.3f} {r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
-              f"{fmt(r['time_error_median_s'], '9.2f')} {fmt(r['severity_error_cm'], '6.1f')} "
+              f"{fmt(r['time_error_median_s'], '9.2f')} {fmt(r['severity_mae_cm'], '7.1f')} "
+              f"{fmt(r['severity_r'], '5.2f')} "
               f"{fmt(r['false_per_smooth_hour'], '7.0f')} {r['unknown_share']:7.0%} "
               f"{fmt(r.get('imu_event_f1'), '9.3f')}  {r['moved']}")
     worst = min(rows, key=lambda n: rows[n]["event_f1"])

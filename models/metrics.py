@@ -79,9 +79,9 @@ def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, defects: tuple[str, .
     - per class in ``defects`` and "defect" (class-blind over all of them): precision, recall,
       f1, tp, fp, fn, n_pred, n_true;
     - "time_error_s": median, p90 (s) and n of |t_s - t_front| over the class-blind matches;
-    - "severity": n, median_abs_error_cm, median_rel_error (|error| / true, true > 0) over the
-      class-blind matches with a finite pred ``severity_cm`` and a finite true ``severity_cm``
-      (or ``amplitude_cm``); n = 0 and None values when either is absent."""
+    - "severity": over the class-blind matches with a finite pred ``severity_cm`` and a finite
+      true ``severity_cm`` (or ``amplitude_cm``), ``severity_figures``, and the same per true
+      class under "per_class"; n = 0 and None values when either is absent."""
     pred = pred[pred.label.isin(defects)]
     truth = truth[truth.label.isin(defects)]
     out = {}
@@ -101,18 +101,36 @@ def event_metrics(pred: pd.DataFrame, truth: pd.DataFrame, defects: tuple[str, .
 
 def _severity(pred: pd.DataFrame, truth: pd.DataFrame, pairs: list[tuple]) -> dict:
     col = next((c for c in ("severity_cm", "amplitude_cm") if c in truth.columns), None)
-    est, true = [], []
-    if col and "severity_cm" in pred.columns:
+    est, true, label = np.array([]), np.array([]), np.array([], dtype=object)
+    if col and "severity_cm" in pred.columns and pairs:
         est = np.array([pred.severity_cm.loc[i] for i, _ in pairs], dtype=float)
         true = np.array([truth[col].loc[j] for _, j in pairs], dtype=float)
+        label = np.array([truth.label.loc[j] for _, j in pairs], dtype=object)
         ok = np.isfinite(est) & np.isfinite(true)
-        est, true = est[ok], true[ok]
+        est, true, label = est[ok], true[ok], label[ok]
+    out = severity_figures(est, true)
+    out["per_class"] = {str(c): severity_figures(est[label == c], true[label == c]) for c in sorted(set(label))}
+    return out
+
+
+def severity_figures(est: np.ndarray, true: np.ndarray) -> dict:
+    """How well estimated severities (cm) follow the true ones: n; median_abs_error_cm,
+    mean_abs_error_cm and median_rel_error (|error| / true, true > 0); r, the Pearson
+    correlation (None below 3 pairs or without spread); and constant_mae_cm, the mean
+    absolute error of answering every defect with the true values' median, the no-skill
+    reference a useful estimate must beat. None values when n = 0."""
+    est, true = np.asarray(est, float), np.asarray(true, float)
     if not len(est):
-        return {"n": 0, "median_abs_error_cm": None, "median_rel_error": None}
+        return {"n": 0, "median_abs_error_cm": None, "mean_abs_error_cm": None, "median_rel_error": None,
+                "r": None, "constant_mae_cm": None}
     abs_err = np.abs(est - true)
     rel = abs_err[true > 0] / true[true > 0]
+    spread = len(est) >= 3 and np.std(est) > 0 and np.std(true) > 0
     return {"n": int(len(est)), "median_abs_error_cm": float(np.median(abs_err)),
-            "median_rel_error": float(np.median(rel)) if rel.size else None}
+            "mean_abs_error_cm": float(np.mean(abs_err)),
+            "median_rel_error": float(np.median(rel)) if rel.size else None,
+            "r": float(np.corrcoef(est, true)[0, 1]) if spread else None,
+            "constant_mae_cm": float(np.mean(np.abs(true - np.median(true))))}
 
 
 def iri_metrics(pred_rough: pd.DataFrame, truth_segments: pd.DataFrame) -> dict:

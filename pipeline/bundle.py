@@ -193,14 +193,17 @@ KNOWN_LIMITS = (
     "it in `score --gps`); a hood or overlay that biases the forward step (see the estimator's fidelity bench) "
     "biases both.",
     "Severity is the height or depth the network infers from the car's response; a car much stiffer or softer "
-    "than the training range reads defects too large or too small.",
+    "than the training range reads defects too large or too small. Judge it by its r and against the no-skill "
+    "error (answering every defect with the median): pothole depths have followed the truth barely or not at "
+    "all, bump heights roughly.",
     "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",
 )
 
 
 def _metrics_table(m: dict) -> str:
     rows = ["| inputs | step macro-F1 | bump F1 | pothole F1 | any-defect F1 | time error p50 (s) | "
-            "severity error p50 (cm) | IRI error p50 (m/km) |", "|---|---|---|---|---|---|---|---|"]
+            "severity error p50 (cm) | severity MAE (cm) | severity r | no-skill severity MAE (cm) | "
+            "IRI error p50 (m/km) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind in ("camera", "imu"):
         if kind in m:
             rows.append(_row(kind, m[kind]))
@@ -209,24 +212,27 @@ def _metrics_table(m: dict) -> str:
 
 def _row(name: str, r: dict) -> str:
     e = r["event"]
+    sev = e["severity"]
 
     def f(v, spec=".2f"):
         return "-" if v is None else format(v, spec)
 
     return (f"| {name} | {f(r['step']['macro_f1'])} | {f(e['bump']['f1'])} | {f(e['pothole']['f1'])} | "
             f"{f(e['defect']['f1'])} | {f(e['time_error_s']['median'])} | "
-            f"{f(e['severity']['median_abs_error_cm'], '.1f')} | {f(r['iri']['median_abs_error_m_km'], '.1f')} |")
+            f"{f(sev['median_abs_error_cm'], '.1f')} | {f(sev.get('mean_abs_error_cm'), '.1f')} | {f(sev.get('r'))} | "
+            f"{f(sev.get('constant_mae_cm'), '.1f')} | "
+            f"{f(r['iri']['median_abs_error_m_km'], '.1f')} |")
 
 
 def shift_table(shift: dict) -> str:
-    rows = ["| shift | what moves | step macro-F1 | any-defect F1 | bump F1 | pothole F1 | severity error p50 (cm) "
-            "| false events per smooth hour | unknown | IMU reference: any-defect F1 |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| shift | what moves | step macro-F1 | any-defect F1 | bump F1 | pothole F1 | severity MAE (cm) "
+            "| severity r | false events per smooth hour | unknown | IMU reference: any-defect F1 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in shift["rows"].items():
         def f(v, spec=".2f"):
             return "-" if v is None else format(v, spec)
         rows.append(f"| {name} | {r['moved']} | {f(r['macro_f1'])} | {f(r['event_f1'])} | {f(r['bump_f1'])} | "
-                    f"{f(r['pothole_f1'])} | {f(r['severity_error_cm'], '.1f')} | "
+                    f"{f(r['pothole_f1'])} | {f(r.get('severity_mae_cm'), '.1f')} | {f(r.get('severity_r'))} | "
                     f"{f(r['false_per_smooth_hour'], '.1f')} | {f(r['unknown_share'], '.0%')} | "
                     f"{f(r.get('imu_event_f1'))} |")
     return "\n".join(rows)

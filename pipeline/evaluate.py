@@ -81,7 +81,9 @@ def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
     return {"factor": factor, "value": value, "n_drives": n_drives, "n_steps": m["n_steps"],
             "macro_f1": w["macro_f1"], "event_f1": e["defect"]["f1"], "bump_f1": e["bump"]["f1"],
             "pothole_f1": e["pothole"]["f1"], "time_error_median_s": te["median"], "time_error_p90_s": te["p90"],
-            "severity_error_cm": sev["median_abs_error_cm"], "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
+            "severity_error_cm": sev["median_abs_error_cm"], "severity_mae_cm": sev.get("mean_abs_error_cm"),
+            "severity_r": sev.get("r"), "severity_constant_mae_cm": sev.get("constant_mae_cm"),
+            "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
             "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"]}
 
 
@@ -144,13 +146,13 @@ def _plain(v):
 def print_slices(out: Path) -> None:
     t = pd.read_csv(layout.EVAL_SLICES.at(out))
     print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} "
-          f"{'t err p50':>9} {'sev cm':>6} {'false/h':>7} {'unknown':>7}")
+          f"{'t err p50':>9} {'sev MAE':>7} {'sev r':>5} {'false/h':>7} {'unknown':>7}")
     for r in t.itertuples():
         def f(v, spec):
-            return "-" if pd.isna(v) else format(v, spec)
+            return "-".rjust(int(spec.split(".")[0])) if pd.isna(v) else format(v, spec)
         print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {f(r.macro_f1, '8.3f')} {f(r.event_f1, '8.3f')} "
               f"{f(r.bump_f1, '5.2f')} {f(r.pothole_f1, '7.2f')} {f(r.time_error_median_s, '9.2f')} "
-              f"{f(r.severity_error_cm, '6.1f')} "
+              f"{f(r.severity_mae_cm, '7.1f')} {f(r.severity_r, '5.2f')} "
               f"{f(r.false_per_smooth_hour, '7.1f')} {f(r.unknown_share, '7.0%')}")
 
 

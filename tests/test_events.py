@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from models.events import EventRules, defect_events, rough_stretches, unknown_spans
-from models.metrics import event_metrics, iri_metrics, match_events
+from models.metrics import event_metrics, iri_metrics, match_events, severity_figures
 
 CLASSES = ("smooth", "rough", "bump", "pothole")
 DT = 0.05  # s, the 20 Hz step
@@ -235,7 +235,18 @@ def test_event_metrics_by_hand():
     assert m["time_error_s"]["median"] == pytest.approx(0.25)
     assert m["time_error_s"]["p90"] == pytest.approx(np.percentile([0.1, 0.4, 0.0, 0.9], 90))
     # severity (pred, true): (4, 5), (9, 10), (2, 4), (3, 6) -> abs 1, 1, 2, 3; rel 0.2, 0.1, 0.5, 0.5
-    assert m["severity"] == {"n": 4, "median_abs_error_cm": pytest.approx(1.5), "median_rel_error": pytest.approx(0.35)}
+    sev = m["severity"]
+    assert (sev["n"], sev["median_abs_error_cm"]) == (4, pytest.approx(1.5))
+    assert sev["median_rel_error"] == pytest.approx(0.35)
+    assert sev["mean_abs_error_cm"] == pytest.approx(1.75)
+    assert sev["r"] == pytest.approx(np.corrcoef([4, 9, 2, 3], [5, 10, 4, 6])[0, 1])
+    # answering the true median (5.5 cm) for every defect: |0.5| + |4.5| + |1.5| + |0.5| over 4
+    assert sev["constant_mae_cm"] == pytest.approx(1.75)
+    # per true class: the bump alone has no correlation; the potholes' (9, 10), (2, 4), (3, 6)
+    bump, pothole = sev["per_class"]["bump"], sev["per_class"]["pothole"]
+    assert (bump["n"], bump["mean_abs_error_cm"], bump["r"], bump["constant_mae_cm"]) == (1, 1.0, None, 0.0)
+    assert (pothole["n"], pothole["mean_abs_error_cm"], pothole["constant_mae_cm"]) == (3, 2.0, 2.0)
+    assert pothole["r"] == pytest.approx(np.corrcoef([9, 2, 3], [10, 4, 6])[0, 1])
 
 
 def test_match_prefers_the_smaller_time_error():
@@ -254,6 +265,19 @@ def test_severity_skipped_without_true_amplitude():
     m = event_metrics(pred, truth, ("bump", "pothole"))
     assert m["bump"]["tp"] == 1 and m["pothole"]["n_true"] == 0
     assert m["severity"]["n"] == 0 and m["severity"]["median_abs_error_cm"] is None
+    assert m["severity"]["r"] is None and m["severity"]["per_class"] == {}
+
+
+def test_severity_figures_tell_skill_from_a_constant():
+    true = np.array([3.0, 5.0, 7.0, 9.0, 4.0, 8.0])
+    perfect = severity_figures(true + 0.5, true)
+    assert perfect["r"] == pytest.approx(1.0) and perfect["mean_abs_error_cm"] == pytest.approx(0.5)
+    # a constant answer has no correlation and, at the median, exactly the no-skill error
+    flat = severity_figures(np.full(6, np.median(true)), true)
+    assert flat["r"] is None and flat["mean_abs_error_cm"] == pytest.approx(flat["constant_mae_cm"])
+    # an estimate that runs against the truth correlates negatively and loses to the constant
+    wrong = severity_figures(12.0 - true, true)
+    assert wrong["r"] == pytest.approx(-1.0) and wrong["mean_abs_error_cm"] > wrong["constant_mae_cm"]
 
 
 def test_iri_metrics_against_overlapping_truth():
