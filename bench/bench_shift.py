@@ -101,6 +101,7 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
                       "defect_precision": e["defect"]["precision"], "defect_recall": e["defect"]["recall"],
                       "time_error_median_s": e["time_error_s"]["median"], "time_error_p90_s": e["time_error_s"]["p90"],
                       "severity_error_cm": e["severity"]["median_abs_error_cm"],
+                      "severity_n": e["severity"]["n"],
                       "severity_mae_cm": e["severity"]["mean_abs_error_cm"], "severity_r": e["severity"]["r"],
                       "severity_constant_mae_cm": e["severity"]["constant_mae_cm"],
                       "pothole_severity_r": e["severity"]["per_class"].get("pothole", {}).get("r"),

@@ -118,8 +118,11 @@ def severity_figures(est: np.ndarray, true: np.ndarray) -> dict:
     mean_abs_error_cm and median_rel_error (|error| / true, true > 0); r, the Pearson
     correlation (None below 3 pairs or without spread); and constant_mae_cm, the mean
     absolute error of answering every defect with the true values' median, the no-skill
-    reference a useful estimate must beat. None values when n = 0."""
+    reference a useful estimate must beat. Pairs with a non-finite value are left out;
+    None values when none is left."""
     est, true = np.asarray(est, float), np.asarray(true, float)
+    ok = np.isfinite(est) & np.isfinite(true)
+    est, true = est[ok], true[ok]
     if not len(est):
         return {"n": 0, "median_abs_error_cm": None, "mean_abs_error_cm": None, "median_rel_error": None,
                 "r": None, "constant_mae_cm": None}

@@ -175,6 +175,9 @@ def write_card(model_dir: Path, shift: dict | None = None) -> Path:
              f"`{json.dumps(card['rules'])}`", "",
              f"## Held-out drives of the training distribution ({metrics['evaluated_split']} split, from cached "
              "features)", "", _metrics_table(metrics), ""]
+    if any("r" not in metrics[k]["event"]["severity"] for k in ("camera", "imu") if k in metrics):
+        lines += ["This model's training run predates the severity MAE, r and no-skill figures; `pipeline evaluate` "
+                  "on the same test split gives them.", ""]
     if shift and shift.get("model_sha256") == sha:
         lines += ["## Under shift (`python bench/bench_shift.py`, each video scored as `pipeline score` does)", "",
                   shift_table(shift), ""]
@@ -224,18 +227,26 @@ def _row(name: str, r: dict) -> str:
             f"{f(r['iri']['median_abs_error_m_km'], '.1f')} |")
 
 
+#: The card shows a severity correlation only over at least this many matched defects.
+CARD_MIN_R_PAIRS = 8
+
+
 def shift_table(shift: dict) -> str:
-    rows = ["| shift | what moves | step macro-F1 | any-defect F1 | bump F1 | pothole F1 | severity MAE (cm) "
-            "| severity r | false events per smooth hour | unknown | IMU reference: any-defect F1 |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| shift | what moves | step macro-F1 | any-defect F1 | bump F1 | pothole F1 | severity MAE / no-skill "
+            "MAE (cm) | severity r (matched defects) | false events per smooth hour | unknown | IMU reference: "
+            "any-defect F1 |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in shift["rows"].items():
         def f(v, spec=".2f"):
             return "-" if v is None else format(v, spec)
+        n = r.get("severity_n")
+        sev_r = r.get("severity_r") if n is not None and n >= CARD_MIN_R_PAIRS else None
         rows.append(f"| {name} | {r['moved']} | {f(r['macro_f1'])} | {f(r['event_f1'])} | {f(r['bump_f1'])} | "
-                    f"{f(r['pothole_f1'])} | {f(r.get('severity_mae_cm'), '.1f')} | {f(r.get('severity_r'))} | "
+                    f"{f(r['pothole_f1'])} | {f(r.get('severity_mae_cm'), '.1f')} / "
+                    f"{f(r.get('severity_constant_mae_cm'), '.1f')} | {f(sev_r)} ({f(n, 'd')}) | "
                     f"{f(r['false_per_smooth_hour'], '.1f')} | {f(r['unknown_share'], '.0%')} | "
                     f"{f(r.get('imu_event_f1'))} |")
-    return "\n".join(rows)
+    return "\n".join(rows) + (f"\n\nA severity r over fewer than {CARD_MIN_R_PAIRS} matched defects is not shown. "
+                              "No-skill MAE: the error of answering every matched defect with the true median.")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

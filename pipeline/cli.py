@@ -57,16 +57,24 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefau
         return super()._get_help_string(action)
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line, ``error: <prog>: <why>``, exit 2."""
+
+    def error(self, message: str):
+        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser(verb: str | None = None, verbs: tuple[str, ...] = VERBS) -> argparse.ArgumentParser:
     """The parser with every verb in ``verbs``, or only ``verb``'s (its module alone is imported).
     Every verb's parser shows its defaults (HelpFormatter) unless the verb picks its own."""
-    parser = argparse.ArgumentParser(prog="pipeline", description=DESCRIPTION, epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog="pipeline", description=DESCRIPTION, epilog=EPILOG,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"pipeline (roadvib) {package_version()}")
     parser.add_argument(*QUIET_FLAGS, dest="quiet", action="store_true",
                         help="no progress bars or tables; errors and warnings only (give it before the verb)")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB",
-                                parser_class=functools.partial(argparse.ArgumentParser, formatter_class=HelpFormatter))
+                                parser_class=functools.partial(OneLineParser, formatter_class=HelpFormatter))
     for name in [verb] if verb else verbs:
         importlib.import_module(f"pipeline.{name}").add_parser(sub)
     return parser

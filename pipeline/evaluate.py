@@ -75,12 +75,20 @@ def slice_values(drives: pd.DataFrame) -> dict[str, pd.Series]:
     return out
 
 
+def _f1_if_any(r: dict, n_true: int, n_pred: int) -> float | None:
+    """r's F1, or None for a class the slice neither holds nor reports (its F1 is undefined)."""
+    return r["f1"] if n_true or n_pred else None
+
+
 def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
     w, e = m["step"], m["event"]
     te, sev = e["time_error_s"], e["severity"]
+    ev = {c: _f1_if_any(e[c], e[c]["n_true"], e[c]["n_pred"]) for c in ("defect", "bump", "pothole")}
+    rough = w["per_class"]["rough"]
     return {"factor": factor, "value": value, "n_drives": n_drives, "n_steps": m["n_steps"],
-            "macro_f1": w["macro_f1"], "event_f1": e["defect"]["f1"], "bump_f1": e["bump"]["f1"],
-            "pothole_f1": e["pothole"]["f1"], "time_error_median_s": te["median"], "time_error_p90_s": te["p90"],
+            "macro_f1": w["macro_f1"], "rough_step_f1": _f1_if_any(rough, rough["support"], rough["tp"] + rough["fp"]),
+            "event_f1": ev["defect"], "bump_f1": ev["bump"],
+            "pothole_f1": ev["pothole"], "time_error_median_s": te["median"], "time_error_p90_s": te["p90"],
             "severity_error_cm": sev["median_abs_error_cm"], "severity_mae_cm": sev.get("mean_abs_error_cm"),
             "severity_r": sev.get("r"), "severity_constant_mae_cm": sev.get("constant_mae_cm"),
             "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
@@ -97,7 +105,9 @@ def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test",
     model_dir = model.path.parent
     ids = ds.ids(split) if split != "all" else ds.ids()
     if not ids:
-        raise InputError(f"{root}: no drives in split {split!r}")
+        held = ", ".join(f"{s} {len(ds.ids(s))}" for s in layout.SPLITS if ds.ids(s))
+        raise InputError(f"{root}: no drives in split {split!r} (it holds {held}); choose another --split, "
+                         "or all")
     for did in ids:
         ds.check_video(did)
     check_out_dir(out)
@@ -145,14 +155,15 @@ def _plain(v):
 
 def print_slices(out: Path) -> None:
     t = pd.read_csv(layout.EVAL_SLICES.at(out))
-    print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} "
-          f"{'t err p50':>9} {'sev MAE':>7} {'sev r':>5} {'false/h':>7} {'unknown':>7}")
+    print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'rough':>5} {'event F1':>8} {'bump':>5} "
+          f"{'pothole':>7} {'t err p50 s':>11} {'sev MAE cm':>10} {'sev r':>5} {'false/h':>7} {'unknown':>7}")
     for r in t.itertuples():
         def f(v, spec):
             return "-".rjust(int(spec.split(".")[0])) if pd.isna(v) else format(v, spec)
-        print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {f(r.macro_f1, '8.3f')} {f(r.event_f1, '8.3f')} "
-              f"{f(r.bump_f1, '5.2f')} {f(r.pothole_f1, '7.2f')} {f(r.time_error_median_s, '9.2f')} "
-              f"{f(r.severity_mae_cm, '7.1f')} {f(r.severity_r, '5.2f')} "
+        print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {f(r.macro_f1, '8.3f')} "
+              f"{f(r.rough_step_f1, '5.2f')} {f(r.event_f1, '8.3f')} "
+              f"{f(r.bump_f1, '5.2f')} {f(r.pothole_f1, '7.2f')} {f(r.time_error_median_s, '11.2f')} "
+              f"{f(r.severity_mae_cm, '10.1f')} {f(r.severity_r, '5.2f')} "
               f"{f(r.false_per_smooth_hour, '7.1f')} {f(r.unknown_share, '7.0%')}")
 
 

@@ -147,6 +147,11 @@ class ResultSet:
             if all(_size(self.out / n) == sizes.get(n) for n in self.names):
                 return True
         found = [n for n in self.names if os.path.lexists(self.out / n)]
+        listed = set(record.get("names") or []) if isinstance(record, dict) else set()
+        foreign = [n for n in found if n not in listed]
+        if foreign:  # files of our names that no result set wrote: the user's, never replaced
+            raise InputError(f"{self.out} holds {', '.join(foreign)}, which no roadvib result set wrote; "
+                             f"move them or choose another {self.what}")
         if found and not (ours or self.force):
             raise InputError(f"{self.out} already holds {', '.join(found)}; pass --force to replace them "
                              f"or choose another {self.what}")

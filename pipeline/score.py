@@ -94,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     gps = GpsInput(track, offset) if track is not None else None
     res = score_video(args.video[0], out=args.out, progress=not quiet, gps=gps, **kwargs)
     if res["complete"]:
-        print(f"{args.out} already holds this video's results from this model; nothing to do")
+        if not quiet:
+            print(f"{args.out} already holds this video's results from this model; nothing to do")
         return 0
     for w in res["warnings"]:
         print(f"warning: {w}", file=sys.stderr)

@@ -306,6 +306,9 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
         # The receiver's speed, where the track reports it, stands in for the camera's in the
         # event rules: the camera's reads a standstill on many dusk and low-bitrate videos.
         steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules, rule_speed)
+        still = standstill_warning(steps, rules.min_speed_mps, gps=track is not None)
+        if still is not None:
+            warnings.append(f"{video}: {still}")
         if geo is not None:
             events = event_positions(events, geo["lat"], geo["lon"], steps.t.to_numpy())
         wall = time.perf_counter() - t0
@@ -320,6 +323,25 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             "n_steps": int(len(steps)), "events": events, "wall_s": wall, "rtf": duration / wall,
             "label_share": steps.label.value_counts(normalize=True).to_dict(), "warnings": warnings,
             "model": str(model.path), "camera": choice.record(), "gps": calibration["gps"]}
+
+
+#: Warn when the camera reads a standstill on at least this share of the usable steps.
+STANDSTILL_WARN_SHARE = 0.5
+
+
+def standstill_warning(steps: pd.DataFrame, min_speed_mps: float, gps: bool = False) -> str | None:
+    """A warning line when the camera's speed (steps' ``speed``, m/s) is under ``min_speed_mps``
+    on at least STANDSTILL_WARN_SHARE of the usable steps, else None: a parked car's road is
+    not measured, and a moving car whose road band the codec or the dark left still reads so too."""
+    usable = steps.usable.to_numpy(bool)
+    if not usable.any():
+        return None
+    share = float(np.mean(np.nan_to_num(steps.speed.to_numpy(float)[usable], nan=0.0) < min_speed_mps))
+    if share < STANDSTILL_WARN_SHARE:
+        return None
+    hint = "the event rules take the GPS receiver's speed" if gps else "give --gps for the speed"
+    return (f"the camera reads a standstill (under {min_speed_mps:g} m/s) on {share:.0%} of the video: a parked "
+            f"car, whose road is not measured, or a road band the codec or the dark left still while driving ({hint})")
 
 
 def tilt_from_video(video: Path, k: Intrinsics, fps: float, motion_cfg, roll_deg: float | None = None) -> TiltEstimate:

@@ -135,3 +135,27 @@ def test_a_real_os_error_from_a_verb(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(pipeline.validate, "run", run)
     assert main(["validate", str(tmp_path)]) == 2
     assert capsys.readouterr().err == f"error: {tmp_path}: Is a directory\n"
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["score", "v.mp4", "--out", "o", "--threshold", "abc"], "error: pipeline score: argument --threshold: invalid"),
+    (["score", "v.mp4"], "error: pipeline score: the following arguments are required: --out"),
+    (["nosuchverb"], "error: pipeline: argument VERB: invalid choice: 'nosuchverb'"),
+])
+def test_usage_errors_are_one_line(capsys, tmp_path, monkeypatch, argv, what):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1 and err.startswith(what), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_text_file_named_mp4_gives_one_line_not_ffmpeg_chatter(tmp_path):
+    fake = tmp_path / "notes.mp4"
+    fake.write_text("not a video\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENCV_FFMPEG_LOGLEVEL"}
+    run = subprocess.run([sys.executable, "-m", "pipeline", "score", str(fake), "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 2
+    assert run.stderr == f"error: {fake}: not a video OpenCV can read\n"

@@ -506,6 +506,7 @@ def test_textured_moving_video_has_no_unknown_steps(model, clip, tmp_path, capfd
     out = tmp_path / "out"
     assert main(["-q", "score", str(clip), "--model", str(model), "--out", str(out)]) == 0
     err = capfd.readouterr().err.splitlines()
-    assert len(err) == 1 and CAMERA_GUESS in err[0], err  # only the camera it had to assume
+    # the camera it had to assume, and (the texture bobs in place, never advancing) a standstill
+    assert len(err) == 2 and "reads a standstill" in err[0] and CAMERA_GUESS in err[1], err
     w = pd.read_parquet(out / "steps.parquet")
     assert len(w) > 0 and (w.label != "unknown").all() and w.usable.all(), w

@@ -9,6 +9,7 @@ import pytest
 from features.steps import STEP_HZ
 from pipeline import layout
 from pipeline.cli import main
+from pipeline.evaluate import flat_row
 from pipeline.judge import judge
 
 
@@ -113,3 +114,18 @@ def test_evaluate_refuses_a_bad_model_before_scoring(featured_tiny, tmp_path, ca
     assert main(["evaluate", str(featured_tiny), "--model", str(bad), "--out", str(tmp_path / "e")]) == 2
     assert "not a roadvib checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "e").exists()
+
+
+def test_a_class_the_slice_neither_holds_nor_reports_has_no_f1():
+    prf = {"precision": 0.0, "recall": 0.0, "f1": 0.0, "tp": 0, "fp": 0, "fn": 0}
+    step = {"macro_f1": 0.8, "per_class": {"rough": prf | {"support": 0}}}
+    event = {"defect": prf | {"f1": 0.5, "tp": 1, "n_true": 2, "n_pred": 2}, "bump": prf | {"n_true": 0, "n_pred": 0},
+             "pothole": prf | {"fp": 1, "n_true": 0, "n_pred": 1},
+             "time_error_s": {"median": 0.1, "p90": 0.2}, "severity": {"median_abs_error_cm": 1.0}}
+    m = {"n_steps": 10, "step": step, "event": event, "iri": {"median_abs_error_m_km": None},
+         "false_events_per_smooth_hour": 3.0, "unknown_share": 0.0}
+    row = flat_row("all", "all", 1, m)
+    # no bump and no rough in truth or output: undefined, not 0; a pothole reported but absent: F1 0
+    assert row["bump_f1"] is None and row["rough_step_f1"] is None
+    assert row["pothole_f1"] == 0.0 and row["event_f1"] == 0.5
+    assert row["severity_r"] is None

@@ -268,6 +268,19 @@ def test_severity_skipped_without_true_amplitude():
     assert m["severity"]["r"] is None and m["severity"]["per_class"] == {}
 
 
+def test_severity_per_class_and_small_samples():
+    # the only pothole match has no estimate: potholes drop out of per_class; two bumps give no r
+    pred = table([("a", "bump", 5.0, 4.9, 5.1, 6.0), ("a", "bump", 9.0, 8.9, 9.1, 8.0),
+                  ("a", "pothole", 14.0, 13.9, 14.1, np.nan)], PRED_COLS)
+    truth = table([("a", "bump", 5.0, 5.0), ("a", "bump", 9.0, 9.0), ("a", "pothole", 14.0, 4.0)], TRUE_COLS)
+    sev = event_metrics(pred, truth, ("bump", "pothole"))["severity"]
+    assert sev["n"] == 2 and sev["r"] is None and list(sev["per_class"]) == ["bump"]
+    assert sev["mean_abs_error_cm"] == pytest.approx(1.0)
+    # non-finite pairs are left out by severity_figures itself
+    direct = severity_figures(np.array([6.0, np.nan, 8.0]), np.array([5.0, 3.0, np.inf]))
+    assert direct["n"] == 1 and direct["mean_abs_error_cm"] == pytest.approx(1.0)
+
+
 def test_severity_figures_tell_skill_from_a_constant():
     true = np.array([3.0, 5.0, 7.0, 9.0, 4.0, 8.0])
     perfect = severity_figures(true + 0.5, true)

@@ -194,13 +194,22 @@ def test_same_identity_with_a_file_lost_is_redone_without_force(tmp_path):
     assert tags(out) == {"A"}
 
 
-def test_files_of_our_names_from_elsewhere_need_force(tmp_path):
+def test_files_of_our_names_from_elsewhere_are_never_replaced(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "b.txt").write_text("made by hand")
-    with pytest.raises(InputError, match="already holds b.txt;"):
-        write_set(out, "A")
-    assert listing(out) == ["b.txt"]
+    for force in (False, True):
+        with pytest.raises(InputError, match="holds b.txt, which no roadvib result set wrote"):
+            write_set(out, "A", force=force)
+        assert listing(out) == ["b.txt"] and (out / "b.txt").read_text() == "made by hand"
+    # beside a set of ours, a hand-made file of a name that set did not list is the user's too
+    out2 = tmp_path / "out2"
+    with ResultSet(out2, ("a.txt",), "A") as rs:
+        atomic_write_text(rs.path("a.txt"), "A")
+    (out2 / "b.txt").write_text("made by hand")
+    with pytest.raises(InputError, match="holds b.txt, which no roadvib"):
+        write_set(out2, "B", force=True)
+    assert (out2 / "b.txt").read_text() == "made by hand" and (out2 / "a.txt").read_text() == "A"
 
 
 def test_disk_full_midway_leaves_the_old_set_byte_identical(tmp_path, monkeypatch):
