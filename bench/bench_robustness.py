@@ -104,10 +104,12 @@ def main() -> None:
         ids = ds.ids("test")[:args.drives]
         if not ids:
             raise InputError(f"--data {args.data}: no test drives")
+        n_true = len(true_defects(ds, ids))
+        if not n_true:  # event F1 is undefined without a bump or pothole to find
+            raise InputError(f"--drives: the first {len(ids)} test drives hold no bump or pothole; take more")
     except (ConfigError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    n_true = len(true_defects(ds, ids))
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in (ORIGINAL, *PERTURBATIONS):

@@ -105,7 +105,7 @@ def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test",
     model_dir = model.path.parent
     ids = ds.ids(split) if split != "all" else ds.ids()
     if not ids:
-        held = ", ".join(f"{s} {len(ds.ids(s))}" for s in layout.SPLITS if ds.ids(s))
+        held = ", ".join(f"{s} {len(ds.ids(s))}" for s in layout.SPLITS if ds.ids(s)) or "no drives"
         raise InputError(f"{root}: no drives in split {split!r} (it holds {held}); choose another --split, "
                          "or all")
     for did in ids:

@@ -66,8 +66,10 @@ class ResultSet:
 
     ``with ResultSet(out, names, identity, force) as rs:`` checks ``out``, locks it, finishes
     a commit a killed run left, and refuses (InputError) a folder that holds any of ``names``
-    from other inputs unless ``force``. ``rs.complete`` is True when ``out`` already holds
-    this very set (same ``identity``, every file present): the caller may skip the work.
+    from other inputs unless ``force``, and always one holding a set of other names (another
+    kind of result) or a file of ``names`` that its record does not list (the user's).
+    ``rs.complete`` is True when ``out`` already holds this very set (same ``identity``,
+    every file present): the caller may skip the work.
     Otherwise write each name to ``rs.path(name)``; a clean exit commits them all, an
     exception discards them and a full, read-only or forbidden folder becomes an InputError.
     ``force`` replaces the previous set as a whole (a file it listed that this set does not
@@ -148,10 +150,13 @@ class ResultSet:
                 return True
         found = [n for n in self.names if os.path.lexists(self.out / n)]
         listed = set(record.get("names") or []) if isinstance(record, dict) else set()
+        if listed and not listed & set(self.names):  # a set of another kind (a model, say): its files stay
+            raise InputError(f"{self.out} holds another kind of result ({', '.join(sorted(listed)[:3])}, ...); "
+                             f"choose another {self.what}")
         foreign = [n for n in found if n not in listed]
-        if foreign:  # files of our names that no result set wrote: the user's, never replaced
-            raise InputError(f"{self.out} holds {', '.join(foreign)}, which no roadvib result set wrote; "
-                             f"move them or choose another {self.what}")
+        if foreign:  # files of our names that the folder's record does not list: never replaced
+            raise InputError(f"{self.out} holds {', '.join(foreign)}, which its result record does not list "
+                             f"(the user's, or from an older roadvib); move them or choose another {self.what}")
         if found and not (ours or self.force):
             raise InputError(f"{self.out} already holds {', '.join(found)}; pass --force to replace them "
                              f"or choose another {self.what}")

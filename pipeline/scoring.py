@@ -340,7 +340,7 @@ def standstill_warning(steps: pd.DataFrame, min_speed_mps: float, gps: bool = Fa
     if share < STANDSTILL_WARN_SHARE:
         return None
     hint = "the event rules take the GPS receiver's speed" if gps else "give --gps for the speed"
-    return (f"the camera reads a standstill (under {min_speed_mps:g} m/s) on {share:.0%} of the video: a parked "
+    return (f"the camera reads a standstill (under {min_speed_mps:g} m/s) on {share:.0%} of the usable video: a parked "
             f"car, whose road is not measured, or a road band the codec or the dark left still while driving ({hint})")
 
 

@@ -199,7 +199,7 @@ def test_files_of_our_names_from_elsewhere_are_never_replaced(tmp_path):
     out.mkdir()
     (out / "b.txt").write_text("made by hand")
     for force in (False, True):
-        with pytest.raises(InputError, match="holds b.txt, which no roadvib result set wrote"):
+        with pytest.raises(InputError, match="holds b.txt, which its result record does not list"):
             write_set(out, "A", force=force)
         assert listing(out) == ["b.txt"] and (out / "b.txt").read_text() == "made by hand"
     # beside a set of ours, a hand-made file of a name that set did not list is the user's too
@@ -207,9 +207,22 @@ def test_files_of_our_names_from_elsewhere_are_never_replaced(tmp_path):
     with ResultSet(out2, ("a.txt",), "A") as rs:
         atomic_write_text(rs.path("a.txt"), "A")
     (out2 / "b.txt").write_text("made by hand")
-    with pytest.raises(InputError, match="holds b.txt, which no roadvib"):
+    with pytest.raises(InputError, match="holds b.txt, which its result record"):
         write_set(out2, "B", force=True)
     assert (out2 / "b.txt").read_text() == "made by hand" and (out2 / "a.txt").read_text() == "A"
+
+
+def test_a_set_of_other_names_is_never_written_over(tmp_path):
+    # a score into a model folder would retire the model's files with the commit: refused
+    out = tmp_path / "model"
+    with ResultSet(out, ("model.pt", "metrics.json"), "M") as rs:
+        for n in ("model.pt", "metrics.json"):
+            atomic_write_text(rs.path(n), "weights")
+    for force in (False, True):
+        with pytest.raises(InputError, match="holds another kind of result"):
+            write_set(out, "S", force=force)
+    assert [n for n in listing(out) if not n.startswith(".")] == ["metrics.json", "model.pt"]
+    assert (out / "model.pt").read_text() == "weights"
 
 
 def test_disk_full_midway_leaves_the_old_set_byte_identical(tmp_path, monkeypatch):

@@ -264,11 +264,12 @@ def test_a_standstill_video_is_warned_about():
     t = np.arange(200) / 20.0
     parked = pd.DataFrame({"t": t, "usable": True, "speed": np.full(200, 1e-14)})
     line = standstill_warning(parked, 1.0)
-    assert line.startswith("the camera reads a standstill (under 1 m/s) on 100% of the video") and "--gps" in line
+    assert line.startswith("the camera reads a standstill (under 1 m/s) on 100% of the usable video")
+    assert "--gps" in line
     assert "GPS receiver's speed" in standstill_warning(parked, 1.0, gps=True)
     # driving, with a short stop and an unusable stretch that reads nothing: no warning
     driving = parked.assign(speed=np.where(t < 3.0, 0.2, 15.0), usable=t < 9.0)
     assert standstill_warning(driving, 1.0) is None
     # half the usable steps still (NaN speeds count as still): warned
     half = parked.assign(speed=np.where(t < 5.0, np.nan, 15.0))
-    assert "on 50% of the video" in standstill_warning(half, 1.0)
+    assert "on 50% of the usable video" in standstill_warning(half, 1.0)
