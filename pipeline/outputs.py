@@ -61,6 +61,28 @@ def file_stamp(path: Path) -> dict:
     return {"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
+def changed_inputs(old: object, new: str, limit: int = 4) -> list[str]:
+    """The inputs two identities differ in, when both are JSON objects (``score``'s are):
+    top-level keys, and one level down for objects (``rules.threshold``); at most ``limit``
+    names, [] when either identity is a plain hash."""
+    try:
+        a, b = json.loads(old), json.loads(new)
+    except (TypeError, ValueError):
+        return []
+    if not isinstance(a, dict) or not isinstance(b, dict):
+        return []
+    out = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if x == y:
+            continue
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += [f"{key}.{k}" for k in sorted(set(x) | set(y)) if x.get(k) != y.get(k)]
+        else:
+            out.append(key)
+    return out[:limit]
+
+
 class ResultSet:
     """Write ``names`` into ``out`` as one set (see the module docstring).
 
@@ -158,7 +180,9 @@ class ResultSet:
             raise InputError(f"{self.out} holds {', '.join(foreign)}, which its result record does not list "
                              f"(the user's, or from an older roadvib); move them or choose another {self.what}")
         if found and not (ours or self.force):
-            raise InputError(f"{self.out} already holds {', '.join(found)}; pass --force to replace them "
+            changed = changed_inputs(record.get("identity") if isinstance(record, dict) else None, self.identity)
+            why = f" from other inputs ({', '.join(changed)} changed)" if changed else ""
+            raise InputError(f"{self.out} already holds {', '.join(found)}{why}; pass --force to replace them "
                              f"or choose another {self.what}")
         return False
 

@@ -17,7 +17,7 @@ import pytest
 
 from pipeline import outputs
 from pipeline.io import InputError, atomic_write_text, write_parquet
-from pipeline.outputs import COMMITTING, LOCK, LOG, RECORD, ResultSet, check_out_dir
+from pipeline.outputs import COMMITTING, LOCK, LOG, RECORD, ResultSet, changed_inputs, check_out_dir
 
 NAMES = ("a.txt", "b.txt", "c.txt")
 REPO = Path(__file__).resolve().parents[1]
@@ -419,3 +419,19 @@ def test_a_worker_whose_parent_died_without_a_death_signal_exits_by_its_watchdog
     finally:
         parent.kill()
     assert not (tmp_path / "done").exists()
+
+
+def test_a_refusal_names_the_inputs_that_changed(tmp_path):
+    out = tmp_path / "out"
+    first = json.dumps({"video": "v1", "rules": {"threshold": 0.6, "min_gap_s": 0.4}, "fps": None})
+    write_set(out, "A", identity=first)
+    again = json.dumps({"video": "v1", "rules": {"threshold": 0.3, "min_gap_s": 0.4}, "fps": 30.0})
+    with pytest.raises(InputError, match=r"from other inputs \(fps, rules.threshold changed\); pass --force"):
+        write_set(out, "B", identity=again)
+    # plain hashes cannot say what changed: the refusal stays as it was
+    out2 = tmp_path / "out2"
+    write_set(out2, "A")
+    with pytest.raises(InputError, match=r"already holds a.txt, b.txt, c.txt; pass --force"):
+        write_set(out2, "B")
+    assert changed_inputs("not json", first) == [] and changed_inputs(first, first) == []
+

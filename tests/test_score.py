@@ -250,7 +250,7 @@ def test_an_earlier_result_is_kept_unless_forced(trained, tmp_path, capsys):
     assert score(video, model, out) == 0  # the same inputs: the result is already complete
     assert "nothing to do" in capsys.readouterr().out
     assert score(other, model, out) == 2  # another video's results are not mixed in
-    assert "pass --force" in capsys.readouterr().err
+    assert "from other inputs (video changed); pass --force" in capsys.readouterr().err
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
     assert score(other, model, out, "--force") == 0
     assert all(p.stat().st_mtime_ns > before[p.name] for p in out.iterdir() if p.name in score_files())
