@@ -102,14 +102,17 @@ class LiveDetector:
     ``predict(steps) -> StepPrediction`` runs the network; ``decode(t, pred, usable, speed)
     -> (events, labels)`` turns its output into events; ``accelerate(motion) -> acc`` is the
     score's acceleration with its usable mask; ``rough`` is the column of p_rough in the
-    network's class probabilities."""
+    network's class probabilities. ``rule_speed(t) -> m/s`` (a GPS receiver's own speed at
+    stream times t, NaN where it has none) replaces the camera's speed in the event rules, as
+    in a file's score; the network still reads the camera's."""
 
     def __init__(self, stream: MotionStream, fps: float, motion_cfg, predict: Callable, decode: Callable,
                  accelerate: Callable, rules: EventRules, cfg: LiveConfig = LiveConfig(),
-                 positions: Positions | None = None, rough: int = 1):
+                 positions: Positions | None = None, rough: int = 1, rule_speed: Callable | None = None):
         self.stream, self.fps, self.motion_cfg = stream, fps, motion_cfg
         self.predict, self.decode, self.accelerate = predict, decode, accelerate
         self.rules, self.cfg, self.positions, self.rough = rules, cfg, positions, rough
+        self.rule_speed = rule_speed
         self._rows = Growing(len(MOTION_COLUMNS))  # per pair (MotionStream rows)
         self._frames = Growing(2)  # per frame used: its tick, its arrival (time.monotonic() s)
         self.duplicates = 0
@@ -190,10 +193,14 @@ class LiveDetector:
         t = steps.t.to_numpy()
         usable = steps.usable.to_numpy() >= MIN_USABLE
         pred = self.predict(steps)
-        events, _ = self.decode(t, pred, usable, steps.speed.to_numpy())
+        speed = steps.speed.to_numpy()
+        if self.rule_speed is not None:
+            given = np.asarray(self.rule_speed(t), float)
+            speed = np.where(np.isfinite(given), given, speed)
+        events, _ = self.decode(t, pred, usable, speed)
         horizon = math.inf if final else self.now_s - self.cfg.lag_s
         earliest = t_off + self.cfg.edge_s if t_off > 0 else -math.inf
-        rough = self._new_rough(events, earliest, horizon, t, pred, usable, steps.speed.to_numpy(), final)
+        rough = self._new_rough(events, earliest, horizon, t, pred, usable, speed, final)
         new = [*self._new_defects(events, earliest, horizon), *rough]
         return [self._record(e, final) for e in sorted(new, key=lambda e: e["start_s"])]
 

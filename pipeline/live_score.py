@@ -32,7 +32,7 @@ from features.video import VideoError, VideoInfo, focal_length_35mm
 from pipeline import layout
 from pipeline.camera_setup import CameraChoice, CameraOptions, choose_camera, with_tilt
 from pipeline.config import check_float
-from pipeline.gps import align, positions_at, read_track, video_start_utc
+from pipeline.gps import align, positions_at, read_track, receiver_speed_at, video_start_utc
 from pipeline.gps_live import LiveGps
 from pipeline.io import InputError, atomic_write_text, file_sha256
 from pipeline.live import LiveConfig, LiveDetector, json_line, latency_summary
@@ -80,18 +80,22 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
         focal = focal_length_35mm(spec) if source.kind == "file" else None
         choice = choose_camera((camera_options or CameraOptions()).check(), info, card.intrinsics, card.mount,
                                False, focal)
-        positions, alignment = None, None
+        positions, alignment, rule_speed = None, None, None
         if track is not None:
             start = video_start_utc(Path(spec)) if source.kind == "file" else started_utc.replace(tzinfo=None)
             alignment = align(track, start, gps.offset_s)
 
             def positions(t):
                 return positions_at(track, alignment, t)[:2]
+
+            def rule_speed(t):  # the receiver's own speed, for the event rules (as a file's score)
+                return receiver_speed_at(track, alignment, t)
         if gps_live is not None:
             receiver = LiveGps(gps_live)
         identity = fingerprint(spec, file_sha256(model.path), started_utc.isoformat(), dataclasses.asdict(choice))
         with ResultSet(out, LIVE_OUTPUTS, identity, force) as rs:
-            record = _run(source, model, choice, rules, cfg, positions, emit, stop, rs, spec, out, receiver)
+            record = _run(source, model, choice, rules, cfg, positions, emit, stop, rs, spec, out, receiver,
+                          rule_speed)
             gps_record = None if track is None else {"file": str(gps.path), "alignment": alignment.how,
                                                      "offset_s": alignment.offset_s}
             if receiver is not None:
@@ -106,7 +110,7 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
 
 
 def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig, positions, emit, stop,
-         rs: ResultSet, spec: str, out: Path, receiver: LiveGps | None) -> dict:
+         rs: ResultSet, spec: str, out: Path, receiver: LiveGps | None, rule_speed=None) -> dict:
     card, k = model.card, choice.intrinsics
     if model.runtime == "torch":
         import torch
@@ -130,7 +134,7 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
         return motion_acceleration(motion, fps, mount, pinhole.fy, card)[0]
 
     detector = LiveDetector(stream, fps, card.motion, model.predict, decode_events, accelerate, rules, cfg,
-                            positions, rough=card.classes.index("rough"))
+                            positions, rough=card.classes.index("rough"), rule_speed=rule_speed)
     if receiver is not None:  # where the receiver was when the event's frame arrived
         detector.positions = lambda t: receiver.at(detector.arrival_at(t))
     lines = []

@@ -391,7 +391,7 @@ def scripted_net(steps):
     return StepPrediction(probs, np.full(len(t), 6.0), np.full(len(t), 8.0))
 
 
-def scripted_detector(net, fps: float, cfg: LiveConfig | None = None, speed: float = 10.0):
+def scripted_detector(net, fps: float, cfg: LiveConfig | None = None, speed: float = 10.0, rule_speed=None):
     """A detector over still frames whose network is ``net`` and whose acceleration is flat at
     ``speed`` (m/s), decoding events with the default rules: what it prints depends on ``net``."""
     from features.motion import MotionConfig
@@ -407,7 +407,7 @@ def scripted_detector(net, fps: float, cfg: LiveConfig | None = None, speed: flo
 
     return LiveDetector(_StillStream(fps), fps, MotionConfig(), net,
                         lambda t, p, u, v: decode(t, p, u, v, layout.CLASSES, layout.DEFECTS, rules), accelerate,
-                        rules, cfg or LiveConfig())
+                        rules, cfg or LiveConfig(), rule_speed=rule_speed)
 
 
 @pytest.mark.parametrize("lag", [1.0, 7.0])
@@ -445,6 +445,27 @@ def test_live_rough_pieces_at_a_standstill_reading_have_no_length():
     printed += det.finish()
     rough = [e for e in printed if e["label"] == "rough"]
     assert rough and all(np.isnan(e["length_m"]) for e in rough), rough
+
+
+def test_live_rough_pieces_take_the_receivers_speed_where_it_reports_one():
+    """The camera reads 0.05 m/s; a GPS receiver reports 20 m/s until 25 s and nothing after:
+    pieces before then get their length from the receiver's speed, later ones have none."""
+    fps = 10.0
+
+    def receiver(t):
+        return np.where(np.asarray(t) < 25.0, 20.0, np.nan)
+
+    det = scripted_detector(scripted_net, fps, speed=0.05, rule_speed=receiver)
+    image = np.zeros((2, 2), np.uint8)
+    printed = []
+    for i in range(int(38 * fps)):
+        printed += det.push(LiveFrame(i / fps, float(i), image))
+    printed += det.finish()
+    rough = [e for e in printed if e["label"] == "rough"]
+    known = [e for e in rough if e["end_s"] <= 25.0 + 1e-9]
+    assert known and all(e["length_m"] == pytest.approx(20.0 * (e["end_s"] - e["start_s"]), rel=0.02) for e in known)
+    late = [e for e in rough if e["start_s"] >= 25.0]
+    assert late and all(np.isnan(e["length_m"]) for e in late), rough
 
 
 def test_rough_road_seen_only_at_a_windows_edge_is_never_printed():
