@@ -436,32 +436,26 @@ def test_live_rough_pieces_at_a_standstill_reading_have_no_length():
     """A camera reading 0.05 m/s (a codec or dusk that hides the road's motion) is an unknown
     speed to the event rules, live as offline: the rough pieces still print, every 10 s of
     road time at most, and none claims a length."""
-    fps = 10.0
-    det = scripted_detector(scripted_net, fps, speed=0.05)
+    rough = scripted_rough(scripted_detector(scripted_net, 10.0, speed=0.05), 10.0)
+    assert rough and all(np.isnan(e["length_m"]) for e in rough), rough
+
+
+def scripted_rough(det, fps: float, seconds: float = 38.0) -> list[dict]:
+    """The rough pieces ``det`` prints over ``seconds`` of still frames at ``fps``, and at the end."""
     image = np.zeros((2, 2), np.uint8)
     printed = []
-    for i in range(int(38 * fps)):
+    for i in range(int(seconds * fps)):
         printed += det.push(LiveFrame(i / fps, float(i), image))
-    printed += det.finish()
-    rough = [e for e in printed if e["label"] == "rough"]
-    assert rough and all(np.isnan(e["length_m"]) for e in rough), rough
+    return [e for e in printed + det.finish() if e["label"] == "rough"]
 
 
 def test_live_rough_pieces_take_the_receivers_speed_where_it_reports_one():
     """The camera reads 0.05 m/s; a GPS receiver reports 20 m/s until 25 s and nothing after:
     pieces before then get their length from the receiver's speed, later ones have none."""
-    fps = 10.0
-
     def receiver(t):
         return np.where(np.asarray(t) < 25.0, 20.0, np.nan)
 
-    det = scripted_detector(scripted_net, fps, speed=0.05, rule_speed=receiver)
-    image = np.zeros((2, 2), np.uint8)
-    printed = []
-    for i in range(int(38 * fps)):
-        printed += det.push(LiveFrame(i / fps, float(i), image))
-    printed += det.finish()
-    rough = [e for e in printed if e["label"] == "rough"]
+    rough = scripted_rough(scripted_detector(scripted_net, 10.0, speed=0.05, rule_speed=receiver), 10.0)
     known = [e for e in rough if e["end_s"] <= 25.0 + 1e-9]
     assert known and all(e["length_m"] == pytest.approx(20.0 * (e["end_s"] - e["start_s"]), rel=0.02) for e in known)
     late = [e for e in rough if e["start_s"] >= 25.0]
