@@ -135,8 +135,9 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
 
     detector = LiveDetector(stream, fps, card.motion, model.predict, decode_events, accelerate, rules, cfg,
                             positions, rough=card.classes.index("rough"), rule_speed=rule_speed)
-    if receiver is not None:  # where the receiver was when the event's frame arrived
+    if receiver is not None:  # where the receiver was, and its speed, when the event's frame arrived
         detector.positions = lambda t: receiver.at(detector.arrival_at(t))
+        detector.rule_speed = lambda t: receiver.speed_at(detector.arrival_at(t))
     lines = []
 
     def say(records):

@@ -312,6 +312,26 @@ def nmea_rmc(lat: float, lon: float) -> str:
     return str(pynmea2.RMC("GP", "RMC", fields))
 
 
+def test_nmea_speed_over_ground_and_fixes_held_between_arrivals():
+    import pynmea2
+
+    from pipeline.gps import KNOT_MPS
+    from pipeline.gps_live import held_interp, parse_fix, parse_speed
+
+    assert parse_speed(nmea_rmc(45.5, 7.25)) == pytest.approx(19.4 * KNOT_MPS)  # the sentence's 19.4 knots
+    gga = "$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47"
+    assert parse_fix(gga) == pytest.approx((48.1173, 11.516667), abs=1e-5) and parse_speed(gga) is None
+    void = str(pynmea2.RMC("GP", "RMC", ("120000.00", "V", "4530.0000", "N", "00715.0000", "E", "19.4", "0.0",
+                                         "151226", "", "")))
+    assert parse_speed(void) is None and parse_speed("$GPRMC,garbage*00") is None and parse_speed("no nmea") is None
+    # linear between arrivals, nothing before the first, nor more than 2 s after the last arrival
+    # before a time (a receiver that lost its fix from 2 s to 9 s), and held 2 s past the newest
+    got = held_interp([0.0, 1.0, 2.0, 9.0], [0.0, 10.0, 20.0, 5.0], [-0.5, 0.5, 2.0, 3.9, 4.1, 10.5, 11.5],
+                      hold_s=2.0)
+    np.testing.assert_allclose(got, [np.nan, 5.0, 20.0, 20.0 - 15.0 * 1.9 / 7.0, np.nan, 5.0, np.nan])
+    assert np.isnan(held_interp([], [], [1.0])).all()
+
+
 def test_a_live_nmea_source_places_each_event_where_the_receiver_was(drive, tmp_path):
     import socket
 
