@@ -130,7 +130,8 @@ class LiveGps:
         try:
             for line in self._lines:
                 msg = _message(line)
-                fix, speed = _fix_of(msg), _speed_of(msg)
+                fix = _fix_of(msg)
+                speed = _speed_of(msg) if fix is not None else None  # a speed only with a position
                 now = time.monotonic()
                 with self._lock:
                     if fix is not None:
@@ -151,6 +152,11 @@ class LiveGps:
     @property
     def fixes(self) -> int:
         return len(self.t)
+
+    @property
+    def speeds(self) -> int:
+        """Fixes that reported the receiver's speed (RMC sentences)."""
+        return len(self.t_speed)
 
     def at(self, t_mono: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lat, lon) in deg at monotonic times ``t_mono`` (s): interpolated in local metres

@@ -67,6 +67,8 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
     model = load_model(model_dir, runtime)
     card = model.card
     rules = card.rules if threshold is None else dataclasses.replace(card.rules, threshold=threshold)
+    if gps is not None and gps_live is not None:
+        raise InputError("--gps-live: give a track file (--gps) or a live NMEA source (--gps-live), not both")
     track = read_track(gps.path) if gps is not None else None
     source = open_source(spec, fps, realtime, stall_s)
     if gps_live is not None and not source.live:
@@ -99,7 +101,8 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
             gps_record = None if track is None else {"file": str(gps.path), "alignment": alignment.how,
                                                      "offset_s": alignment.offset_s}
             if receiver is not None:
-                gps_record = {"live": gps_live, "fixes": receiver.fixes, "error": receiver.error or None}
+                gps_record = {"live": gps_live, "fixes": receiver.fixes, "speeds": receiver.speeds,
+                              "error": receiver.error or None}
             record.update(started_utc=started_utc.isoformat(timespec="seconds"), gps=gps_record)
             atomic_write_text(rs.path(file_name(layout.LIVE_RECORD)), json.dumps(record, indent=2))
     finally:

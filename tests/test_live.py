@@ -366,7 +366,7 @@ def test_a_live_nmea_source_places_each_event_where_the_receiver_was(drive, tmp_
         (time.monotonic(), json.loads(line))), camera_options=CameraOptions(tilt_deg=drive["tilt"], roll_deg=0.0),
         gps_live=f"tcp://127.0.0.1:{listener.getsockname()[1]}")
     listener.close()
-    assert rec["gps"]["fixes"] >= 30 and said, rec
+    assert rec["gps"]["fixes"] >= 30 and rec["gps"]["speeds"] == rec["gps"]["fixes"] and said, rec
     for when, e in said:
         lat, _ = where(when - e["latency_s"])  # where the receiver was as the crossing's frame arrived
         assert abs(e["lat"] - lat) * 111_132.0 < 3.0 and e["lon"] == pytest.approx(lon0, abs=1e-7), (e, lat)
