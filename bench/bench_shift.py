@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 from pipeline import layout  # noqa: E402
 from pipeline.bundle import write_card  # noqa: E402
 from pipeline.cli import main as pipeline  # noqa: E402
+from pipeline.evaluate import cell  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, file_sha256  # noqa: E402
 from pipeline.scoring import load_model  # noqa: E402
 
@@ -119,19 +120,15 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
     return rows
 
 
-def fmt(v, spec: str) -> str:
-    return "-".rjust(int(spec.split(".")[0])) if v is None else format(v, spec)
-
-
 def print_table(rows: dict) -> None:
     print(f"\n{'dataset':>16} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} {'t err p50':>9} "
           f"{'sev MAE':>7} {'sev r':>5} {'false/h':>7} {'unknown':>7} {'IMU ev F1':>9}  moved")
     for name, r in rows.items():
         print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:8.3f} {r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
-              f"{fmt(r['time_error_median_s'], '9.2f')} {fmt(r['severity_mae_cm'], '7.1f')} "
-              f"{fmt(r['severity_r'], '5.2f')} "
-              f"{fmt(r['false_per_smooth_hour'], '7.0f')} {r['unknown_share']:7.0%} "
-              f"{fmt(r.get('imu_event_f1'), '9.3f')}  {r['moved']}")
+              f"{cell(r['time_error_median_s'], '9.2f')} {cell(r['severity_mae_cm'], '7.1f')} "
+              f"{cell(r['severity_r'], '5.2f')} "
+              f"{cell(r['false_per_smooth_hour'], '7.0f')} {r['unknown_share']:7.0%} "
+              f"{cell(r.get('imu_event_f1'), '9.3f')}  {r['moved']}")
     worst = min(rows, key=lambda n: rows[n]["event_f1"])
     print(f"worst shift: {worst} (event F1 {rows[worst]['event_f1']:.3f})")
 

@@ -153,18 +153,21 @@ def _plain(v):
     return v.item() if isinstance(v, np.generic) else str(v)
 
 
+def cell(v, spec: str) -> str:
+    """``v`` formatted by ``spec`` (e.g. "7.1f"), or "-" as wide where it is None or NaN."""
+    return "-".rjust(int(spec.split(".")[0])) if v is None or pd.isna(v) else format(v, spec)
+
+
 def print_slices(out: Path) -> None:
     t = pd.read_csv(layout.EVAL_SLICES.at(out))
     print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'rough':>5} {'event F1':>8} {'bump':>5} "
           f"{'pothole':>7} {'t err p50 s':>11} {'sev MAE cm':>10} {'sev r':>5} {'false/h':>7} {'unknown':>7}")
     for r in t.itertuples():
-        def f(v, spec):
-            return "-".rjust(int(spec.split(".")[0])) if pd.isna(v) else format(v, spec)
-        print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {f(r.macro_f1, '8.3f')} "
-              f"{f(r.rough_step_f1, '5.2f')} {f(r.event_f1, '8.3f')} "
-              f"{f(r.bump_f1, '5.2f')} {f(r.pothole_f1, '7.2f')} {f(r.time_error_median_s, '11.2f')} "
-              f"{f(r.severity_mae_cm, '10.1f')} {f(r.severity_r, '5.2f')} "
-              f"{f(r.false_per_smooth_hour, '7.1f')} {f(r.unknown_share, '7.0%')}")
+        print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {cell(r.macro_f1, '8.3f')} "
+              f"{cell(r.rough_step_f1, '5.2f')} {cell(r.event_f1, '8.3f')} "
+              f"{cell(r.bump_f1, '5.2f')} {cell(r.pothole_f1, '7.2f')} {cell(r.time_error_median_s, '11.2f')} "
+              f"{cell(r.severity_mae_cm, '10.1f')} {cell(r.severity_r, '5.2f')} "
+              f"{cell(r.false_per_smooth_hour, '7.1f')} {cell(r.unknown_share, '7.0%')}")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -36,7 +36,7 @@ from features.steps import MIN_USABLE, STEP_HZ, camera_steps
 from features.timing import MAX_BRIDGE, FrameClock
 from models.events import EventRules, known_speed
 from pipeline import layout
-from pipeline.scoring import MIN_SCORE_S
+from pipeline.scoring import MIN_SCORE_S, rules_speed
 
 #: s: a frame time this far from the last one is a jump of the stream's clock, not a gap.
 MAX_JUMP_S = 10.0
@@ -193,10 +193,7 @@ class LiveDetector:
         t = steps.t.to_numpy()
         usable = steps.usable.to_numpy() >= MIN_USABLE
         pred = self.predict(steps)
-        speed = steps.speed.to_numpy()
-        if self.rule_speed is not None:
-            given = np.asarray(self.rule_speed(t), float)
-            speed = np.where(np.isfinite(given), given, speed)
+        speed = rules_speed(steps.speed.to_numpy(), None if self.rule_speed is None else self.rule_speed(t))
         events, _ = self.decode(t, pred, usable, speed)
         horizon = math.inf if final else self.now_s - self.cfg.lag_s
         earliest = t_off + self.cfg.edge_s if t_off > 0 else -math.inf

@@ -194,12 +194,9 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     usable = steps.usable.to_numpy() >= MIN_USABLE
     probs = np.where(usable[:, None], pred.probs, np.nan)
     t, speed = steps.t.to_numpy(), steps.speed.to_numpy()
-    rules_speed = speed
-    if rule_speed is not None:
-        if len(rule_speed) != len(t):
-            raise ValueError(f"rule_speed has {len(rule_speed)} steps, the video {len(t)}")
-        rules_speed = np.where(np.isfinite(rule_speed), rule_speed, speed)
-    events, labels = decode(t, pred, usable, rules_speed, card.classes, card.defects, rules)
+    if rule_speed is not None and len(rule_speed) != len(t):
+        raise ValueError(f"rule_speed has {len(rule_speed)} steps, the video {len(t)}")
+    events, labels = decode(t, pred, usable, rules_speed(speed, rule_speed), card.classes, card.defects, rules)
     out = pd.DataFrame({"t": t, "label": labels,
                         "confidence": np.where(usable, pred.probs.max(axis=1), np.nan), "usable": usable,
                         "severity_cm": np.where(usable, pred.severity_cm, np.nan),
@@ -323,6 +320,15 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             "n_steps": int(len(steps)), "events": events, "wall_s": wall, "rtf": duration / wall,
             "label_share": steps.label.value_counts(normalize=True).to_dict(), "warnings": warnings,
             "model": str(model.path), "camera": choice.record(), "gps": calibration["gps"]}
+
+
+def rules_speed(camera: np.ndarray, receiver: np.ndarray | None) -> np.ndarray:
+    """The speed (m/s per step) the event rules read: the receiver's where it is finite (a
+    GPS receiver's own speed), else the camera's; the camera's alone without a receiver."""
+    if receiver is None:
+        return camera
+    receiver = np.asarray(receiver, float)
+    return np.where(np.isfinite(receiver), receiver, camera)
 
 
 #: Warn when the camera reads a standstill on at least this share of the usable steps.
