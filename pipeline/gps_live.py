@@ -12,6 +12,7 @@ clock is not used: it says nothing about the camera's.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import socket
@@ -173,9 +174,11 @@ class LiveGps:
     def speed_at(self, t_mono: np.ndarray) -> np.ndarray:
         """The receiver's own speed (m/s) at monotonic times ``t_mono`` (s), as ``at`` holds
         positions; NaN where it reports none."""
-        with self._lock:
-            t, v = np.array(self.t_speed, dtype=float), np.array(self.speed, dtype=float)
-        return held_interp(t, v, t_mono)
+        q = np.asarray(t_mono, dtype=float)
+        with self._lock:  # from the last speed at or before the earliest time asked on: the rest can't matter
+            first = max(0, bisect.bisect_right(self.t_speed, float(q.min())) - 1) if q.size else 0
+            t, v = np.array(self.t_speed[first:], dtype=float), np.array(self.speed[first:], dtype=float)
+        return held_interp(t, v, q)
 
 
 def _socket_lines(sock: socket.socket, stop: threading.Event):

@@ -332,6 +332,19 @@ def test_nmea_speed_over_ground_and_fixes_held_between_arrivals():
     assert np.isnan(held_interp([], [], [1.0])).all()
 
 
+def test_live_speed_reads_only_the_fixes_it_needs_and_gives_the_same():
+    import threading
+
+    from pipeline.gps_live import LiveGps, held_interp
+
+    rng = np.random.default_rng(0)
+    t, v = np.sort(rng.uniform(0.0, 100.0, 500)), rng.uniform(0.0, 30.0, 500)
+    gps = LiveGps.__new__(LiveGps)  # the fixes a reader thread would have stored, without a source
+    gps._lock, gps.t_speed, gps.speed = threading.Lock(), list(t), list(v)
+    for q in ([50.0, 50.2, 51.0], [-5.0, 3.0], [99.9, 103.0], [t[10]], []):
+        np.testing.assert_array_equal(gps.speed_at(np.array(q)), held_interp(t, v, q))
+
+
 def test_a_live_nmea_source_places_each_event_where_the_receiver_was(drive, tmp_path):
     import socket
 
