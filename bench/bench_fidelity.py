@@ -70,6 +70,7 @@ VARIANTS = {
     "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False, "heave_prior_mps": 0.0},
     "no heave prior": {"heave_prior_mps": 0.0},
     "heave prior 0.3 m/s": {"heave_prior_mps": 0.3},
+    "texture gate": {"min_point_texture": 0.1},
     "current": {},
 }
 METHOD = METHODS[DEFAULT_METHOD]

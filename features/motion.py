@@ -130,6 +130,20 @@ class MotionConfig:
     # per tick of the clock and in units of the assumed camera height: a pair bridging
     # dropped frames (up to 3 ticks: 3x the step) or a height rescaled from GPS sees it too tight.
     heave_prior_mps: float = field(default=0.1, metadata={"range": (0.0, 10.0)})
+    # Least texture a grid point needs for its flow to enter the fit (0 = every point): the
+    # smaller eigenvalue of its structure tensor (features.road_tracker.textured_points). On
+    # flat, dark or codec-smoothed road the flow has nothing to match and returns its first
+    # guess, the predicted motion, whose pitch and heave are 0: such points pull the fit's
+    # pitch and heave towards 0. Off by default until a model is trained on it (bench_fidelity,
+    # variant "texture gate").
+    min_point_texture: float = field(default=0.0, metadata={"range": (0.0, 1e4)})
+
+
+#: MotionConfig fields added after motion files and model cards were first written, each with
+#: the value that computes what the estimator did before it existed. A card without the field
+#: was trained at that value, and a motion identity leaves the field out at that value, so
+#: adding a setting that is off by default keeps every cache valid.
+MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0}
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:

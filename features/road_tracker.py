@@ -18,7 +18,10 @@ Per pair (``MotionConfig`` switches each step):
    ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
    our speed), or that stay still where the road moves (a hood, a burned-in timestamp),
    are left out of the fit; they return when they agree again.
-3. **The robust fit** (``features.motion.fit_motion``) with standard errors, and a prior on
+3. **Textureless points** (``min_point_texture``, off by default): points whose structure
+   tensor's smaller eigenvalue is under it are left out of the fit and of the score of a
+   first guess, unless fewer than ``TEXTURED_MIN_SHARE`` of the points pass.
+4. **The robust fit** (``features.motion.fit_motion``) with standard errors, and a prior on
    the body's heave (``MotionConfig.heave_prior_mps``, ``features.motion.prior_precision``).
    A fit far faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
 
@@ -32,6 +35,7 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -61,6 +65,8 @@ STILL_SHARE = 0.2  # ...and under this share of a road point's at its depth is s
 SEARCH_SPEEDS_MPS = (2.0, 5.0, 9.0, 14.0, 20.0, 27.0, 35.0)  # m/s: first guesses when lost
 SEARCH_BELOW = 0.3  # a fit explaining less than this share of the points counts as lost...
 SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often (s)
+TEXTURE_BLOCK_PX = 7  # structure tensor window (px) of textured_points
+TEXTURED_MIN_SHARE = 0.15  # with fewer textured points than this share, every point is fitted
 #: A fit this far beyond what a road vehicle does has diverged and counts as failed: rad/s
 #: for pitch, yaw and roll, m/s for heave, forward and lateral (PARAMS order), read as one
 #: measured pair's step times the clock's rate at the assumed camera height. A car pitches
@@ -90,14 +96,18 @@ def speed_hypothesis(forward_m: float) -> np.ndarray:
 
 def predicted_field(h: np.ndarray, width: int, top: int, bottom: int) -> np.ndarray:
     """(bottom - top, width, 2) float32 flow (px) that the homography h gives the pixels of
-    the crop rows top..bottom: the first guess handed to the flow."""
+    the crop rows top..bottom: the first guess handed to the flow. A pixel on the line the
+    homography sends to infinity (w = 0: a road point the camera reaches within a long step)
+    gets no guess (0) instead of an infinite one."""
     x = np.arange(width, dtype=np.float32)[None, :]
     y = np.arange(top, bottom, dtype=np.float32)[:, None]
     h = h.astype(np.float32)
     w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
     field = np.empty((bottom - top, width, 2), np.float32)
-    field[..., 0] = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w - x
-    field[..., 1] = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w - y
+    with np.errstate(divide="ignore", invalid="ignore"):
+        field[..., 0] = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w - x
+        field[..., 1] = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w - y
+    field[~np.isfinite(field)] = 0.0
     return field
 
 
@@ -105,6 +115,23 @@ def through_homography(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(N, 2) points (px) mapped by the homography h."""
     q = np.column_stack([pts, np.ones(len(pts))]) @ h.T
     return q[:, :2] / q[:, 2:]
+
+
+def textured_points(band: np.ndarray, points: np.ndarray, min_texture: float) -> np.ndarray:
+    """Bool (N,): which ``points`` (N, 2; x, y px in ``band``, a 2-D gray image) carry texture
+    enough to measure flow at: the smaller eigenvalue of the structure tensor there
+    (cv2.cornerMinEigenVal over TEXTURE_BLOCK_PX with a 3 px Sobel, on gray levels 0-255, in
+    OpenCV's scaling) at least ``min_texture``. Every point is True when ``min_texture`` is
+    0 or when fewer than TEXTURED_MIN_SHARE of them pass (a band with no texture anywhere
+    is better fitted whole than on a few specks)."""
+    keep = np.ones(len(points), bool)
+    if min_texture <= 0 or not len(points):
+        return keep
+    eig = cv2.cornerMinEigenVal(np.ascontiguousarray(band, dtype=np.float32), TEXTURE_BLOCK_PX, 3)
+    pts = np.asarray(points, dtype=np.float32)
+    at = cv2.remap(eig, pts[:, :1], pts[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
+    passed = at >= min_texture
+    return passed if passed.mean() >= TEXTURED_MIN_SHARE else keep
 
 
 class PersistentOutliers:
@@ -183,7 +210,7 @@ def plausible(fit: Fit, fps: float) -> Fit:
 
 
 class PairMeasurer:
-    """Flow on the road band of a frame pair, then the rigid fit (steps 1-3 above)."""
+    """Flow on the road band of a frame pair, then the rigid fit (steps 1-4 above)."""
 
     def __init__(self, k: Intrinsics, mount: Mount, cfg: MotionConfig, flow: Callable, fps: float):
         self.cfg, self.flow = cfg, flow
@@ -201,6 +228,7 @@ class PairMeasurer:
         self.score = 0.0  # the share of points it explained (-1: the fit failed)
         self.started = False  # a pair has been measured
         self.since_search = 0  # pairs since the last search over speeds
+        self.textured = np.ones(len(self.road_pts), bool)  # this pair's points with texture (step 3)
 
     def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray) -> np.ndarray:
         """(N, 2) displacement (px) of each road point from ``prev`` to ``frame``."""
@@ -221,6 +249,7 @@ class PairMeasurer:
             starts += [speed_hypothesis(v / self.fps) for v in SEARCH_SPEEDS_MPS]
             self.since_search = 0
         self.started = True
+        self.textured = textured_points(prev[self.top:self.bottom], self.crop_pts, self.cfg.min_point_texture)
         fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
             self.outliers.update(self.misses(fit, vec), vec)
@@ -236,12 +265,13 @@ class PairMeasurer:
         """Flow from the first guess p0 and its fit, scored by the share of points it explains."""
         vec = self._flow(prev, frame, p0)
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(vec), bool)
+        left_out = masked | ~self.textured
         self.plane.last_forward = float(p0[_FORWARD])
-        fit = plausible(fit_motion(self.plane, np.where(masked[:, None], np.nan, vec), self.cfg, self.prior),
+        fit = plausible(fit_motion(self.plane, np.where(left_out[:, None], np.nan, vec), self.cfg, self.prior),
                         self.fps)
         if not np.isfinite(fit.p).all():
             return fit, vec, -1.0
-        return fit, vec, float(np.mean(self.misses(fit, vec)[~masked] < 3 * self.cfg.huber_px))
+        return fit, vec, float(np.mean(self.misses(fit, vec)[~left_out] < 3 * self.cfg.huber_px))
 
 
 class MotionStream:

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from features.motion import Calibration, Intrinsics, MotionConfig, Mount
+from features.motion import MOTION_FIELDS_ADDED, Calibration, Intrinsics, MotionConfig, Mount
 from features.quality import QualityConfig
 from features.steps import STEP_HZ, STEP_SCHEMA_VERSION
 from models.events import EventRules
@@ -96,15 +96,12 @@ class ModelCard:
         return self
 
 
-#: Motion settings added after cards were first written, with the value a card without them
-#: was trained on (the estimator had no such setting then; the field's default is for new work).
-MOTION_BEFORE = {"heave_prior_mps": 0.0}
 
 
 def _from_plain(data: dict) -> ModelCard:
     data = json.loads(json.dumps(data))  # a private copy of plain values
     if isinstance(data.get("motion"), dict):
-        data["motion"] = {**MOTION_BEFORE, **data["motion"]}
+        data["motion"] = {**MOTION_FIELDS_ADDED, **data["motion"]}
     calibration = data.pop("calibration", None)
     if not isinstance(calibration, dict):
         raise ConfigError("calibration: missing or not a table")

@@ -26,6 +26,7 @@ from tqdm import tqdm
 from features.extract import DEFAULT_METHOD, METHODS, Method, get_method, video_motion, working_intrinsics
 from features.fidelity import fidelity
 from features.motion import (
+    MOTION_FIELDS_ADDED,
     MOTION_MODEL_VERSION,
     Calibration,
     Intrinsics,
@@ -59,8 +60,11 @@ class FeaturesConfig:
 
 
 def motion_identity(method: Method, cfg: MotionConfig, video_sha256: str) -> str:
-    """What a cached motion file was computed from: method, settings, model version and video."""
-    text = json.dumps({"method": dataclasses.asdict(method), "motion": dataclasses.asdict(cfg),
+    """What a cached motion file was computed from: method, settings, model version and video.
+    A setting added later (MOTION_FIELDS_ADDED) is left out at its old value."""
+    motion = {k: v for k, v in dataclasses.asdict(cfg).items()
+              if not (k in MOTION_FIELDS_ADDED and v == MOTION_FIELDS_ADDED[k])}
+    text = json.dumps({"method": dataclasses.asdict(method), "motion": motion,
                        "model": MOTION_MODEL_VERSION, "schema": layout.MOTION.schema, "video": video_sha256},
                       sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]

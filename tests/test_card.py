@@ -94,7 +94,9 @@ def test_card_round_trip_and_refusals(trained):
         "config_hash"] + "-5"
     older = json.loads(json.dumps(card.to_dict()))
     del older["motion"]["heave_prior_mps"]  # a card from before the heave prior: trained without it
+    del older["motion"]["min_point_texture"]  # ...and before the texture gate
     assert ModelCard.from_dict(older, "m").motion.heave_prior_mps == 0.0
+    assert ModelCard.from_dict(older, "m").motion.min_point_texture == 0.0
     bad = json.loads(json.dumps(card.to_dict()))
     bad["motion"]["grid_step_px"] = -3
     with pytest.raises(InputError, match=r"m: invalid model card: motion.grid_step_px: -3 is outside"):

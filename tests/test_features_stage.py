@@ -137,3 +137,24 @@ def test_sigkill_mid_run_then_rerun_gives_the_same_features(featured, tiny_datas
                  "accel/drive_00002.parquet", "windows.parquet"):
         pd.testing.assert_frame_equal(pd.read_parquet(featured / "features" / "dis" / name),
                                       pd.read_parquet(target / "features" / "dis" / name))
+
+
+def test_a_setting_added_at_its_old_value_keeps_the_motion_identity():
+    """Cached motion stays valid when MotionConfig gains a setting that is off; turning it on,
+    or changing any other setting, is another identity."""
+    import dataclasses
+    import hashlib
+
+    from features.extract import METHODS
+    from features.motion import MOTION_FIELDS_ADDED, MOTION_MODEL_VERSION, MotionConfig
+    from pipeline.features import motion_identity
+
+    method, cfg = METHODS["dis"], MotionConfig(heave_prior_mps=0.1)
+    before = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "min_point_texture"}  # as written before it
+    text = json.dumps({"method": dataclasses.asdict(method), "motion": before, "model": MOTION_MODEL_VERSION,
+                       "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
+    assert MOTION_FIELDS_ADDED["min_point_texture"] == cfg.min_point_texture == 0.0
+    assert motion_identity(method, cfg, "abc") == hashlib.sha256(text.encode()).hexdigest()[:16]
+    on = dataclasses.replace(cfg, min_point_texture=0.1)
+    assert len({motion_identity(method, c, "abc") for c in (cfg, on, dataclasses.replace(cfg, grid_step_px=6))}) == 3
+    assert motion_identity(method, cfg, "abd") != motion_identity(method, cfg, "abc")

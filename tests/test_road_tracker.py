@@ -154,3 +154,62 @@ def test_each_pair_is_fitted_with_the_heave_prior_of_its_rate_and_lever(monkeypa
         road_tracker.PairMeasurer(K, MOUNT, cfg, make_flow("dis", preset="medium"), fps).measure(img, img)
         assert seen and all(np.array_equal(p, prior_precision(cfg, fps, MOUNT.lever_m)) for p in seen)
     assert not seen[0].any()  # no prior: a zero precision
+
+
+def test_textured_points_passes_texture_and_not_flat_road():
+    from features.road_tracker import TEXTURED_MIN_SHARE, textured_points
+
+    img = random_texture((100, 200))
+    img[:, 100:] = 90  # the right half is flat road: nothing for the flow to match
+    pts = grid(200, 100, 10, 10, 90).astype(np.float32)
+    pts = pts[(pts[:, 0] < 90) | (pts[:, 0] > 110)]  # clear of the 7 px window on the edge
+    got = textured_points(img, pts, 0.1)
+    np.testing.assert_array_equal(got, pts[:, 0] < 100)
+    assert textured_points(img, pts, 0.0).all()  # off
+    speck = np.full((100, 200), 90, np.uint8)
+    speck[30:70, 10:50] = img[30:70, 10:50]  # a textured speck of under TEXTURED_MIN_SHARE of the points
+    inside = (pts[:, 0] > 14) & (pts[:, 0] < 46) & (pts[:, 1] > 34) & (pts[:, 1] < 66)
+    assert 0 < inside.mean() < TEXTURED_MIN_SHARE
+    assert textured_points(speck, pts, 0.1).all()  # then every point is fitted
+    speck[:, :100] = img[:, :100]  # half the band textured again: the gate is back
+    np.testing.assert_array_equal(textured_points(speck, pts, 0.1), pts[:, 0] < 100)
+
+
+def test_flat_road_pulls_the_pitch_towards_zero_unless_textureless_points_are_left_out():
+    """A uniform vertical shift (a pitch of -shift / fy rad) of a frame whose right 60 % is flat
+    grey: there the flow returns its first guess, the predicted motion with no pitch, and the
+    fit reads about 60 % of the pitch; with min_point_texture the fit uses only the textured
+    points and reads it whole."""
+    from features.road_tracker import estimate_motion
+
+    rng = np.random.default_rng(1)
+    base = cv2.GaussianBlur(rng.random((400, 480)).astype(np.float32), (0, 0), 2.0)
+    base = ((base - base.min()) / np.ptp(base) * 255).astype(np.uint8)
+    base[:, 80 + 128:] = 90
+    shifts = 0.6 * np.sin(np.arange(40) * 0.4)  # px per pair
+    offsets = np.concatenate([[0], np.cumsum(shifts)])
+    frames = [cv2.warpAffine(base, np.float32([[1, 0, -80], [0, 1, o - 80]]), (320, 240),
+                             flags=cv2.INTER_CUBIC) for o in offsets]
+    gains = {}
+    for thr in (0.0, 0.1):
+        m = estimate_motion(frames, 30.0, K, MOUNT, MotionConfig(min_point_texture=thr), flow=make_flow("dis"))
+        est = -m.pitch_fit.to_numpy() * K.fy
+        gains[thr] = np.polyfit(shifts, est, 1)[0]
+        if thr:
+            assert np.median(np.abs(est - shifts)) < 0.06
+    assert gains[0.0] < 0.75 and 0.9 < gains[0.1] < 1.1
+
+
+def test_predicted_field_gives_no_guess_where_the_homography_sends_a_row_to_infinity():
+    """w = 1 - y / 128: the row y = 128 maps to infinity; its guess is 0, without a warning,
+    and every other pixel keeps its exact mapping."""
+    import warnings
+
+    h = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0 / 128, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        field = predicted_field(h, 16, 120, 136)
+    assert np.isfinite(field).all()
+    assert not field[128 - 120].any()
+    x, y = 5, 124
+    np.testing.assert_allclose(field[y - 120, x], through_homography(h, np.array([[x, y]]))[0] - [x, y], rtol=1e-5)
