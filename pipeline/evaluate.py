@@ -6,13 +6,15 @@ as a user would describe it, into ``DIR/drives/<drive_id>/`` and judged against 
 drive's ``events.parquet`` (``pipeline.judge``). ``DIR/metrics.json`` holds the overall
 figures and the same figures sliced by every factor the manifest records (speed bin,
 vehicle, camera, fps, size, codec, surface, overlay, traffic ...); ``DIR/slices.csv`` is that
-table flat. Scoring resumes per drive and runs on the local pool or Dask like the other
-stages.
+table flat. ``metrics.json``'s ``thresholds`` is the trade-off ``score --threshold`` makes:
+the scored steps decoded again at each of CURVE_THRESHOLDS (``threshold_curve``). Scoring
+resumes per drive and runs on the local pool or Dask like the other stages.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -21,6 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from models.events import EventRules, defect_events
 from pipeline import executor, layout
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
@@ -40,6 +43,9 @@ FACTORS = {
     "crf": ("crf", (0, 20, 26, 32, 60)), "surface": ("surface", None), "overlay": ("overlay", None),
     "traffic": ("traffic", None), "noise": ("noise_sigma", (0, 1, 3, 6, 100)), "dusk": ("dusk", None),
 }
+#: Event thresholds (least peak p_bump + p_pothole) the scored steps are decoded again at,
+#: with the model's own.
+CURVE_THRESHOLDS = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
 
 
 def evaluate_task(video: str, model_dir: str, out: str, camera: CameraSpec, force: bool) -> str:
@@ -131,12 +137,42 @@ def scored_tables(ds: Dataset, ids: list[str], out: Path) -> tuple[pd.DataFrame,
             pd.concat([t[1] for t in tables], ignore_index=True), true_defects(ds, ids))
 
 
+def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame,
+                    scored: dict[str, pd.DataFrame], rules: EventRules, classes: tuple[str, ...],
+                    defects: tuple[str, ...], thresholds=CURVE_THRESHOLDS) -> list[dict]:
+    """The defect events at each of ``thresholds``: every drive's scored steps (``scored``: drive
+    id -> its steps.parquet, whose class probabilities, severity, camera speed and usable
+    flags score decoded) decoded again by ``rules`` at that threshold, the reported rough
+    stretches kept, and judged (``judge``; ``steps``, ``events`` and ``truth`` as
+    ``scored_tables`` gives them). Per threshold: class-blind event F1, precision and recall,
+    bump and pothole F1, predicted events and false events per smooth hour."""
+    rough = events[events.label == "rough"]
+    rows = []
+    for th in thresholds:
+        at = dataclasses.replace(rules, threshold=float(th))
+        found = [defect_events(s.t.to_numpy(), s[[f"p_{c}" for c in classes]].to_numpy(), classes,
+                               s.severity_cm.to_numpy(), s.speed.to_numpy(), s.usable.to_numpy(), at, defects
+                               ).assign(drive_id=did) for did, s in scored.items()]
+        m = judge(steps, pd.concat([*found, rough], ignore_index=True), truth)
+        ev = m["event"]
+        rows.append({"threshold": float(th), "event_f1": ev["defect"]["f1"], "precision": ev["defect"]["precision"],
+                     "recall": ev["defect"]["recall"], "bump_f1": ev["bump"]["f1"], "pothole_f1": ev["pothole"]["f1"],
+                     "n_pred_events": m["n_pred_events"],
+                     "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
+    return rows
+
+
 def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_dir: Path) -> tuple[dict, list[dict]]:
     """metrics.json's content and slices.csv's rows from the scored drives."""
     steps, events, truth = scored_tables(ds, ids, out)
+    card = model.card
+    scored = {did: layout.SCORE_STEPS.read(Path(out) / layout.EVAL_DRIVE.format(drive_id=did)) for did in ids}
     result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
-              "model": str(Path(model_dir).resolve()), "rules": model.card.to_dict()["rules"], "n_drives": len(ids),
-              "overall": judge(steps, events, truth), "slices": {}}
+              "model": str(Path(model_dir).resolve()), "rules": card.to_dict()["rules"], "n_drives": len(ids),
+              "overall": judge(steps, events, truth),
+              "thresholds": threshold_curve(steps, events, truth, scored, card.rules, tuple(card.classes),
+                                            tuple(card.defects), sorted({*CURVE_THRESHOLDS, card.rules.threshold})),
+              "slices": {}}
     rows = [flat_row("all", "all", len(ids), result["overall"])]
     for factor, values in slice_values(ds.drives[ds.drives.drive_id.isin(ids)]).items():
         result["slices"][factor] = {}
@@ -170,6 +206,18 @@ def print_slices(out: Path) -> None:
               f"{cell(r.false_per_smooth_hour, '7.1f')} {cell(r.unknown_share, '7.0%')}")
 
 
+def print_curve(out: Path) -> None:
+    m = json.loads(layout.EVAL_METRICS.at(out).read_text())
+    chosen = m["rules"]["threshold"]
+    print(f"\n{'event threshold':>15} {'event F1':>8} {'precision':>9} {'recall':>6} {'bump':>5} {'pothole':>7} "
+          f"{'events':>6} {'false/h':>7}   (score --threshold; the model's own is marked *)")
+    for r in m["thresholds"]:
+        mark = "*" if abs(r["threshold"] - chosen) < 1e-9 else " "
+        print(f"{r['threshold']:>14.2f}{mark} {cell(r['event_f1'], '8.3f')} {cell(r['precision'], '9.2f')} "
+              f"{cell(r['recall'], '6.2f')} {cell(r['bump_f1'], '5.2f')} {cell(r['pothole_f1'], '7.2f')} "
+              f"{r['n_pred_events']:>6d} {cell(r['false_per_smooth_hour'], '7.1f')}")
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a dataset's videos as `score` does and judge them, sliced by factor")
     p.add_argument("data", type=Path, help="dataset folder from `pipeline generate`")
@@ -186,5 +234,6 @@ def run(args: argparse.Namespace) -> int:
     evaluate(args.data, args.model, args.out, args.split, ex, progress=not args.quiet, force=args.force)
     if not args.quiet:
         print_slices(args.out)
+        print_curve(args.out)
         print(f"metrics.json and slices.csv in {args.out}")
     return 0

@@ -9,7 +9,7 @@ import pytest
 from features.steps import STEP_HZ
 from pipeline import layout
 from pipeline.cli import main
-from pipeline.evaluate import flat_row
+from pipeline.evaluate import flat_row, threshold_curve
 from pipeline.judge import judge
 
 
@@ -60,6 +60,31 @@ def test_judge_by_hand():
     assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (154 / STEP_HZ / 3600))
 
 
+def test_the_threshold_curve_decodes_the_scored_steps_again_at_each_threshold():
+    """10 s of road, one true bump at 2.0 s. The network peaks at 0.95 there, and at 0.65 on
+    smooth road at 6.0 s: at 0.6 both are events (precision 0.5, one false event in the
+    smooth hour), at 0.9 only the bump, at 0.97 none. The rough stretch is kept as reported."""
+    from models.events import EventRules
+
+    n = 200
+    t = (np.arange(n) + 0.5) / STEP_HZ
+    p_bump = 0.95 * np.exp(-0.5 * ((t - 2.0) / 0.1) ** 2) + 0.65 * np.exp(-0.5 * ((t - 6.0) / 0.1) ** 2)
+    scored = {"d": pd.DataFrame({"t": t, "usable": True, "severity_cm": 6.0, "iri_m_km": 2.0, "speed": 15.0,
+                                 "p_smooth": 1 - p_bump, "p_rough": 0.0, "p_bump": p_bump, "p_pothole": 0.0})}
+    true = np.array(["smooth"] * n, dtype=object)
+    true[(t > 1.85) & (t < 2.15)] = "bump"
+    steps = steps_of(true, true.copy())
+    truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.0], "severity_cm": [6.0]})
+    reported = events_of([(np.nan, 8.0, 9.0, "rough", 0.8, np.nan, 3.0, 10.0)])
+    rows = threshold_curve(steps, reported, truth, scored, EventRules(), ("smooth", "rough", "bump", "pothole"),
+                           ("bump", "pothole"), (0.6, 0.9, 0.97))
+    assert [r["n_pred_events"] for r in rows] == [2, 1, 0]
+    assert [r["precision"] for r in rows[:2]] == [0.5, 1.0] and [r["recall"] for r in rows] == [1.0, 1.0, 0.0]
+    smooth_hours = (true == "smooth").sum() / STEP_HZ / 3600
+    assert rows[0]["false_per_smooth_hour"] == pytest.approx(1 / smooth_hours)
+    assert rows[1]["false_per_smooth_hour"] == 0.0 and rows[1]["bump_f1"] == 1.0
+
+
 def test_class_blind_events_forgive_the_wrong_class():
     s = steps_of(["smooth"] * 40 + ["bump"] * 7, ["smooth"] * 40 + ["pothole"] * 7)
     truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.2], "severity_cm": [6.0]})
@@ -89,6 +114,13 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     assert slices.query("factor == 'all'").n_drives.item() == 3
     # The slices of one factor split the drives between them.
     assert slices.query("factor == 'vehicle'").n_drives.sum() == 3
+    # The threshold curve at the model's own threshold is the overall figure; a higher
+    # threshold never reports more events.
+    own = [r for r in m["thresholds"] if r["threshold"] == m["rules"]["threshold"]]
+    assert len(own) == 1 and own[0]["n_pred_events"] == m["overall"]["n_pred_events"]
+    assert own[0]["event_f1"] == m["overall"]["event"]["defect"]["f1"]
+    counts = [r["n_pred_events"] for r in m["thresholds"]]
+    assert counts == sorted(counts, reverse=True) and len(counts) >= 7
 
     # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"
