@@ -130,20 +130,23 @@ class MotionConfig:
     # per tick of the clock and in units of the assumed camera height: a pair bridging
     # dropped frames (up to 3 ticks: 3x the step) or a height rescaled from GPS sees it too tight.
     heave_prior_mps: float = field(default=0.1, metadata={"range": (0.0, 10.0)})
-    # Least texture a grid point needs for its flow to enter the fit (0 = every point): the
-    # smaller eigenvalue of its structure tensor (features.road_tracker.textured_points). On
-    # flat, dark or codec-smoothed road the flow has nothing to match and returns its first
-    # guess, the predicted motion, whose pitch and heave are 0: such points pull the fit's
-    # pitch and heave towards 0. Off by default until a model is trained on it (bench_fidelity,
+    # Least texture (gray levels/px; 0 = off) a grid point needs for its flow to enter the fit:
+    # the weaker direction's gradient on the smoothed band (features.road_tracker.point_texture).
+    # On flat, dark or codec-smoothed road the flow has nothing to match and returns its first
+    # guess, the predicted motion, whose pitch and heave are 0: such points pull the fit's pitch
+    # and heave towards 0. Off by default until a model is trained on it (bench_fidelity,
     # variant "texture gate").
-    min_point_texture: float = field(default=0.0, metadata={"range": (0.0, 1e4)})
+    min_point_texture: float = field(default=0.0, metadata={"range": (0.0, 100.0)})
 
 
-#: MotionConfig fields added after motion files and model cards were first written, each with
-#: the value that computes what the estimator did before it existed. A card without the field
-#: was trained at that value, and a motion identity leaves the field out at that value, so
-#: adding a setting that is off by default keeps every cache valid.
+#: MotionConfig fields added after model cards and features files were first written, each with
+#: the value that computes what the estimator did before it existed: a card or a features file's
+#: metadata without the field was made at it.
 MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0}
+#: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
+#: leaves each out while it holds its old value, so a setting added switched off keeps every
+#: cached motion file valid. Empty it when the version changes (each then always counts).
+MOTION_FIELDS_UNHASHED = ("min_point_texture",)
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:

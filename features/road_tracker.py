@@ -18,9 +18,9 @@ Per pair (``MotionConfig`` switches each step):
    ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
    our speed), or that stay still where the road moves (a hood, a burned-in timestamp),
    are left out of the fit; they return when they agree again.
-3. **Textureless points** (``min_point_texture``, off by default): points whose structure
-   tensor's smaller eigenvalue is under it are left out of the fit and of the score of a
-   first guess, unless fewer than ``TEXTURED_MIN_SHARE`` of the points pass.
+3. **Textureless points** (``min_point_texture``, off by default; ``point_texture``,
+   ``fit_points``): unmasked points whose texture is under it are left out of the fit, of
+   the score of a first guess and of the persistent-outlier averages, unless too few pass.
 4. **The robust fit** (``features.motion.fit_motion``) with standard errors, and a prior on
    the body's heave (``MotionConfig.heave_prior_mps``, ``features.motion.prior_precision``).
    A fit far faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
@@ -65,8 +65,9 @@ STILL_SHARE = 0.2  # ...and under this share of a road point's at its depth is s
 SEARCH_SPEEDS_MPS = (2.0, 5.0, 9.0, 14.0, 20.0, 27.0, 35.0)  # m/s: first guesses when lost
 SEARCH_BELOW = 0.3  # a fit explaining less than this share of the points counts as lost...
 SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often (s)
-TEXTURE_BLOCK_PX = 7  # structure tensor window (px) of textured_points
-TEXTURED_MIN_SHARE = 0.15  # with fewer textured points than this share, every point is fitted
+TEXTURE_BLOCK_PX = 7  # window (px) of point_texture
+TEXTURED_MIN_SHARE = 0.15  # with fewer textured points than this share of the unmasked ones,...
+TEXTURED_MIN_POINTS = 20  # ...or than this many, every unmasked point is fitted (fit_points)
 #: A fit this far beyond what a road vehicle does has diverged and counts as failed: rad/s
 #: for pitch, yaw and roll, m/s for heave, forward and lateral (PARAMS order), read as one
 #: measured pair's step times the clock's rate at the assumed camera height. A car pitches
@@ -117,21 +118,29 @@ def through_homography(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return q[:, :2] / q[:, 2:]
 
 
-def textured_points(band: np.ndarray, points: np.ndarray, min_texture: float) -> np.ndarray:
-    """Bool (N,): which ``points`` (N, 2; x, y px in ``band``, a 2-D gray image) carry texture
-    enough to measure flow at: the smaller eigenvalue of the structure tensor there
-    (cv2.cornerMinEigenVal over TEXTURE_BLOCK_PX with a 3 px Sobel, on gray levels 0-255, in
-    OpenCV's scaling) at least ``min_texture``. Every point is True when ``min_texture`` is
-    0 or when fewer than TEXTURED_MIN_SHARE of them pass (a band with no texture anywhere
-    is better fitted whole than on a few specks)."""
-    keep = np.ones(len(points), bool)
-    if min_texture <= 0 or not len(points):
-        return keep
+def point_texture(band: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N,) texture (gray levels/px) at ``points`` (N, 2; x, y px in ``band``, a 2-D gray image
+    already smoothed by quality.BLUR_PX, so sensor noise is mostly averaged out): the square
+    root of the smaller eigenvalue of the gradient's outer product averaged over
+    TEXTURE_BLOCK_PX, the gradient along the direction the window varies least in. An edge
+    scores 0 as a flat patch does: it fixes the flow across it only."""
     eig = cv2.cornerMinEigenVal(np.ascontiguousarray(band, dtype=np.float32), TEXTURE_BLOCK_PX, 3)
     pts = np.asarray(points, dtype=np.float32)
     at = cv2.remap(eig, pts[:, :1], pts[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-    passed = at >= min_texture
-    return passed if passed.mean() >= TEXTURED_MIN_SHARE else keep
+    return np.sqrt(np.clip(at, 0, None) / 4.0)  # OpenCV's value is 4x the eigenvalue in (gray levels/px)^2
+
+
+def fit_points(texture: np.ndarray | None, masked: np.ndarray, min_texture: float) -> np.ndarray:
+    """Bool (N,): the points whose flow enters the fit. Those not ``masked`` (PersistentOutliers)
+    whose ``texture`` (point_texture; None: not measured) is at least ``min_texture``; all the
+    unmasked ones when the gate is off (0), or when fewer than TEXTURED_MIN_SHARE of them or
+    fewer than TEXTURED_MIN_POINTS pass (a band with little texture is better fitted whole
+    than on a few specks)."""
+    free = ~np.asarray(masked, bool)
+    if texture is None or min_texture <= 0:
+        return free
+    passed = free & (texture >= min_texture)
+    return passed if passed.sum() >= max(TEXTURED_MIN_SHARE * free.sum(), TEXTURED_MIN_POINTS) else free
 
 
 class PersistentOutliers:
@@ -168,12 +177,18 @@ class PersistentOutliers:
         still = (moved < self.still) & (moved < STILL_SHARE * self.depth_weight * road)
         return wrong | ((road > self.floor) & still)
 
-    def update(self, resid: np.ndarray, flow: np.ndarray) -> None:
-        """One pair's residuals (N,; px, NaN = lost) and measured flow (N, 2; px)."""
+    def update(self, resid: np.ndarray, flow: np.ndarray, where: np.ndarray | None = None) -> None:
+        """One pair's residuals (N,; px, NaN = lost) and measured flow (N, 2; px), taken only at
+        ``where`` (bool N,; default all): a point the fit did not use keeps its averages."""
         r = np.where(np.isfinite(resid), resid, 10 * self.floor)  # a lost track counts as a miss
-        self.resid = np.nan_to_num(self.resid, nan=0.0) + self.alpha * (r - np.nan_to_num(self.resid, nan=0.0))
+        new_resid = np.nan_to_num(self.resid, nan=0.0) + self.alpha * (r - np.nan_to_num(self.resid, nan=0.0))
         f = np.where(np.isfinite(flow), flow, self.flow)  # a lost track keeps its average
-        self.flow = np.where(np.isfinite(self.flow), self.flow + self.alpha * (f - self.flow), f)
+        new_flow = np.where(np.isfinite(self.flow), self.flow + self.alpha * (f - self.flow), f)
+        if where is None:
+            self.resid, self.flow = new_resid, new_flow
+        else:
+            self.resid = np.where(where, new_resid, self.resid)
+            self.flow = np.where(np.asarray(where)[:, None], new_flow, self.flow)
 
 
 @dataclass(frozen=True)
@@ -228,7 +243,7 @@ class PairMeasurer:
         self.score = 0.0  # the share of points it explained (-1: the fit failed)
         self.started = False  # a pair has been measured
         self.since_search = 0  # pairs since the last search over speeds
-        self.textured = np.ones(len(self.road_pts), bool)  # this pair's points with texture (step 3)
+        self.in_fit = np.ones(len(self.road_pts), bool)  # this pair's points the fit uses (steps 2-3)
 
     def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray) -> np.ndarray:
         """(N, 2) displacement (px) of each road point from ``prev`` to ``frame``."""
@@ -249,10 +264,13 @@ class PairMeasurer:
             starts += [speed_hypothesis(v / self.fps) for v in SEARCH_SPEEDS_MPS]
             self.since_search = 0
         self.started = True
-        self.textured = textured_points(prev[self.top:self.bottom], self.crop_pts, self.cfg.min_point_texture)
+        masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(self.road_pts), bool)
+        gate = self.cfg.min_point_texture > 0
+        texture = point_texture(quality.smooth(prev[self.top:self.bottom]), self.crop_pts) if gate else None
+        self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
         fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
-            self.outliers.update(self.misses(fit, vec), vec)
+            self.outliers.update(self.misses(fit, vec), vec, where=(self.in_fit | masked) if gate else None)
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
         return fit, vec
@@ -264,8 +282,7 @@ class PairMeasurer:
     def _trial(self, prev: np.ndarray, frame: np.ndarray, p0: np.ndarray) -> tuple[Fit, np.ndarray, float]:
         """Flow from the first guess p0 and its fit, scored by the share of points it explains."""
         vec = self._flow(prev, frame, p0)
-        masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(vec), bool)
-        left_out = masked | ~self.textured
+        left_out = ~self.in_fit
         self.plane.last_forward = float(p0[_FORWARD])
         fit = plausible(fit_motion(self.plane, np.where(left_out[:, None], np.nan, vec), self.cfg, self.prior),
                         self.fps)
@@ -339,8 +356,9 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     (rad) and heave, forward, lateral (m) are the pair's rigid-motion increments fitted
     on the road band, pitch and heave smoothed (``cfg.smoother``; the raw fits are
     pitch_fit, heave_fit and the posterior standard deviations pitch_sd, heave_sd);
-    resid_px is the fit's robust residual scale (px), n_used the points with flow and
-    not masked, inlier_frac the share of points the fit explains to 3 huber_px, and
+    resid_px is the fit's robust residual scale (px), n_used the points with flow that
+    the fit used (not masked; textured, with the gate on), inlier_frac the share of all points
+    the fit explains to 3 huber_px (a textureless point left at its first guess counts), and
     match_corr the flow's match correlation (``features.quality``). With ``paper_flow``,
     d_paper is the paper's grid-mean vertical flow (px) over the whole frame. Columns
     without their flow are NaN. texture (gray levels/px) is always measured. Only the

@@ -98,10 +98,16 @@ class ModelCard:
 
 
 
+def with_added_motion(motion: dict) -> dict:
+    """A plain motion table (a card's, or a features file's metadata) with every setting added
+    after it was written (MOTION_FIELDS_ADDED) at the value it was computed with."""
+    return {**MOTION_FIELDS_ADDED, **motion}
+
+
 def _from_plain(data: dict) -> ModelCard:
     data = json.loads(json.dumps(data))  # a private copy of plain values
     if isinstance(data.get("motion"), dict):
-        data["motion"] = {**MOTION_FIELDS_ADDED, **data["motion"]}
+        data["motion"] = with_added_motion(data["motion"])
     calibration = data.pop("calibration", None)
     if not isinstance(calibration, dict):
         raise ConfigError("calibration: missing or not a table")

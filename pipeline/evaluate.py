@@ -23,14 +23,15 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from models.events import EventRules, defect_events
+from models.events import EventRules
+from models.prediction import StepPrediction
 from pipeline import executor, layout
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text
 from pipeline.judge import judge, step_truth
 from pipeline.outputs import check_out_dir, folder_lock
-from pipeline.scoring import CameraSpec, load_model, score_video
+from pipeline.scoring import CameraSpec, decode, load_model, score_video
 from pipeline.sequences import drive_labels, true_defects
 
 #: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
@@ -139,20 +140,23 @@ def scored_tables(ds: Dataset, ids: list[str], out: Path) -> tuple[pd.DataFrame,
 
 def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame,
                     scored: dict[str, pd.DataFrame], rules: EventRules, classes: tuple[str, ...],
-                    defects: tuple[str, ...], thresholds=CURVE_THRESHOLDS) -> list[dict]:
+                    defects: tuple[str, ...], thresholds: tuple[float, ...] = CURVE_THRESHOLDS) -> list[dict]:
     """The defect events at each of ``thresholds``: every drive's scored steps (``scored``: drive
     id -> its steps.parquet, whose class probabilities, severity, camera speed and usable
-    flags score decoded) decoded again by ``rules`` at that threshold, the reported rough
-    stretches kept, and judged (``judge``; ``steps``, ``events`` and ``truth`` as
+    flags score decoded) decoded again by ``rules`` at that threshold through score's own
+    ``decode``, the reported rough stretches kept, and judged (``judge``; ``steps``, ``events`` and ``truth`` as
     ``scored_tables`` gives them). Per threshold: class-blind event F1, precision and recall,
     bump and pothole F1, predicted events and false events per smooth hour."""
     rough = events[events.label == "rough"]
     rows = []
     for th in thresholds:
         at = dataclasses.replace(rules, threshold=float(th))
-        found = [defect_events(s.t.to_numpy(), s[[f"p_{c}" for c in classes]].to_numpy(), classes,
-                               s.severity_cm.to_numpy(), s.speed.to_numpy(), s.usable.to_numpy(), at, defects
-                               ).assign(drive_id=did) for did, s in scored.items()]
+        found = []
+        for did, s in scored.items():
+            pred = StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
+                                  s.iri_m_km.to_numpy())
+            decoded, _ = decode(s.t.to_numpy(), pred, s.usable.to_numpy(), s.speed.to_numpy(), classes, defects, at)
+            found.append(decoded[decoded.label.isin(defects)].assign(drive_id=did))
         m = judge(steps, pd.concat([*found, rough], ignore_index=True), truth)
         ev = m["event"]
         rows.append({"threshold": float(th), "event_f1": ev["defect"]["f1"], "precision": ev["defect"]["precision"],
@@ -167,11 +171,12 @@ def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_d
     steps, events, truth = scored_tables(ds, ids, out)
     card = model.card
     scored = {did: layout.SCORE_STEPS.read(Path(out) / layout.EVAL_DRIVE.format(drive_id=did)) for did in ids}
+    curve_at = tuple(sorted({*CURVE_THRESHOLDS, card.rules.threshold}))
     result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
               "model": str(Path(model_dir).resolve()), "rules": card.to_dict()["rules"], "n_drives": len(ids),
               "overall": judge(steps, events, truth),
               "thresholds": threshold_curve(steps, events, truth, scored, card.rules, tuple(card.classes),
-                                            tuple(card.defects), sorted({*CURVE_THRESHOLDS, card.rules.threshold})),
+                                            tuple(card.defects), curve_at),
               "slices": {}}
     rows = [flat_row("all", "all", len(ids), result["overall"])]
     for factor, values in slice_values(ds.drives[ds.drives.drive_id.isin(ids)]).items():

@@ -27,6 +27,7 @@ from features.extract import DEFAULT_METHOD, METHODS, Method, get_method, video_
 from features.fidelity import fidelity
 from features.motion import (
     MOTION_FIELDS_ADDED,
+    MOTION_FIELDS_UNHASHED,
     MOTION_MODEL_VERSION,
     Calibration,
     Intrinsics,
@@ -61,9 +62,10 @@ class FeaturesConfig:
 
 def motion_identity(method: Method, cfg: MotionConfig, video_sha256: str) -> str:
     """What a cached motion file was computed from: method, settings, model version and video.
-    A setting added later (MOTION_FIELDS_ADDED) is left out at its old value."""
+    A setting added since the model version last changed (MOTION_FIELDS_UNHASHED) is left
+    out while it holds its old value."""
     motion = {k: v for k, v in dataclasses.asdict(cfg).items()
-              if not (k in MOTION_FIELDS_ADDED and v == MOTION_FIELDS_ADDED[k])}
+              if not (k in MOTION_FIELDS_UNHASHED and v == MOTION_FIELDS_ADDED[k])}
     text = json.dumps({"method": dataclasses.asdict(method), "motion": motion,
                        "model": MOTION_MODEL_VERSION, "schema": layout.MOTION.schema, "video": video_sha256},
                       sort_keys=True)

@@ -29,7 +29,7 @@ from models import checkpoint
 from models.events import EventRules
 from models.train import StepPrediction, TrainConfig, train
 from pipeline import layout
-from pipeline.card import ModelCard, TrainingData
+from pipeline.card import ModelCard, TrainingData, with_added_motion
 from pipeline.config import ConfigError, from_dict, to_dict
 from pipeline.dataset import Dataset
 from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256, parquet_metadata, save_png
@@ -173,7 +173,7 @@ def make_card(ds: Dataset, wt: WindowTable, method: str, kind: str, rules: Event
         card_version=layout.MODEL.schema, roadvib_version=layout.package_version(), inputs_from=kind,
         method=method, units=meta.get("units", ""), step_schema=STEP_SCHEMA_VERSION, step_hz=STEP_HZ,
         intrinsics=ds.typical_camera(), mount=ds.median_mount(),
-        motion=from_dict(MotionConfig, json.loads(meta["motion"])),
+        motion=from_dict(MotionConfig, with_added_motion(json.loads(meta["motion"]))),
         quality=from_dict(QualityConfig, json.loads(meta["quality"])), calibration=json.loads(meta["calibration"]),
         classes=CLASSES, defects=DEFECTS, channels=tuple(channels),
         log_channels=tuple(c for c, log in channels.items() if log), rules=rules,

@@ -85,7 +85,7 @@ def test_the_default_estimator_would_differ(trained, tmp_path):
     assert np.max(np.abs(default.a_z - featured.a_z)) > 1e-3
 
 
-def test_card_round_trip_and_refusals(trained):
+def test_card_round_trip_and_refusals(trained, monkeypatch):
     _, model = trained
     payload = torch.load(model / "model.pt", weights_only=True)
     card = ModelCard.from_dict(payload["card"], "m")
@@ -94,9 +94,17 @@ def test_card_round_trip_and_refusals(trained):
         "config_hash"] + "-5"
     older = json.loads(json.dumps(card.to_dict()))
     del older["motion"]["heave_prior_mps"]  # a card from before the heave prior: trained without it
-    del older["motion"]["min_point_texture"]  # ...and before the texture gate
     assert ModelCard.from_dict(older, "m").motion.heave_prior_mps == 0.0
-    assert ModelCard.from_dict(older, "m").motion.min_point_texture == 0.0
+    # Every setting added later reads as the value the card was trained at, not as today's default.
+    from pipeline import card as card_module
+
+    old_values = {name: 0.7 for name in card_module.MOTION_FIELDS_ADDED}  # as if each had been on before
+    monkeypatch.setattr(card_module, "MOTION_FIELDS_ADDED", old_values)
+    for name in old_values:
+        older["motion"].pop(name, None)
+    read = ModelCard.from_dict(older, "m").motion
+    assert all(getattr(read, name) == 0.7 for name in old_values)
+    monkeypatch.undo()
     bad = json.loads(json.dumps(card.to_dict()))
     bad["motion"]["grid_step_px"] = -3
     with pytest.raises(InputError, match=r"m: invalid model card: motion.grid_step_px: -3 is outside"):
@@ -119,3 +127,16 @@ def test_card_round_trip_and_refusals(trained):
         ModelCard.from_dict(bad, "m")
     with pytest.raises(InputError, match="no model card"):
         ModelCard.from_dict(None, "m")
+
+
+def test_a_motion_table_without_a_later_setting_reads_its_old_value():
+    """with_added_motion, which card reading and train's card both use: a table that lacks a
+    setting added later gets the value it was computed with; one that has it keeps it."""
+    from features.motion import MOTION_FIELDS_ADDED, MotionConfig
+    from pipeline.card import with_added_motion
+    from pipeline.config import from_dict
+
+    old = from_dict(MotionConfig, with_added_motion({"grid_step_px": 8}))
+    assert {name: getattr(old, name) for name in MOTION_FIELDS_ADDED} == MOTION_FIELDS_ADDED
+    assert old.heave_prior_mps != MotionConfig().heave_prior_mps  # not today's default
+    assert from_dict(MotionConfig, with_added_motion({"heave_prior_mps": 0.1})).heave_prior_mps == 0.1

@@ -63,26 +63,40 @@ def test_judge_by_hand():
 def test_the_threshold_curve_decodes_the_scored_steps_again_at_each_threshold():
     """10 s of road, one true bump at 2.0 s. The network peaks at 0.95 there, and at 0.65 on
     smooth road at 6.0 s: at 0.6 both are events (precision 0.5, one false event in the
-    smooth hour), at 0.9 only the bump, at 0.97 none. The rough stretch is kept as reported."""
+    smooth hour), at 0.9 only the bump, at 0.97 none. A peak of 0.99 on unusable steps (NaN
+    probabilities, as steps.parquet holds them) is never an event, and the defect events the
+    score reported (a false bump at 4 s) give way to the decoded ones."""
     from models.events import EventRules
 
     n = 200
     t = (np.arange(n) + 0.5) / STEP_HZ
-    p_bump = 0.95 * np.exp(-0.5 * ((t - 2.0) / 0.1) ** 2) + 0.65 * np.exp(-0.5 * ((t - 6.0) / 0.1) ** 2)
-    scored = {"d": pd.DataFrame({"t": t, "usable": True, "severity_cm": 6.0, "iri_m_km": 2.0, "speed": 15.0,
-                                 "p_smooth": 1 - p_bump, "p_rough": 0.0, "p_bump": p_bump, "p_pothole": 0.0})}
+    p_bump = (0.95 * np.exp(-0.5 * ((t - 2.0) / 0.1) ** 2) + 0.65 * np.exp(-0.5 * ((t - 6.0) / 0.1) ** 2)
+              + 0.99 * np.exp(-0.5 * ((t - 8.0) / 0.1) ** 2))
+    usable = np.abs(t - 8.0) > 0.5
+    probs = {"p_smooth": 1 - p_bump, "p_rough": np.zeros(n), "p_bump": p_bump, "p_pothole": np.zeros(n)}
+    scored = {"d": pd.DataFrame({"t": t, "usable": usable, "severity_cm": np.where(usable, 6.0, np.nan),
+                                 "iri_m_km": np.where(usable, 2.0, np.nan), "speed": 15.0,
+                                 **{k: np.where(usable, v, np.nan) for k, v in probs.items()}})}
+    finite = {"d": scored["d"].assign(**probs)}  # the same, the unusable steps' probabilities kept
     true = np.array(["smooth"] * n, dtype=object)
     true[(t > 1.85) & (t < 2.15)] = "bump"
-    steps = steps_of(true, true.copy())
+    pred = true.copy()
+    pred[~usable] = layout.UNKNOWN
+    steps = steps_of(true, pred)
     truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.0], "severity_cm": [6.0]})
-    reported = events_of([(np.nan, 8.0, 9.0, "rough", 0.8, np.nan, 3.0, 10.0)])
+    reported = events_of([(4.0, 3.8, 4.2, "bump", 0.7, 5.0, np.nan, np.nan),
+                          (np.nan, 9.0, 9.8, "rough", 0.8, np.nan, 3.0, 10.0)])
     rows = threshold_curve(steps, reported, truth, scored, EventRules(), ("smooth", "rough", "bump", "pothole"),
                            ("bump", "pothole"), (0.6, 0.9, 0.97))
     assert [r["n_pred_events"] for r in rows] == [2, 1, 0]
     assert [r["precision"] for r in rows[:2]] == [0.5, 1.0] and [r["recall"] for r in rows] == [1.0, 1.0, 0.0]
-    smooth_hours = (true == "smooth").sum() / STEP_HZ / 3600
+    smooth_hours = ((true == "smooth") & usable).sum() / STEP_HZ / 3600  # the smooth road the camera read
     assert rows[0]["false_per_smooth_hour"] == pytest.approx(1 / smooth_hours)
     assert rows[1]["false_per_smooth_hour"] == 0.0 and rows[1]["bump_f1"] == 1.0
+    # Unusable steps raise no event even where their probabilities are finite: the flags count.
+    again = threshold_curve(steps, reported, truth, finite, EventRules(), ("smooth", "rough", "bump", "pothole"),
+                            ("bump", "pothole"), (0.6, 0.9, 0.97))
+    assert again == rows
 
 
 def test_class_blind_events_forgive_the_wrong_class():
@@ -119,6 +133,7 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     own = [r for r in m["thresholds"] if r["threshold"] == m["rules"]["threshold"]]
     assert len(own) == 1 and own[0]["n_pred_events"] == m["overall"]["n_pred_events"]
     assert own[0]["event_f1"] == m["overall"]["event"]["defect"]["f1"]
+    assert own[0]["false_per_smooth_hour"] == m["overall"]["false_events_per_smooth_hour"]
     counts = [r["n_pred_events"] for r in m["thresholds"]]
     assert counts == sorted(counts, reverse=True) and len(counts) >= 7
 

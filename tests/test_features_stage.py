@@ -150,11 +150,14 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity():
     from pipeline.features import motion_identity
 
     method, cfg = METHODS["dis"], MotionConfig(heave_prior_mps=0.1)
-    before = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "min_point_texture"}  # as written before it
-    text = json.dumps({"method": dataclasses.asdict(method), "motion": before, "model": MOTION_MODEL_VERSION,
-                       "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
     assert MOTION_FIELDS_ADDED["min_point_texture"] == cfg.min_point_texture == 0.0
-    assert motion_identity(method, cfg, "abc") == hashlib.sha256(text.encode()).hexdigest()[:16]
+    # The identity before min_point_texture existed, for the default and for a prior switched off
+    # (heave_prior_mps was added with a model version of its own, so it always counts).
+    for c in (cfg, dataclasses.replace(cfg, heave_prior_mps=0.0)):
+        before = {k: v for k, v in dataclasses.asdict(c).items() if k != "min_point_texture"}
+        text = json.dumps({"method": dataclasses.asdict(method), "motion": before, "model": MOTION_MODEL_VERSION,
+                           "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
+        assert motion_identity(method, c, "abc") == hashlib.sha256(text.encode()).hexdigest()[:16]
     on = dataclasses.replace(cfg, min_point_texture=0.1)
     assert len({motion_identity(method, c, "abc") for c in (cfg, on, dataclasses.replace(cfg, grid_step_px=6))}) == 3
     assert motion_identity(method, cfg, "abd") != motion_identity(method, cfg, "abc")

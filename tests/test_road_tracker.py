@@ -156,29 +156,63 @@ def test_each_pair_is_fitted_with_the_heave_prior_of_its_rate_and_lever(monkeypa
     assert not seen[0].any()  # no prior: a zero precision
 
 
-def test_textured_points_passes_texture_and_not_flat_road():
-    from features.road_tracker import TEXTURED_MIN_SHARE, textured_points
+def test_point_texture_is_the_weaker_gradient_and_fit_points_keeps_enough():
+    from features.road_tracker import TEXTURED_MIN_POINTS, TEXTURED_MIN_SHARE, fit_points, point_texture
 
-    img = random_texture((100, 200))
-    img[:, 100:] = 90  # the right half is flat road: nothing for the flow to match
+    img = random_texture((100, 200)).astype(np.float32)
+    img[:, 100:150] = 90  # flat road: nothing for the flow to match
+    img[:, 150:] = np.where(np.arange(200)[None, 150:] < 175, 60.0, 160.0)  # an edge: the flow across it only
     pts = grid(200, 100, 10, 10, 90).astype(np.float32)
-    pts = pts[(pts[:, 0] < 90) | (pts[:, 0] > 110)]  # clear of the 7 px window on the edge
-    got = textured_points(img, pts, 0.1)
-    np.testing.assert_array_equal(got, pts[:, 0] < 100)
-    assert textured_points(img, pts, 0.0).all()  # off
-    speck = np.full((100, 200), 90, np.uint8)
-    speck[30:70, 10:50] = img[30:70, 10:50]  # a textured speck of under TEXTURED_MIN_SHARE of the points
-    inside = (pts[:, 0] > 14) & (pts[:, 0] < 46) & (pts[:, 1] > 34) & (pts[:, 1] < 66)
-    assert 0 < inside.mean() < TEXTURED_MIN_SHARE
-    assert textured_points(speck, pts, 0.1).all()  # then every point is fitted
-    speck[:, :100] = img[:, :100]  # half the band textured again: the gate is back
-    np.testing.assert_array_equal(textured_points(speck, pts, 0.1), pts[:, 0] < 100)
+    tex = point_texture(img, pts)
+    x = pts[:, 0]
+    assert tex[x < 90].min() > 1.0 and tex[(x > 110) & (x < 140)].max() < 1e-3
+    assert tex[(x > 160) & (x < 190)].max() < 1e-3  # strong along x, none along y: the weaker is 0
+    np.testing.assert_allclose(point_texture(2 * img, pts), 2 * tex, rtol=1e-4)  # gray levels/px
+    # The fit takes the textured unmasked points; the gate off, or too few of them, takes all unmasked.
+    masked = np.zeros(len(pts), bool)
+    masked[:5] = True
+    np.testing.assert_array_equal(fit_points(tex, masked, 0.3), (tex >= 0.3) & ~masked)
+    np.testing.assert_array_equal(fit_points(tex, masked, 0.0), ~masked)
+    np.testing.assert_array_equal(fit_points(None, masked, 0.3), ~masked)
+    need = int(np.ceil(max(TEXTURED_MIN_SHARE * (~masked).sum(), TEXTURED_MIN_POINTS)))  # 24 of 155 here
+    few = np.zeros(len(pts))
+    few[5:5 + need - 1] = 5.0  # textured and unmasked, one short of what the fit needs
+    np.testing.assert_array_equal(fit_points(few, masked, 0.3), ~masked)
+    few[5 + need - 1] = 5.0
+    assert fit_points(few, masked, 0.3).sum() == need
+    few[:] = 0.0
+    few[:need] = 5.0  # as many textured, but 5 of them masked: too few again
+    np.testing.assert_array_equal(fit_points(few, masked, 0.3), ~masked)
+    # On a small band the least count decides: 19 of 40 unmasked points textured is too few.
+    small_masked = np.zeros(40, bool)
+    small = np.where(np.arange(40) < TEXTURED_MIN_POINTS - 1, 5.0, 0.0)
+    assert TEXTURED_MIN_POINTS - 1 > TEXTURED_MIN_SHARE * 40
+    assert fit_points(small, small_masked, 0.3).all()
+    small[TEXTURED_MIN_POINTS - 1] = 5.0
+    assert fit_points(small, small_masked, 0.3).sum() == TEXTURED_MIN_POINTS
 
 
-def test_flat_road_pulls_the_pitch_towards_zero_unless_textureless_points_are_left_out():
+def test_persistent_outliers_keep_the_averages_of_points_the_fit_did_not_use():
+    mask = PersistentOutliers(4, fps=10.0, tau_s=1.0)
+    mask.update(np.full(4, 0.2), np.tile([0.0, 3.0], (4, 1)))
+    before_resid, before_flow = mask.resid.copy(), mask.flow.copy()
+    used = np.array([True, True, False, False])
+    mask.update(np.full(4, 5.0), np.tile([0.0, 9.0], (4, 1)), where=used)
+    np.testing.assert_array_equal(mask.resid[~used], before_resid[~used])
+    np.testing.assert_array_equal(mask.flow[~used], before_flow[~used])
+    assert (mask.resid[used] > before_resid[used]).all() and (mask.flow[used, 1] > 3.0).all()
+    fresh = PersistentOutliers(2, fps=10.0)  # a point never used keeps no average at all
+    fresh.update(np.full(2, 0.2), np.zeros((2, 2)), where=np.array([True, False]))
+    assert np.isnan(fresh.flow[1]).all() and np.isfinite(fresh.flow[0]).all()
+
+
+@pytest.mark.parametrize("noise", [0.0, 2.0])
+def test_flat_road_pulls_the_pitch_towards_zero_unless_textureless_points_are_left_out(noise):
     """A uniform vertical shift (a pitch of -shift / fy rad) of a frame whose right 60 % is flat
-    grey: there the flow returns its first guess, the predicted motion with no pitch, and the
-    fit reads about 60 % of the pitch; with min_point_texture the fit uses only the textured
+    grey, with fresh sensor noise of ``noise`` gray levels on every frame: on the flat part the
+    flow finds nothing to match and stays near its first guess, the predicted motion with no
+    pitch, and the fit reads well under the pitch; with min_point_texture 0.3 gray levels/px
+    (measured on the smoothed band, above what the noise leaves) it fits only the textured
     points and reads it whole."""
     from features.road_tracker import estimate_motion
 
@@ -188,16 +222,17 @@ def test_flat_road_pulls_the_pitch_towards_zero_unless_textureless_points_are_le
     base[:, 80 + 128:] = 90
     shifts = 0.6 * np.sin(np.arange(40) * 0.4)  # px per pair
     offsets = np.concatenate([[0], np.cumsum(shifts)])
-    frames = [cv2.warpAffine(base, np.float32([[1, 0, -80], [0, 1, o - 80]]), (320, 240),
-                             flags=cv2.INTER_CUBIC) for o in offsets]
+    frames = [np.clip(cv2.warpAffine(base, np.float32([[1, 0, -80], [0, 1, o - 80]]), (320, 240),
+                                     flags=cv2.INTER_CUBIC) + rng.normal(0, noise, (240, 320)), 0, 255).astype(np.uint8)
+              for o in offsets]
     gains = {}
-    for thr in (0.0, 0.1):
+    for thr in (0.0, 0.3):
         m = estimate_motion(frames, 30.0, K, MOUNT, MotionConfig(min_point_texture=thr), flow=make_flow("dis"))
         est = -m.pitch_fit.to_numpy() * K.fy
         gains[thr] = np.polyfit(shifts, est, 1)[0]
         if thr:
             assert np.median(np.abs(est - shifts)) < 0.06
-    assert gains[0.0] < 0.75 and 0.9 < gains[0.1] < 1.1
+    assert gains[0.0] < 0.75 and 0.9 < gains[0.3] < 1.1
 
 
 def test_predicted_field_gives_no_guess_where_the_homography_sends_a_row_to_infinity():
@@ -211,5 +246,8 @@ def test_predicted_field_gives_no_guess_where_the_homography_sends_a_row_to_infi
         field = predicted_field(h, 16, 120, 136)
     assert np.isfinite(field).all()
     assert not field[128 - 120].any()
-    x, y = 5, 124
-    np.testing.assert_allclose(field[y - 120, x], through_homography(h, np.array([[x, y]]))[0] - [x, y], rtol=1e-5)
+    ys, xs = np.mgrid[120:136, 0:16]
+    pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
+    other = pts[:, 1] != 128
+    exact = through_homography(h, pts[other]) - pts[other]
+    np.testing.assert_allclose(field.reshape(-1, 2)[other], exact, rtol=1e-4)
