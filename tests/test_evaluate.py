@@ -1,6 +1,7 @@
 """`pipeline evaluate`: the score code path on every drive, judged with known answers."""
 
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -119,7 +120,12 @@ def model(featured_tiny, tmp_path_factory):
 def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model, tmp_path, capsys):
     out = tmp_path / "eval"
     assert main(["evaluate", str(featured_tiny), "--model", str(model), "--split", "all", "--out", str(out)]) == 0
-    assert "metrics.json" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "metrics.json" in printed
+    curve = printed.split("event threshold", 1)[1].splitlines()[1:]
+    rows = [line for line in curve if re.match(r"^ +\d\.\d\d[* ] ", line)]
+    assert len(rows) == len(json.loads(layout.EVAL_METRICS.at(out).read_text())["thresholds"])
+    assert sum(line.split()[0].endswith("*") for line in rows) == 1  # the model's own threshold
     m = json.loads(layout.EVAL_METRICS.at(out).read_text())
     assert m["schema"] == layout.EVAL_METRICS.schema and m["n_drives"] == 3
     assert {"speed_mps", "vehicle", "fps", "size"} <= set(m["slices"])
