@@ -96,8 +96,6 @@ class ModelCard:
         return self
 
 
-
-
 def with_added_motion(motion: dict) -> dict:
     """A plain motion table (a card's, or a features file's metadata) with every setting added
     after it was written (MOTION_FIELDS_ADDED) at the value it was computed with."""

@@ -144,9 +144,10 @@ def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFra
     """The defect events at each of ``thresholds``: every drive's scored steps (``scored``: drive
     id -> its steps.parquet, whose class probabilities, severity, camera speed and usable
     flags score decoded) decoded again by ``rules`` at that threshold through score's own
-    ``decode``, the reported rough stretches kept, and judged (``judge``; ``steps``, ``events`` and ``truth`` as
-    ``scored_tables`` gives them). Per threshold: class-blind event F1, precision and recall,
-    bump and pothole F1, predicted events and false events per smooth hour."""
+    ``decode``, the reported rough stretches kept, and judged (``judge``; ``steps``,
+    ``events`` and ``truth`` as ``scored_tables`` gives them). Per threshold: class-blind
+    event F1, precision and recall, bump and pothole F1, predicted events and false events
+    per smooth hour."""
     rough = events[events.label == "rough"]
     rows = []
     for th in thresholds:
