@@ -253,8 +253,11 @@ class PairMeasurer:
             return self.flow(prev[t:b], frame[t:b], self.crop_pts)
         return self.flow(prev[t:b], frame[t:b], self.crop_pts, init=predicted_field(h, prev.shape[1], t, b))
 
-    def measure(self, prev: np.ndarray, frame: np.ndarray) -> tuple[Fit, np.ndarray]:
-        """The pair's fit and the measured flow it was fitted to (N, 2; px)."""
+    def measure(self, prev: np.ndarray, frame: np.ndarray,
+                prev_smooth: np.ndarray | None = None) -> tuple[Fit, np.ndarray]:
+        """The pair's fit and the measured flow it was fitted to (N, 2; px). ``prev_smooth`` is
+        ``prev``'s band crop (rows top..bottom) through quality.smooth if the caller has it; the
+        texture gate smooths it here otherwise."""
         starts = [predicted_motion(self.last)]
         self.since_search += 1
         lost = self.score < SEARCH_BELOW and self.since_search >= SEARCH_EVERY_S * self.fps
@@ -265,12 +268,14 @@ class PairMeasurer:
             self.since_search = 0
         self.started = True
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(self.road_pts), bool)
-        gate = self.cfg.min_point_texture > 0
-        texture = point_texture(quality.smooth(prev[self.top:self.bottom]), self.crop_pts) if gate else None
+        texture = None
+        if self.cfg.min_point_texture > 0:
+            band = quality.smooth(prev[self.top:self.bottom]) if prev_smooth is None else prev_smooth
+            texture = point_texture(band, self.crop_pts)
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
         fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
-            self.outliers.update(self.misses(fit, vec), vec, where=(self.in_fit | masked) if gate else None)
+            self.outliers.update(self.misses(fit, vec), vec, where=self.in_fit | masked)
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
         return fit, vec
@@ -315,7 +320,7 @@ class MotionStream:
         row = None
         if self.prev is not None:
             if self.pair is not None:
-                fit, vec = self.pair.measure(self.prev, frame)
+                fit, vec = self.pair.measure(self.prev, frame, self.prev_s)
                 inliers = float(np.mean(self.pair.misses(fit, vec) < 3 * cfg.huber_px))  # NaN (failed fit): a miss
                 corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, vec)
                 p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used

@@ -55,12 +55,19 @@ def evaluate_task(video: str, model_dir: str, out: str, camera: CameraSpec, forc
     return out
 
 
-def drive_table(ds: Dataset, did: str, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(steps with true and predicted labels, reported events) of one scored drive. The
-    true label of every step comes from the drive's exact events (features.steps), so
-    a step the camera could not read counts as ``unknown``, not as ignored."""
+def scored_steps(out: Path, did: str) -> pd.DataFrame:
+    """One scored drive's steps.parquet under ``out``."""
+    return layout.SCORE_STEPS.read(Path(out) / layout.EVAL_DRIVE.format(drive_id=did))
+
+
+def drive_table(ds: Dataset, did: str, out: Path,
+                steps: pd.DataFrame | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(steps with true and predicted labels, reported events) of one scored drive, from its
+    ``steps`` (default: read from ``out``). The true label of every step comes from the
+    drive's exact events (features.steps), so a step the camera could not read counts as
+    ``unknown``, not as ignored."""
     where = Path(out) / layout.EVAL_DRIVE.format(drive_id=did)
-    steps = layout.SCORE_STEPS.read(where)
+    steps = scored_steps(out, did) if steps is None else steps
     truth = drive_labels(ds, did, steps.t.to_numpy())
     judged = step_truth(pd.concat([steps[["t"]], truth], axis=1)).assign(
         drive_id=did, pred=steps.label.to_numpy(), iri_m_km=steps.iri_m_km.to_numpy())
@@ -130,10 +137,11 @@ def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test",
     return result
 
 
-def scored_tables(ds: Dataset, ids: list[str], out: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+def scored_tables(ds: Dataset, ids: list[str], out: Path,
+                  scored: dict[str, pd.DataFrame] | None = None) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """(steps, events, true defects) of the drives ``ids`` scored under ``out``, as ``judge``
-    takes them."""
-    tables = [drive_table(ds, did, out) for did in ids]
+    takes them; ``scored`` (drive id -> steps.parquet) if the caller has read them."""
+    tables = [drive_table(ds, did, out, None if scored is None else scored[did]) for did in ids]
     return (pd.concat([t[0] for t in tables], ignore_index=True),
             pd.concat([t[1] for t in tables], ignore_index=True), true_defects(ds, ids))
 
@@ -149,14 +157,15 @@ def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFra
     event F1, precision and recall, bump and pothole F1, predicted events and false events
     per smooth hour."""
     rough = events[events.label == "rough"]
+    preds = {did: StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
+                                 s.iri_m_km.to_numpy()) for did, s in scored.items()}
     rows = []
     for th in thresholds:
         at = dataclasses.replace(rules, threshold=float(th))
         found = []
         for did, s in scored.items():
-            pred = StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
-                                  s.iri_m_km.to_numpy())
-            decoded, _ = decode(s.t.to_numpy(), pred, s.usable.to_numpy(), s.speed.to_numpy(), classes, defects, at)
+            decoded, _ = decode(s.t.to_numpy(), preds[did], s.usable.to_numpy(), s.speed.to_numpy(), classes,
+                                defects, at)
             found.append(decoded[decoded.label.isin(defects)].assign(drive_id=did))
         m = judge(steps, pd.concat([*found, rough], ignore_index=True), truth)
         ev = m["event"]
@@ -169,9 +178,9 @@ def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFra
 
 def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_dir: Path) -> tuple[dict, list[dict]]:
     """metrics.json's content and slices.csv's rows from the scored drives."""
-    steps, events, truth = scored_tables(ds, ids, out)
+    scored = {did: scored_steps(out, did) for did in ids}
+    steps, events, truth = scored_tables(ds, ids, out, scored)
     card = model.card
-    scored = {did: layout.SCORE_STEPS.read(Path(out) / layout.EVAL_DRIVE.format(drive_id=did)) for did in ids}
     curve_at = tuple(sorted({*CURVE_THRESHOLDS, card.rules.threshold}))
     result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
               "model": str(Path(model_dir).resolve()), "rules": card.to_dict()["rules"], "n_drives": len(ids),
