@@ -67,10 +67,11 @@ from pipeline.features import FIDELITY_BAND, calibrate, imu_target, motion_ident
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, save_png, write_parquet  # noqa: E402
 
 VARIANTS = {
-    "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False, "heave_prior_mps": 0.0},
+    "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False, "heave_prior_mps": 0.0,
+                      "min_point_texture": 0.0},
     "no heave prior": {"heave_prior_mps": 0.0},
     "heave prior 0.3 m/s": {"heave_prior_mps": 0.3},
-    "texture gate": {"min_point_texture": 0.1},
+    "no texture gate": {"min_point_texture": 0.0},
     "current": {},
 }
 METHOD = METHODS[DEFAULT_METHOD]

@@ -36,7 +36,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "12"
+MOTION_MODEL_VERSION = "13"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
@@ -134,9 +134,9 @@ class MotionConfig:
     # the weaker direction's gradient on the smoothed band (features.road_tracker.point_texture).
     # On flat, dark or codec-smoothed road the flow has nothing to match and returns its first
     # guess, the predicted motion, whose pitch and heave are 0: such points pull the fit's pitch
-    # and heave towards 0. Off by default until a model is trained on it (bench_fidelity,
-    # variant "texture gate").
-    min_point_texture: float = field(default=0.0, metadata={"range": (0.0, 100.0)})
+    # and heave towards 0 (bench_fidelity, variant "texture gate"). 0.1 was chosen on the demo
+    # run's train drives; the bundled model is trained with it.
+    min_point_texture: float = field(default=0.1, metadata={"range": (0.0, 100.0)})
 
 
 #: MotionConfig fields added after model cards and features files were first written, each with
@@ -146,7 +146,7 @@ MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).
-MOTION_FIELDS_UNHASHED = ("min_point_texture",)
+MOTION_FIELDS_UNHASHED: tuple[str, ...] = ()
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:

@@ -18,7 +18,7 @@ Per pair (``MotionConfig`` switches each step):
    ``MASK_FACTOR`` times the median and above ``MASK_FLOOR_PX`` (a car driving ahead at
    our speed), or that stay still where the road moves (a hood, a burned-in timestamp),
    are left out of the fit; they return when they agree again.
-3. **Textureless points** (``min_point_texture``, off by default; ``point_texture``,
+3. **Textureless points** (``min_point_texture``; ``point_texture``,
    ``fit_points``): unmasked points whose texture is under it are left out of the fit, of
    the score of a first guess and of the persistent-outlier averages, unless too few pass.
 4. **The robust fit** (``features.motion.fit_motion``) with standard errors, and a prior on
@@ -97,18 +97,24 @@ def speed_hypothesis(forward_m: float) -> np.ndarray:
 
 def predicted_field(h: np.ndarray, width: int, top: int, bottom: int) -> np.ndarray:
     """(bottom - top, width, 2) float32 flow (px) that the homography h gives the pixels of
-    the crop rows top..bottom: the first guess handed to the flow. A pixel on the line the
-    homography sends to infinity (w = 0: a road point the camera reaches within a long step)
-    gets no guess (0) instead of an infinite one."""
+    the crop rows top..bottom: the first guess handed to the flow. w is the ratio of a road
+    point's camera depth after the step to before, so for a pixel below the horizon w <= 0
+    is a road point the camera reaches within the step (low frame rates at high speed): it
+    gets no guess (0), as does a pixel whose guess is longer than max(width, bottom) px.
+    (Not handled: a crop margin that reaches above the horizon, on cameras with fy under
+    about 265 px, where both depths are negative, w > 0, and the guess points at the
+    horizon.)"""
     x = np.arange(width, dtype=np.float32)[None, :]
     y = np.arange(top, bottom, dtype=np.float32)[:, None]
     h = h.astype(np.float32)
     w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
     field = np.empty((bottom - top, width, 2), np.float32)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         field[..., 0] = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w - x
         field[..., 1] = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w - y
-    field[~np.isfinite(field)] = 0.0
+    reach = float(max(width, bottom))
+    bad = ~(w > 0) | ~(np.abs(field) <= reach).all(axis=-1)
+    field[bad] = 0.0
     return field
 
 
@@ -284,6 +290,13 @@ class PairMeasurer:
         """Each point's distance (px) between its measured flow and the fit's."""
         return np.hypot(*(vec - np.column_stack(np.split(self.plane.flow(fit.p), 2))).T)
 
+    def explained(self, fit: Fit, vec: np.ndarray) -> float:
+        """The share of the points the fit used (``in_fit`` with flow: n_used) that it explains
+        to 3 huber_px (0 when it used none; a failed fit explains none). A first guess's score
+        (``_trial``) also counts fitted points without flow, as misses."""
+        used = self.in_fit & np.isfinite(vec).all(axis=1)
+        return float(np.mean(self.misses(fit, vec)[used] < 3 * self.cfg.huber_px)) if used.any() else 0.0
+
     def _trial(self, prev: np.ndarray, frame: np.ndarray, p0: np.ndarray) -> tuple[Fit, np.ndarray, float]:
         """Flow from the first guess p0 and its fit, scored by the share of points it explains."""
         vec = self._flow(prev, frame, p0)
@@ -311,7 +324,7 @@ class MotionStream:
         self.i, self.prev, self.prev_s, self.prev_tex = 0, None, None, np.nan
 
     def push(self, frame: np.ndarray) -> tuple | None:
-        k, road, cfg, i = self.k, self.road, self.cfg, self.i
+        k, road, i = self.k, self.road, self.i
         if frame.shape != (k.height, k.width):
             raise VideoError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} px, the intrinsics "
                              f"are for {k.width}x{k.height}")
@@ -321,7 +334,7 @@ class MotionStream:
         if self.prev is not None:
             if self.pair is not None:
                 fit, vec = self.pair.measure(self.prev, frame, self.prev_s)
-                inliers = float(np.mean(self.pair.misses(fit, vec) < 3 * cfg.huber_px))  # NaN (failed fit): a miss
+                inliers = self.pair.explained(fit, vec)
                 corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, vec)
                 p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
             else:
@@ -362,8 +375,8 @@ def estimate_motion(frames: Iterable[np.ndarray], fps: float, k: Intrinsics, mou
     on the road band, pitch and heave smoothed (``cfg.smoother``; the raw fits are
     pitch_fit, heave_fit and the posterior standard deviations pitch_sd, heave_sd);
     resid_px is the fit's robust residual scale (px), n_used the points with flow that
-    the fit used (not masked; textured, with the gate on), inlier_frac the share of all points
-    the fit explains to 3 huber_px (a textureless point left at its first guess counts), and
+    the fit used (not masked; textured, with the gate on), inlier_frac the share of those
+    points the fit explains to 3 huber_px, and
     match_corr the flow's match correlation (``features.quality``). With ``paper_flow``,
     d_paper is the paper's grid-mean vertical flow (px) over the whole frame. Columns
     without their flow are NaN. texture (gray levels/px) is always measured. Only the

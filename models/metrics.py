@@ -13,6 +13,21 @@ import numpy as np
 import pandas as pd
 
 
+def f1_standard_error(counts: np.ndarray, resamples: int = 1000, seed: int = 0) -> float:
+    """The bootstrap standard error of a pooled event F1 over independent units (drives):
+    ``counts`` (n, 3) holds each unit's tp, fp and fn; units are drawn with replacement
+    ``resamples`` times and F1 = 2 tp / (2 tp + fp + fn) pooled over each draw. 0 for fewer
+    than 2 units."""
+    counts = np.asarray(counts, dtype=float).reshape(-1, 3)
+    if len(counts) < 2:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    draws = rng.multinomial(len(counts), np.full(len(counts), 1.0 / len(counts)), size=resamples) @ counts
+    denom = 2 * draws[:, 0] + draws[:, 1] + draws[:, 2]
+    f1 = np.divide(2 * draws[:, 0], denom, out=np.zeros(resamples), where=denom > 0)
+    return float(np.std(f1, ddof=1))
+
+
 def window_metrics(y_true: list[str], y_pred: list[str], classes: tuple[str, ...]) -> dict:
     """Per-class precision, recall, F1 and support, macro-F1, accuracy and the confusion
     matrix (rows: true class, columns: predicted, in ``classes`` order)."""

@@ -183,10 +183,21 @@ def write_card(model_dir: Path, shift: dict | None = None) -> Path:
                   shift_table(shift), ""]
     else:
         lines += ["## Under shift", "", "Not measured for this model file yet: run `python bench/bench_shift.py`.", ""]
-    lines += ["## Known limits", "", *[f"- {x}" for x in KNOWN_LIMITS], ""]
+    lines += ["## Known limits", "", *[f"- {x}" for x in (*false_alarm_limit(metrics), *KNOWN_LIMITS)], ""]
     path = layout.BUNDLED_CARD.at(model_dir)
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+def false_alarm_limit(metrics: dict) -> list[str]:
+    """The known limit of false events on smooth road, with the camera model's own figure."""
+    rate = metrics.get("camera", {}).get("false_events_per_smooth_hour")
+    if rate is None:
+        return []
+    return [f"False alarms: at the card's threshold the camera model reports {rate:.0f} bumps or potholes per hour "
+            "of smooth road that are not there, on held-out drives of its own distribution. A map for a "
+            "maintenance crew may rather take a higher `pipeline score --threshold`; `pipeline evaluate` prints "
+            "the trade-off."]
 
 
 KNOWN_LIMITS = (

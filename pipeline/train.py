@@ -27,13 +27,14 @@ from features.steps import CAMERA_CHANNELS, IMU_CHANNELS, MIN_USABLE, STEP_HZ, S
 from features.windows import WindowConfig
 from models import checkpoint
 from models.events import EventRules
+from models.metrics import f1_standard_error
 from models.train import StepPrediction, TrainConfig, train
 from pipeline import layout
 from pipeline.card import ModelCard, TrainingData, with_added_motion
 from pipeline.config import ConfigError, from_dict, to_dict
 from pipeline.dataset import Dataset
 from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256, parquet_metadata, save_png
-from pipeline.judge import EVENT_TOLERANCE_S, judge, step_truth
+from pipeline.judge import EVENT_TOLERANCE_S, event_counts, judge, step_truth
 from pipeline.outputs import ResultSet
 from pipeline.scoring import decode
 from pipeline.sequences import drive_sequence, true_defects
@@ -79,12 +80,7 @@ def load_windows(ds: Dataset, method: str) -> WindowTable:
 
 
 #: Event thresholds tried on the val split (the least peak defect probability).
-THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
-#: Val event F1 this close to the best is a tie, and the tie goes to the highest threshold: on
-#: 60 val drives seeds alone move F1 by about 0.02, while one threshold step up roughly halves
-#: the false alarms on smooth road (val split of the 4a50e54e bundle: 0.5 -> 0.6 took them from
-#: 108 to 59 per hour for an F1 of 0.608 -> 0.607).
-F1_TIE = 0.01
+THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 INPUT_CHANNELS = {"camera": CAMERA_CHANNELS, "imu": IMU_CHANNELS}
 #: The motion signals whose gain training varies (TrainConfig.gain_jitter), where a kind has them.
 SIGNALS = ("a_z", "pitch_rate", "roll_rate", "heave_rate", "pitch_rate_fit", "heave_rate_fit")
@@ -117,23 +113,33 @@ def val_figure(res: dict) -> float:
 
 
 def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
-                     rules: EventRules | None = None) -> tuple[EventRules, list[dict]]:
-    """The rules (default: EventRules()) with the threshold of the best class-blind event F1
-    on ``seqs``: the highest threshold within F1_TIE of the best (fewer false alarms); and
-    what each of THRESHOLDS scored there (threshold, event_f1, false_per_smooth_hour), so a
-    model's metrics show how close the choice was."""
+                     rules: EventRules | None = None) -> tuple[EventRules, list[dict], float]:
+    """The rules (default: EventRules()) with the threshold ``pick_threshold`` takes on
+    ``seqs``; what each of THRESHOLDS scored there (threshold, event_f1,
+    false_per_smooth_hour), so a model's metrics show how close the choice was; and the
+    bootstrap standard error over drives of the best threshold's class-blind event F1."""
     rules = rules or EventRules()
     if not seqs:
-        return rules, []
+        return rules, [], 0.0
     preds = [predict(s) for s in seqs]
-    tried = []
+    tried, events = [], {}
     for th in THRESHOLDS:
-        m = judge(*predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds), truth)
+        steps, events[th] = predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds)
+        m = judge(steps, events[th], truth)
         tried.append({"threshold": th, "event_f1": m["event"]["defect"]["f1"],
                       "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
+    top = max(tried, key=lambda t: t["event_f1"])["threshold"]
+    se = f1_standard_error(event_counts(events[top], truth, [s.drive_id.iloc[0] for s in seqs]))
+    return dataclasses.replace(rules, threshold=pick_threshold(tried, se)), tried, se
+
+
+def pick_threshold(tried: list[dict], se: float) -> float:
+    """The one-standard-error rule (as CART prunes trees): the highest threshold whose val
+    event F1 is within ``se`` (the bootstrap standard error of the best F1 over val drives)
+    of the best; a higher threshold reports fewer false events on smooth road. A heuristic
+    margin, not a paired test: two thresholds on the same drives differ by less noise."""
     top = max(t["event_f1"] for t in tried)
-    best = max(t["threshold"] for t in tried if t["event_f1"] >= top - F1_TIE - 1e-9)
-    return dataclasses.replace(rules, threshold=best), tried
+    return max(t["threshold"] for t in tried if t["event_f1"] >= top - se - 1e-9)
 
 
 def confusion_figure(path: Path, results: dict[str, dict]) -> None:
@@ -226,11 +232,12 @@ def _train_into(rs: ResultSet, ds: Dataset, wt: WindowTable, method: str, cfg: T
             trained = train(seqs["train"], seqs["val"], list(channels), [c for c, log in channels.items() if log],
                             CLASSES, cfg, progress=bar.update, val_score=val_score,
                             jitter_channels=[c for c in SIGNALS if c in channels])
-        rules, tried = choose_threshold(trained.predict, val, val_truth)
+        rules, tried, f1_se = choose_threshold(trained.predict, val, val_truth)
         res = judge(*predict_events(trained.predict, seqs[evaluated], rules), truth[evaluated])
         n_train = int(sum(len(s) for s in seqs["train"]))
         res |= {"best_epoch": trained.best_epoch, "epochs_run": len(trained.history),
                 "train_s": time.perf_counter() - t0, "rules": dataclasses.asdict(rules), "val_thresholds": tried,
+                "val_f1_se": f1_se,
                 "history": trained.history}
         results[kind] = res
         card = make_card(ds, wt, method, kind, rules, n_train, recipe)

@@ -95,6 +95,14 @@ def test_bundle_builds_and_installs_a_model_with_its_card(bundled):
     assert "| camera |" in card and "| imu |" in card
 
 
+def test_the_card_states_the_models_own_false_alarm_rate():
+    from pipeline.bundle import false_alarm_limit
+
+    (line,) = false_alarm_limit({"camera": {"false_events_per_smooth_hour": 57.6}})
+    assert "the camera model reports 58 bumps or potholes per hour of smooth road" in line
+    assert false_alarm_limit({"camera": {"false_events_per_smooth_hour": None}}) == []  # no smooth road judged
+
+
 def test_the_card_takes_shift_figures_of_this_model_only(bundled):
     _, target = bundled
     row = {"moved": "speed 31-35 m/s", "macro_f1": 0.5, "event_f1": 0.75, "bump_f1": 0.8, "pothole_f1": 0.7,

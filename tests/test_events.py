@@ -306,24 +306,67 @@ def test_iri_metrics_against_overlapping_truth():
 
 # --- the threshold chosen on val ---
 
-@pytest.mark.parametrize(("f1", "chosen"), [
-    ((0.54, 0.60, 0.608, 0.607, 0.57, 0.50), 0.6),  # 0.607 ties 0.608: the higher threshold
-    ((0.54, 0.60, 0.620, 0.600, 0.57, 0.50), 0.5),  # 0.02 lower is not a tie
-    ((0.50, 0.50, 0.50, 0.50, 0.50, 0.50), 0.8),
+@pytest.mark.parametrize(("f1", "se", "chosen"), [
+    ((0.54, 0.60, 0.620, 0.600, 0.57, 0.50, 0.40), 0.03, 0.6),  # 0.60 is within one SE of 0.62
+    ((0.54, 0.60, 0.620, 0.600, 0.57, 0.50, 0.40), 0.01, 0.5),  # with a smaller SE it is not
+    ((0.54, 0.60, 0.620, 0.600, 0.57, 0.50, 0.40), 0.00, 0.5),
+    ((0.50, 0.50, 0.50, 0.50, 0.50, 0.50, 0.50), 0.00, 0.9),  # a tie goes up
 ])
-def test_the_val_threshold_is_the_highest_within_a_tie_of_the_best_f1(monkeypatch, f1, chosen):
-    """choose_threshold tries each of THRESHOLDS on val and keeps the highest whose class-blind
-    event F1 is within F1_TIE (0.01) of the best: fewer false alarms for a difference that is
-    noise on a val split."""
+def test_the_val_threshold_is_the_highest_within_one_standard_error_of_the_best_f1(f1, se, chosen):
     from pipeline import train as train_stage
 
-    by_threshold = dict(zip(train_stage.THRESHOLDS, f1, strict=True))
-    monkeypatch.setattr(train_stage, "predict_events", lambda predict, seqs, rules, preds: (rules.threshold, None))
+    tried = [{"threshold": th, "event_f1": f} for th, f in zip(train_stage.THRESHOLDS, f1, strict=True)]
+    assert train_stage.pick_threshold(tried, se) == chosen
+
+
+def test_choose_threshold_takes_the_standard_error_at_the_best_threshold(monkeypatch):
+    """choose_threshold judges every threshold, takes the standard error from the per-drive
+    counts of the best one's events, and applies the rule with it; each threshold's F1 and
+    false-alarm rate are on record."""
+    from pipeline import train as train_stage
+
+    f1 = dict(zip(train_stage.THRESHOLDS, (0.54, 0.60, 0.65, 0.62, 0.56, 0.55, 0.48), strict=True))
+    seen = {}
+    monkeypatch.setattr(train_stage, "predict_events", lambda predict, seqs, rules, preds: (rules.threshold,
+                                                                                            rules.threshold))
     monkeypatch.setattr(train_stage, "judge", lambda th, events, truth: {
-        "event": {"defect": {"f1": by_threshold[th]}}, "false_events_per_smooth_hour": 100 * (1 - th)})
-    rules, tried = train_stage.choose_threshold(lambda seq: None, [pd.DataFrame()], pd.DataFrame())
-    assert rules.threshold == chosen
-    # Every threshold tried is on record with its val figures, for the model's metrics.json.
+        "event": {"defect": {"f1": f1[th]}}, "false_events_per_smooth_hour": 100 * (1 - th)})
+    monkeypatch.setattr(train_stage, "event_counts", lambda events, truth, ids: seen.setdefault("at", (events, ids)))
+    monkeypatch.setattr(train_stage, "f1_standard_error", lambda counts: 0.037)
+    seqs = [pd.DataFrame({"drive_id": ["d1"]}), pd.DataFrame({"drive_id": ["d2"]})]
+    rules, tried, se = train_stage.choose_threshold(lambda seq: None, seqs, pd.DataFrame())
+    assert seen["at"] == (0.5, ["d1", "d2"])  # the best threshold's events, every val drive
+    assert se == 0.037 and rules.threshold == 0.6  # 0.62 is within 0.037 of 0.65, 0.56 is not
     assert [t["threshold"] for t in tried] == list(train_stage.THRESHOLDS)
-    assert [t["event_f1"] for t in tried] == list(f1)
     assert tried[0]["false_per_smooth_hour"] == pytest.approx(70.0)
+
+def test_the_f1_standard_error_over_drives_is_the_delta_method_figure():
+    """40 drives with one true defect each, half found and none false: F1 = 2R / (1 + R) at
+    recall R = 0.5, so its standard error is 2 / (1 + R)^2 * sqrt(R (1 - R) / 40) = 0.070.
+    Drives that all score alike give 0; fewer than two drives give 0."""
+    from models.metrics import f1_standard_error
+
+    counts = np.array([[1, 0, 0]] * 20 + [[0, 0, 1]] * 20)
+    assert f1_standard_error(counts, resamples=4000) == pytest.approx(2 / 1.5**2 * np.sqrt(0.25 / 40), rel=0.1)
+    assert f1_standard_error(np.array([[2, 1, 1]] * 10)) == pytest.approx(0.0, abs=1e-12)
+    assert f1_standard_error(np.array([[2, 1, 1]])) == 0.0
+
+
+def test_event_counts_match_each_drive_as_judge_does():
+    """Per drive: a defect found within the tolerance (class-blind: a pothole report of a true
+    bump counts), a false report, a missed defect, and a drive with no events at all."""
+    from pipeline.judge import event_counts
+
+    events = pd.DataFrame({"drive_id": ["a", "a", "b", "b"], "label": ["pothole", "bump", "rough", "bump"],
+                           "t_s": [2.1, 9.0, 4.0, 5.0], "start_s": [2.0, 8.9, 3.0, 4.9], "end_s": [2.2, 9.1, 6.0, 5.1]})
+    truth = pd.DataFrame({"drive_id": ["a", "b", "b"], "label": ["bump", "bump", "pothole"],
+                          "t_front": [2.0, 5.2, 12.0], "severity_cm": [5.0, 6.0, 4.0]})
+    got = event_counts(events, truth, ["a", "b", "c"])
+    np.testing.assert_array_equal(got, [[1, 1, 0], [1, 0, 1], [0, 0, 0]])
+    # Summed over drives they are what the pooled match counts.
+    from models.metrics import event_metrics
+    from pipeline import layout
+    from pipeline.judge import EVENT_TOLERANCE_S
+
+    pooled = event_metrics(events[events.label.isin(layout.DEFECTS)], truth, layout.DEFECTS, EVENT_TOLERANCE_S)
+    assert list(got.sum(axis=0)) == [pooled["defect"][k] for k in ("tp", "fp", "fn")]

@@ -139,25 +139,34 @@ def test_sigkill_mid_run_then_rerun_gives_the_same_features(featured, tiny_datas
                                       pd.read_parquet(target / "features" / "dis" / name))
 
 
-def test_a_setting_added_at_its_old_value_keeps_the_motion_identity():
-    """Cached motion stays valid when MotionConfig gains a setting that is off; turning it on,
-    or changing any other setting, is another identity."""
+def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch):
+    """Cached motion stays valid when MotionConfig gains a setting that is off
+    (MOTION_FIELDS_UNHASHED, here min_point_texture as it was under motion model 12); turning
+    it on, or changing any other setting, is another identity. Once the model version moves
+    (the list is empty), the setting counts at every value."""
     import dataclasses
     import hashlib
 
     from features.extract import METHODS
-    from features.motion import MOTION_FIELDS_ADDED, MOTION_MODEL_VERSION, MotionConfig
+    from features.motion import MOTION_FIELDS_ADDED, MOTION_FIELDS_UNHASHED, MOTION_MODEL_VERSION, MotionConfig
+    from pipeline import features as features_stage
     from pipeline.features import motion_identity
 
-    method, cfg = METHODS["dis"], MotionConfig(heave_prior_mps=0.1)
-    assert MOTION_FIELDS_ADDED["min_point_texture"] == cfg.min_point_texture == 0.0
-    # The identity before min_point_texture existed, for the default and for a prior switched off
-    # (heave_prior_mps was added with a model version of its own, so it always counts).
-    for c in (cfg, dataclasses.replace(cfg, heave_prior_mps=0.0)):
-        before = {k: v for k, v in dataclasses.asdict(c).items() if k != "min_point_texture"}
-        text = json.dumps({"method": dataclasses.asdict(method), "motion": before, "model": MOTION_MODEL_VERSION,
+    method, off = METHODS["dis"], MotionConfig(min_point_texture=MOTION_FIELDS_ADDED["min_point_texture"])
+    on = dataclasses.replace(off, min_point_texture=0.1)
+
+    def formula(c, leave_out=()):
+        motion = {k: v for k, v in dataclasses.asdict(c).items() if k not in leave_out}
+        text = json.dumps({"method": dataclasses.asdict(method), "motion": motion, "model": MOTION_MODEL_VERSION,
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
-        assert motion_identity(method, c, "abc") == hashlib.sha256(text.encode()).hexdigest()[:16]
-    on = dataclasses.replace(cfg, min_point_texture=0.1)
-    assert len({motion_identity(method, c, "abc") for c in (cfg, on, dataclasses.replace(cfg, grid_step_px=6))}) == 3
-    assert motion_identity(method, cfg, "abd") != motion_identity(method, cfg, "abc")
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    assert MOTION_FIELDS_UNHASHED == ()  # motion model 13 counts every setting
+    assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture",))
+    monkeypatch.setattr(features_stage, "MOTION_FIELDS_UNHASHED", ("min_point_texture",))
+    # The identity before the setting existed, for the default and for a prior switched off.
+    for c in (off, dataclasses.replace(off, heave_prior_mps=0.0)):
+        assert motion_identity(method, c, "abc") == formula(c, ("min_point_texture",))
+    assert motion_identity(method, on, "abc") == formula(on)
+    assert len({motion_identity(method, c, "abc") for c in (off, on, dataclasses.replace(off, grid_step_px=6))}) == 3
+    assert motion_identity(method, off, "abd") != motion_identity(method, off, "abc")

@@ -189,7 +189,10 @@ def test_a_hood_over_the_bottom_of_the_road_band_is_not_read_as_a_standstill(lad
     standing still; masked, the speed comes from the road above it. (Without the near
     rows the forward step trades off against heave and pitch. The heave prior holds the
     heave, so the forward step takes the trade: read within 45 %, against 18 % without the
-    prior, while the pitch reads at r 0.87 against 0.71: a limit of a hood, not of the mask.)"""
+    prior, while the pitch reads at r 0.87 against 0.71: a limit of a hood, not of the mask.)
+    The texture gate (the default) also leaves out the far pavers, which the distance blurs:
+    the fit keeps about 230 of 304 points and the forward step reads within 60 %, its pitch
+    at r 0.91 against 0.97 without the gate. The mask is judged without it and with it."""
     v, fps = 15.0, 30.0
     frames, pitch, _ = footage(ladder, v, fps, 2.0)
     y0, y1 = road_rows(K, MOUNT, MotionConfig())
@@ -198,10 +201,12 @@ def test_a_hood_over_the_bottom_of_the_road_band_is_not_read_as_a_standstill(lad
     for f in frames:
         f[top:] = hood.astype(np.uint8)
     err = {}
-    for masked in (False, True):
-        m = estimate_motion(frames, fps, K, MOUNT, MotionConfig(mask_persistent=masked),
-                            flow=make_flow("dis", preset="medium"))
-        late = slice(int(fps), None)  # once the mask has had a second to learn
-        err[masked] = float(np.median(np.abs(m.forward.to_numpy()[late] / (v / fps) - 1)))
-    assert err[False] > 0.6, err  # unmasked: near standstill
-    assert err[True] < 0.45, err
+    for gate in (0.0, MotionConfig().min_point_texture):
+        for masked in (False, True):
+            m = estimate_motion(frames, fps, K, MOUNT, MotionConfig(mask_persistent=masked, min_point_texture=gate),
+                                flow=make_flow("dis", preset="medium"))
+            late = slice(int(fps), None)  # once the mask has had a second to learn
+            err[gate, masked] = float(np.median(np.abs(m.forward.to_numpy()[late] / (v / fps) - 1)))
+        assert err[gate, False] > 0.85, err  # unmasked: near standstill
+        assert err[gate, True] < err[gate, False] - 0.25, err
+    assert err[0.0, True] < 0.45, err

@@ -225,29 +225,80 @@ def test_flat_road_pulls_the_pitch_towards_zero_unless_textureless_points_are_le
     frames = [np.clip(cv2.warpAffine(base, np.float32([[1, 0, -80], [0, 1, o - 80]]), (320, 240),
                                      flags=cv2.INTER_CUBIC) + rng.normal(0, noise, (240, 320)), 0, 255).astype(np.uint8)
               for o in offsets]
-    gains = {}
+    gains, used = {}, {}
     for thr in (0.0, 0.3):
         m = estimate_motion(frames, 30.0, K, MOUNT, MotionConfig(min_point_texture=thr), flow=make_flow("dis"))
         est = -m.pitch_fit.to_numpy() * K.fy
-        gains[thr] = np.polyfit(shifts, est, 1)[0]
+        gains[thr], used[thr] = np.polyfit(shifts, est, 1)[0], np.median(m.n_used)
         if thr:
             assert np.median(np.abs(est - shifts)) < 0.06
+            assert m.inlier_frac.median() > 0.9  # it explains the points it fits
+    # It fits the textured 40 % (and, with noise, some of the flat road).
+    assert 0.3 < used[0.3] / used[0.0] < (0.5 if noise == 0 else 0.8)
     assert gains[0.0] < 0.75 and 0.9 < gains[0.3] < 1.1
 
 
 def test_predicted_field_gives_no_guess_where_the_homography_sends_a_row_to_infinity():
-    """w = 1 - y / 128: the row y = 128 maps to infinity; its guess is 0, without a warning,
-    and every other pixel keeps its exact mapping."""
+    """w = 1 - y / 128: the row y = 128 maps to infinity and the rows below it behind the
+    camera; near it the guesses leave the frame. Each gets 0, without a warning, and every
+    other pixel keeps its exact mapping."""
     import warnings
 
     h = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0 / 128, 1.0]])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        field = predicted_field(h, 16, 120, 136)
+        field = predicted_field(h, 16, 0, 136)
     assert np.isfinite(field).all()
-    assert not field[128 - 120].any()
-    ys, xs = np.mgrid[120:136, 0:16]
+    assert not field[128:].any()
+    ys, xs = np.mgrid[0:136, 0:16]
     pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
-    other = pts[:, 1] != 128
-    exact = through_homography(h, pts[other]) - pts[other]
-    np.testing.assert_allclose(field.reshape(-1, 2)[other], exact, rtol=1e-4)
+    with np.errstate(divide="ignore", invalid="ignore"):  # the row at infinity
+        exact = through_homography(h, pts) - pts
+    kept = (pts[:, 1] < 128) & (np.abs(exact) <= 136).all(axis=1)
+    assert 0.3 < kept.mean() < 0.75  # both kinds are there
+    np.testing.assert_allclose(field.reshape(-1, 2)[kept], exact[kept], rtol=1e-4)
+    assert not field.reshape(-1, 2)[~kept].any()
+
+
+@pytest.mark.parametrize("step_m", [3.0, 4.0])
+def test_road_the_camera_passes_within_the_step_gets_no_guess(step_m):
+    """A forward step longer than the distance to the band's nearest road (a low frame rate
+    at speed): rows that end up behind the camera get 0, not a huge finite guess; the road
+    still ahead keeps the exact homography."""
+    plane = road_plane()
+    h = plane.homography(np.array([0, 0, 0, 0, step_m, 0.0]))
+    field = predicted_field(h, K.width, 120, K.height).reshape(-1, 2)
+    ys, xs = np.mgrid[120:K.height, 0:K.width]
+    pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
+    w = np.column_stack([pts, np.ones(len(pts))]) @ h[2]
+    behind = w <= 0
+    assert behind.mean() > 0.2
+    assert not field[behind].any()
+    exact = through_homography(h, pts[~behind]) - pts[~behind]
+    near = (np.abs(exact) <= K.height).all(axis=1)
+    assert near.mean() > 0.4
+    np.testing.assert_allclose(field[~behind][near], exact[near], rtol=1e-3, atol=1e-2)
+
+
+def test_inlier_frac_counts_only_the_points_the_fit_used():
+    """``explained``: points left out of the fit (masked or textureless) that miss by 10 px,
+    and a fitted point without flow, are not counted; of the rest, one that misses by 2 px
+    (over 3 huber_px) is. A failed fit explains none."""
+    from features.motion import Fit
+    from features.road_tracker import PairMeasurer
+
+    pair = PairMeasurer(K, MOUNT, MotionConfig(), make_flow("dis"), 30.0)
+    n = len(pair.road_pts)
+    p = np.array([0.002, 0.0, 0.0, 0.0, 0.6, 0.0])
+    flow = pair.plane.flow(p)
+    vec = np.column_stack([flow[:n], flow[n:]])
+    pair.in_fit = np.arange(n) % 2 == 0  # the odd points are out of the fit
+    vec[~pair.in_fit] += 10.0
+    vec[0] = np.nan  # fitted, but no flow
+    vec[2] += [2.0, 0.0]  # fitted and missed
+    fit = Fit(p, np.zeros(6), 0.3, int(pair.in_fit.sum()) - 1)
+    used = int(pair.in_fit.sum()) - 1
+    assert pair.explained(fit, vec) == pytest.approx((used - 1) / used)
+    assert pair.explained(Fit(np.full(6, np.nan), np.full(6, np.nan), np.nan, 0), vec) == 0.0
+    pair.in_fit[:] = False
+    assert pair.explained(fit, vec) == 0.0

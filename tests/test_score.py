@@ -12,7 +12,7 @@ from conftest import PRESETS, remux_index_first
 from pipeline import layout
 from pipeline.cli import main
 from pipeline.scoring import standstill_warning
-from pipeline.train import F1_TIE, THRESHOLDS
+from pipeline.train import THRESHOLDS, pick_threshold
 
 BUMPY = """
 [drive]
@@ -57,12 +57,10 @@ def test_training_writes_model_metrics_and_confusion(trained):
         assert m[who]["event"]["time_error_s"]["median"] <= 0.15, m[who]["event"]
         assert len(m[who]["step"]["confusion"]) == 4
         # The val figures of every threshold tried are on record, and the rules took the
-        # highest within F1_TIE of the best.
+        # highest within one standard error of the best.
         tried = m[who]["val_thresholds"]
         assert [t["threshold"] for t in tried] == list(THRESHOLDS)
-        best = max(t["event_f1"] for t in tried)
-        assert m[who]["rules"]["threshold"] == max(t["threshold"] for t in tried
-                                                   if t["event_f1"] >= best - F1_TIE - 1e-9)
+        assert m[who]["rules"]["threshold"] == pick_threshold(tried, m[who]["val_f1_se"])
     assert (model / "model.pt").is_file() and (model / "imu_model.pt").is_file()
     assert (model / "confusion.png").stat().st_size > 10_000
 
