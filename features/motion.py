@@ -134,8 +134,8 @@ class MotionConfig:
     # the weaker direction's gradient on the smoothed band (features.road_tracker.point_texture).
     # On flat, dark or codec-smoothed road the flow has nothing to match and returns its first
     # guess, the predicted motion, whose pitch and heave are 0: such points pull the fit's pitch
-    # and heave towards 0 (bench_fidelity, variant "texture gate"). 0.1 was chosen on the demo
-    # run's train drives; the bundled model is trained with it.
+    # and heave towards 0 (bench_fidelity measures it against the variant "no texture gate").
+    # 0.1 was chosen on the demo run's train drives; the bundled model is trained with it.
     min_point_texture: float = field(default=0.1, metadata={"range": (0.0, 100.0)})
 
 

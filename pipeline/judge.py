@@ -61,16 +61,16 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
 def event_counts(events: pd.DataFrame, truth: pd.DataFrame, drive_ids: list[str]) -> np.ndarray:
     """(len(drive_ids), 3): each drive's class-blind tp, fp and fn of its reported defects
     (events: drive_id and layout.EVENT_COLUMNS) against ``truth`` (drive_id, label, t_front),
-    matched as ``judge`` matches them."""
-    defects = events[events.label.isin(layout.DEFECTS)]
-    by_pred, by_true = dict(tuple(defects.groupby("drive_id"))), dict(tuple(truth.groupby("drive_id")))
-    out = np.zeros((len(drive_ids), 3), dtype=int)
-    for k, did in enumerate(drive_ids):
-        pred = by_pred.get(did, defects.iloc[:0]).reset_index(drop=True)
-        true = by_true.get(did, truth.iloc[:0]).reset_index(drop=True)
-        tp = len(match_events(pred, true, EVENT_TOLERANCE_S, class_blind=True))
-        out[k] = tp, len(pred) - tp, len(true) - tp
-    return out
+    from the one class-blind match ``judge`` makes (pairs never cross drives)."""
+    defects = events[events.label.isin(layout.DEFECTS)].reset_index(drop=True)
+    truth = truth.reset_index(drop=True)
+    pairs = match_events(defects, truth, EVENT_TOLERANCE_S, class_blind=True)
+
+    def per_drive(ids: pd.Series) -> np.ndarray:
+        return ids.value_counts().reindex(drive_ids, fill_value=0).to_numpy()
+
+    tp = per_drive(defects.drive_id.iloc[[i for i, _ in pairs]])
+    return np.column_stack([tp, per_drive(defects.drive_id) - tp, per_drive(truth.drive_id) - tp])
 
 
 def false_rate(steps: pd.DataFrame, defects: pd.DataFrame, matched: set[int]) -> float | None:
