@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline import layout  # noqa: E402
-from pipeline.bundle import write_card  # noqa: E402
+from pipeline.bundle import matching_result, write_card  # noqa: E402
 from pipeline.cli import main as pipeline  # noqa: E402
 from pipeline.evaluate import cell  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, file_sha256  # noqa: E402
@@ -168,7 +168,8 @@ def main() -> None:
     atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
     if args.model.resolve() == layout.BUNDLED_MODEL_DIR.resolve() and set(names) == set(SUITE):
-        print(f"updated {write_card(layout.BUNDLED_MODEL_DIR, result)}")
+        found = matching_result(ROOT / "bench/results/detectability.json", result["model_sha256"])
+        print(f"updated {write_card(layout.BUNDLED_MODEL_DIR, result, found)}")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ train. It runs generate -> features -> train in ``--work`` (each step resumes, s
 after a kill picks up where it stopped), then installs the camera model, its IMU
 reference and their metrics into the package (``layout.BUNDLED_MODEL_DIR``), with a
 human-readable card, ``CARD.md``, beside them. `bench/bench_shift.py` adds its per-shift
-figures to that card (``write_card``).
+figures to that card, `bench/bench_detectability.py` its figures by crossing speed
+(``write_card``).
 """
 
 from __future__ import annotations
@@ -150,10 +151,20 @@ def export_bundled(install_to: Path) -> None:
         print(f"warning: no ONNX export of the installed model ({exc})", file=sys.stderr)
 
 
-def write_card(model_dir: Path, shift: dict | None = None) -> Path:
+def matching_result(path: Path, sha256: str) -> dict | None:
+    """A bench's JSON at ``path`` if it exists and judged the model file of ``sha256``."""
+    try:
+        result = json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    return result if isinstance(result, dict) and result.get("model_sha256") == sha256 else None
+
+
+def write_card(model_dir: Path, shift: dict | None = None, found: dict | None = None) -> Path:
     """CARD.md of an installed model: its training data (recipe and hash), its figures on
-    held-out drives of its own distribution, per shift (``shift``: bench_shift's JSON,
-    used only if it judged this very model file) and its known limits."""
+    held-out drives of its own distribution, per shift (``shift``: bench_shift's JSON), by
+    crossing speed (``found``: bench_detectability's JSON; each used only if it judged this
+    very model file) and its known limits."""
     metrics = json.loads(layout.METRICS.at(model_dir).read_text())
     from models import checkpoint
 
@@ -183,6 +194,9 @@ def write_card(model_dir: Path, shift: dict | None = None) -> Path:
                   shift_table(shift), ""]
     else:
         lines += ["## Under shift", "", "Not measured for this model file yet: run `python bench/bench_shift.py`.", ""]
+    if found and found.get("model_sha256") == sha:
+        lines += ["## Found by the speed they are crossed at (`python bench/bench_detectability.py`, "
+                  f"{found['split']} split)", "", found_table(found), "", FOUND_NOTE, ""]
     lines += ["## Known limits", "", *[f"- {x}" for x in (*false_alarm_limit(metrics), *KNOWN_LIMITS)], ""]
     path = layout.BUNDLED_CARD.at(model_dir)
     atomic_write_text(path, "\n".join(lines))
@@ -212,6 +226,29 @@ KNOWN_LIMITS = (
     "all, bump heights roughly.",
     "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",
 )
+
+
+FOUND_NOTE = (
+    "Found: the share of the true defects crossed in that speed band that the model reports as a bump or "
+    "pothole. Peaks: the median largest |a_z| within the event tolerance of the crossing, from the camera and "
+    "the camera-mount IMU in the band the models read, and from the raw IMU. Where the camera's peak is a "
+    "fraction of the IMU's in the same band, the jolt moves the body by only millimetres, near what the flow "
+    "on the road band resolves, and much of its energy lies above the band (the raw IMU's peak): a detector "
+    "on the camera's motion finds few such defects, and a survey driven slower finds more.")
+
+
+def found_table(found: dict) -> str:
+    """bench_detectability's rows as a Markdown table."""
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    lines = ["| class | speed (m/s) | true defects | camera found | IMU reference found | camera peak (m/s²) | "
+             "IMU peak (m/s²) | raw IMU peak (m/s²) |", "|---|---|---|---|---|---|---|---|"]
+    for r in found["rows"]:
+        lines.append(f"| {r['label']} | {r['lo_mps']:g}-{r['hi_mps']:g} | {r['n']} | {f(r['camera_found'], '.0%')} | "
+                     f"{f(r['imu_found'], '.0%')} | {f(r['camera_peak'], '.2f')} | {f(r['imu_peak'], '.2f')} | "
+                     f"{f(r['imu_raw_peak'], '.1f')} |")
+    return "\n".join(lines)
 
 
 def _metrics_table(m: dict) -> str:

@@ -233,6 +233,20 @@ def print_curve(out: Path) -> None:
               f"{r['n_pred_events']:>6d} {cell(r['false_per_smooth_hour'], '7.1f')}")
 
 
+def print_found(out: Path) -> None:
+    """The share of true bumps and potholes found, per band of crossing speed (judge's found_by_speed)."""
+    rows = json.loads(layout.EVAL_METRICS.at(out).read_text())["overall"].get("found_by_speed", [])
+    if not rows:
+        return
+    bands = sorted({(r["lo_mps"], r["hi_mps"]) for r in rows})
+    print(f"\n{'found':>8} " + " ".join(f"{f'{lo:g}-{hi:g} m/s':>13}" for lo, hi in bands)
+          + "   (share of the true defects crossed at that speed; n in brackets)")
+    for label in dict.fromkeys(r["label"] for r in rows):
+        cells = {(r["lo_mps"], r["hi_mps"]): r for r in rows if r["label"] == label}
+        print(f"{label:>8} " + " ".join(f"{cell(cells[b]['found'], '6.0%')} ({cells[b]['n']:>3d})".rjust(13)
+                                        for b in bands))
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a dataset's videos as `score` does and judge them, sliced by factor")
     p.add_argument("data", type=Path, help="dataset folder from `pipeline generate`")
@@ -250,5 +264,6 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print_slices(args.out)
         print_curve(args.out)
+        print_found(args.out)
         print(f"metrics.json and slices.csv in {args.out}")
     return 0

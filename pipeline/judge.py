@@ -12,6 +12,9 @@ train` judges its held-out drives the same way).
   rough piece against the true IRI over its span (``pieces``: errors and R²).
 - False events per hour of smooth road: reported defects that match nothing and whose
   time falls on a step truly labeled smooth, per hour of such steps.
+- Found by crossing speed (``found_by_speed``, where the truth has the car's speed at each
+  defect): per class and band of SPEED_BANDS_MPS, the true defects and the share reported
+  as any defect (a body-motion sensor feels a short pothole crossed fast as a brief jolt).
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from pipeline import layout
 
 EVENT_TOLERANCE_S = 0.5
 BLIND = "defect"  # every defect class as one, for class-blind event metrics
+#: Bands of the car's speed (m/s) at the front-axle crossing that ``found_by_speed`` splits by.
+SPEED_BANDS_MPS = (0.0, 8.0, 15.0, 22.0, 40.0)
 
 
 def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dict:
@@ -55,7 +60,23 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
     out["iri"]["pieces"] = iri_metrics(events[events.label == "rough"], segments)
     pairs = match_events(defects, truth, EVENT_TOLERANCE_S, class_blind=True)
     out["false_events_per_smooth_hour"] = false_rate(labeled, defects, {i for i, _ in pairs})
+    if "speed_mps" in truth:
+        out["found_by_speed"] = found_by_speed(truth, {j for _, j in pairs})
     return out
+
+
+def found_by_speed(truth: pd.DataFrame, found: set[int], bands: tuple[float, ...] = SPEED_BANDS_MPS) -> list[dict]:
+    """Per defect class and band [lo, hi) of crossing speed: label, lo_mps, hi_mps, n (true
+    defects) and found (their share whose index is in ``found``; None without any). truth:
+    label and speed_mps (m/s at t_front), indexed as ``found`` counts."""
+    speed = truth.speed_mps.to_numpy(dtype=float)
+    rows = []
+    for label in layout.DEFECTS:
+        for lo, hi in zip(bands[:-1], bands[1:], strict=True):
+            idx = truth.index[(truth.label.to_numpy() == label) & (speed >= lo) & (speed < hi)]
+            rows.append({"label": label, "lo_mps": lo, "hi_mps": hi, "n": int(len(idx)),
+                         "found": float(np.mean([i in found for i in idx])) if len(idx) else None})
+    return rows
 
 
 def event_counts(events: pd.DataFrame, truth: pd.DataFrame, drive_ids: list[str]) -> np.ndarray:

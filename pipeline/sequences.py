@@ -51,12 +51,15 @@ def drive_labels(ds: Dataset, did: str, t_steps: np.ndarray) -> pd.DataFrame:
 
 def true_defects(ds: Dataset, ids: list[str]) -> pd.DataFrame:
     """Every bump and pothole of the drives: drive_id, label, kind, t_front (s), t_rear (s),
-    severity_cm (bump height or pothole depth, cm)."""
+    severity_cm (bump height or pothole depth, cm) and speed_mps (the car's speed at t_front,
+    m/s)."""
     rows = []
     for did in ids:
         ev = ds.events(did)
         ev = ev[ev.label.isin(layout.DEFECTS) & np.isfinite(ev.t_front)]
+        truth = layout.TRUTH.read(ds.root, columns=["t", "speed"], drive_id=did)
         rows.append(pd.DataFrame({"drive_id": did, "label": ev.label, "kind": ev.kind, "t_front": ev.t_front,
-                                  "t_rear": ev.t_rear, "severity_cm": 100.0 * ev.amplitude_m}))
-    cols = ["drive_id", "label", "kind", "t_front", "t_rear", "severity_cm"]
+                                  "t_rear": ev.t_rear, "severity_cm": 100.0 * ev.amplitude_m,
+                                  "speed_mps": np.interp(ev.t_front, truth.t, truth.speed)}))
+    cols = ["drive_id", "label", "kind", "t_front", "t_rear", "severity_cm", "speed_mps"]
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=cols)

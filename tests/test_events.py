@@ -370,3 +370,29 @@ def test_event_counts_match_each_drive_as_judge_does():
 
     pooled = event_metrics(events[events.label.isin(layout.DEFECTS)], truth, layout.DEFECTS, EVENT_TOLERANCE_S)
     assert list(got.sum(axis=0)) == [pooled["defect"][k] for k in ("tp", "fp", "fn")]
+
+
+def test_found_by_speed_counts_class_blind_matches_in_each_band():
+    """A pothole reported as a bump is found; a band without a defect of the class has no
+    share (None), not 0 %; the last band's upper edge is open to nothing beyond it."""
+    from pipeline.judge import found_by_speed, judge
+
+    truth = pd.DataFrame({"drive_id": ["a"] * 5, "label": ["bump", "pothole", "pothole", "pothole", "bump"],
+                          "t_front": [2.0, 6.0, 10.0, 14.0, 18.0], "severity_cm": [5.0, 6.0, 4.0, 5.0, 3.0],
+                          "speed_mps": [5.0, 5.5, 20.0, 21.0, 30.0]})
+    events = pd.DataFrame({"drive_id": ["a"] * 3, "label": ["bump", "bump", "bump"], "t_s": [2.1, 6.2, 14.3],
+                           "start_s": [2.0, 6.1, 14.2], "end_s": [2.2, 6.3, 14.4], "confidence": 0.9,
+                           "severity_cm": 5.0, "iri_m_km": np.nan})
+    steps = pd.DataFrame({"drive_id": "a", "t": np.arange(0.025, 20.0, 0.05), "true": "smooth", "pred": "smooth",
+                          "iri_true": np.nan, "iri_m_km": np.nan})
+    rows = {(r["label"], r["lo_mps"]): (r["n"], r["found"]) for r in judge(steps, events, truth)["found_by_speed"]}
+    assert rows[("bump", 0.0)] == (1, 1.0)
+    assert rows[("pothole", 0.0)] == (1, 1.0)  # reported as a bump: found
+    assert rows[("pothole", 15.0)] == (2, 0.5)  # 14.3 s is found, 10 s is not
+    assert rows[("bump", 22.0)] == (1, 0.0)
+    assert rows[("bump", 8.0)] == (0, None) and rows[("pothole", 22.0)] == (0, None)
+    # Bands are [lo, hi): a defect exactly at an edge belongs to the band above it.
+    edge = found_by_speed(truth.assign(speed_mps=[8.0, 5.0, 5.0, 5.0, 5.0]), {0}, bands=(0.0, 8.0, 40.0))
+    assert [(r["label"], r["n"], r["found"]) for r in edge] == [("bump", 1, 0.0), ("bump", 1, 1.0),
+                                                                  ("pothole", 3, 0.0), ("pothole", 0, None)]
+    assert "found_by_speed" not in judge(steps, events, truth.drop(columns="speed_mps"))

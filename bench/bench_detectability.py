@@ -1,0 +1,190 @@
+"""Benchmark: which defects a body-motion sensor can feel, by the speed they are crossed at.
+
+    python bench/bench_detectability.py [MODEL] [--data runs/bundle/data] [--split test]
+
+On held-out drives of a dataset with cached features (default: the one `pipeline bundle`
+makes), the camera model and its IMU reference (imu_model.pt beside it) are judged as
+`pipeline train` judges them (``pipeline.judge``, the card's event rules), and each true
+bump and pothole is placed in a band of the car's speed at its front-axle crossing
+(``pipeline.judge.SPEED_BANDS_MPS``). Per class and band it reports the share of true defects
+found by each, and the median peak |a_z| (m/s^2) within EVENT_TOLERANCE_S of the crossing:
+the camera's, the IMU's in the band the models read (the card's ``imu_band_hz``), and the raw
+IMU's (its own rate, gravity removed), which shows where the jolt's energy lies. Prints a
+table, writes bench/results/detectability.json and .png; with the bundled model (all of
+its test split), its CARD.md gains the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline import layout  # noqa: E402
+from pipeline.bundle import matching_result, write_card  # noqa: E402
+from pipeline.evaluate import cell  # noqa: E402
+from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256  # noqa: E402
+from pipeline.judge import EVENT_TOLERANCE_S, judge  # noqa: E402
+
+KINDS = {"camera": layout.MODEL, "imu": layout.IMU_MODEL}
+
+
+def peak_near(t: np.ndarray, x: np.ndarray, at: np.ndarray, half_s: float = EVENT_TOLERANCE_S) -> np.ndarray:
+    """Per time in ``at`` (s): the largest |x| at times t within ``half_s`` of it (NaN where none
+    is finite)."""
+    out = np.full(len(at), np.nan)
+    for i, t0 in enumerate(at):
+        v = np.abs(x[(np.abs(t - t0) <= half_s) & np.isfinite(x)])
+        if v.size:
+            out[i] = v.max()
+    return out
+
+
+def measure(model_dir: Path, data: Path, split: str) -> dict:
+    """Found shares and peak responses per class and band of crossing speed (module docstring)."""
+    from models import checkpoint
+    from models.train import predict_steps
+    from pipeline.card import ModelCard
+    from pipeline.dataset import Dataset
+    from pipeline.sequences import drive_sequence, true_defects
+    from pipeline.train import predict_events
+
+    ds = Dataset.open(data)
+    ids = ds.ids(split)
+    if not ids:
+        raise InputError(f"{data}: no drives in split {split!r}")
+    truth = true_defects(ds, ids)
+    result = {"data": str(Path(data).resolve()), "split": split, "n_drives": len(ids), "found": {}, "peaks": {}}
+    for kind, file in KINDS.items():
+        net, norm, payload = checkpoint.load(file.at(model_dir))
+        card = ModelCard.from_dict(payload["card"], file.at(model_dir))
+        try:
+            seqs = [drive_sequence(ds, did, card.method, kind, card.quality, card.imu_band_hz) for did in ids]
+        except FileNotFoundError as exc:
+            raise InputError(f"{data}: no cached features ({exc.filename}); run `pipeline features --data "
+                             f"{data} --method {card.method}`") from None
+        m = judge(*predict_events(lambda df, net=net, norm=norm: predict_steps(net, norm, df), seqs, card.rules),
+                  truth)
+        result["found"][kind] = m["found_by_speed"]
+        peaks = np.concatenate([peak_near(s.t.to_numpy(), s.a_z.to_numpy(dtype=float),
+                                          truth.t_front[truth.drive_id == s.drive_id.iloc[0]].to_numpy())
+                                for s in seqs])
+        result["peaks"][kind] = peaks.tolist()
+    raw = []
+    for did in ids:
+        imu = layout.IMU.read(ds.root, columns=["t", "cam_acc_z"], drive_id=did)
+        acc = imu.cam_acc_z.to_numpy(dtype=float)
+        raw.append(peak_near(imu.t.to_numpy(), acc - np.median(acc), truth.t_front[truth.drive_id == did].to_numpy()))
+    result["peaks"]["imu_raw"] = np.concatenate(raw).tolist()
+    result["truth"] = {"label": truth.label.tolist(), "speed_mps": truth.speed_mps.round(3).tolist()}
+    result["band_hz"] = list(card.imu_band_hz)
+    result["rows"] = table_rows(result)
+    return result
+
+
+def table_rows(result: dict) -> list[dict]:
+    """Per class and band of crossing speed: label, lo_mps, hi_mps, n, the share found by the
+    camera and by the IMU model, and the median peak |a_z| (m/s^2) of the camera, the IMU in
+    the models' band and the raw IMU (None where no defect)."""
+    label = np.array(result["truth"]["label"])
+    speed = np.array(result["truth"]["speed_mps"])
+    rows = []
+    for i, found in enumerate(result["found"]["camera"]):
+        sel = (label == found["label"]) & (speed >= found["lo_mps"]) & (speed < found["hi_mps"])
+        row = {k: found[k] for k in ("label", "lo_mps", "hi_mps", "n")}
+        row |= {"camera_found": found["found"], "imu_found": result["found"]["imu"][i]["found"]}
+        for source, peaks in result["peaks"].items():
+            v = np.array(peaks, dtype=float)[sel]
+            v = v[np.isfinite(v)]
+            row[f"{source}_peak"] = float(np.median(v)) if v.size else None
+        rows.append(row)
+    return rows
+
+
+def print_table(result: dict) -> None:
+    print(f"{'class':>8} {'speed m/s':>9} {'n':>4} {'camera found':>12} {'IMU found':>9} "
+          f"{'camera |a_z|':>12} {'IMU |a_z|':>9} {'raw IMU |a_z|':>13}   (median peaks, m/s^2)")
+    for r in result["rows"]:
+        band = f"{r['lo_mps']:g}-{r['hi_mps']:g}"
+        print(f"{r['label']:>8} {band:>9} {r['n']:4d} {cell(r['camera_found'], '12.0%')} "
+              f"{cell(r['imu_found'], '9.0%')} {cell(r['camera_peak'], '12.2f')} "
+              f"{cell(r['imu_peak'], '9.2f')} {cell(r['imu_raw_peak'], '13.2f')}")
+
+
+def plot(result: dict, path: Path) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    bands = list(dict.fromkeys((r["lo_mps"], r["hi_mps"]) for r in result["rows"]))
+    x = np.arange(len(bands))
+    styles = {"bump": "-", "pothole": "--"}
+    colours = {"camera": "tab:blue", "imu": "tab:orange", "imu_raw": "tab:grey"}
+
+    def series(lab: str, key: str) -> list[float]:
+        return [np.nan if r[key] is None else r[key] for r in result["rows"] if r["label"] == lab]
+
+    for lab in layout.DEFECTS:
+        for kind in ("camera", "imu"):
+            axes[0].plot(x, series(lab, f"{kind}_found"), styles[lab], color=colours[kind], marker="o",
+                         label=f"{lab}, {kind} model")
+        for source in colours:
+            axes[1].plot(x, series(lab, f"{source}_peak"), styles[lab], color=colours[source], marker="o",
+                         label=f"{lab}, {source.replace('_', ' ')}")
+    axes[0].set(title="True defects found, by crossing speed\n(reported as a bump or pothole)", ylabel="share found",
+                ylim=(0, 1.05))
+    lo, hi = result["band_hz"]
+    axes[1].set(title=f"Median peak |a_z| at the crossing\n(camera and IMU in the models' {lo:g}-{hi:g} Hz; raw IMU)",
+                ylabel="m/s²", yscale="log")
+    for ax in axes:
+        ax.set_xticks(x, [f"{lo:g}-{hi:g}" for lo, hi in bands])
+        ax.set_xlabel("speed at the crossing (m/s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("model", type=Path, nargs="?", default=layout.BUNDLED_MODEL_DIR,
+                   help="model folder from `pipeline train` (default: the bundled model)")
+    p.add_argument("--data", type=Path, default=ROOT / "runs" / "bundle" / "data",
+                   help="a dataset with cached features whose --split drives the model never saw")
+    p.add_argument("--split", default="test", choices=layout.SPLITS)
+    p.add_argument("--out", type=Path, default=ROOT / "bench/results/detectability.json")
+    args = p.parse_args()
+    from models import checkpoint
+
+    try:
+        for file in KINDS.values():
+            checkpoint.load(file.at(args.model))
+        result = measure(args.model, args.data, args.split)
+    except (checkpoint.CheckpointError, InputError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    result = {"model": str(args.model.resolve()), "model_sha256": file_sha256(layout.MODEL.at(args.model)), **result}
+    print_table(result)
+    atomic_write_text(args.out, json.dumps(result))
+    plot(result, args.out.with_suffix(".png"))
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+    if args.model.resolve() == layout.BUNDLED_MODEL_DIR.resolve() and args.split == "test":
+        shift = matching_result(ROOT / "bench/results/shift.json", result["model_sha256"])
+        print(f"updated {write_card(layout.BUNDLED_MODEL_DIR, shift, result)}")
+
+
+if __name__ == "__main__":
+    main()
