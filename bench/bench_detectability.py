@@ -1,6 +1,6 @@
 """Benchmark: which defects a body-motion sensor can feel, by the speed they are crossed at.
 
-    python bench/bench_detectability.py [MODEL] [--data runs/bundle/data] [--split test]
+    python bench/bench_detectability.py [MODEL] [--data runs/bundle/data] [--split test|val|train|all]
 
 On held-out drives of a dataset with cached features (default: the one `pipeline bundle`
 makes), the camera model and its IMU reference (imu_model.pt beside it) are judged as
@@ -9,9 +9,13 @@ bump and pothole is placed in a band of the car's speed at its front-axle crossi
 (``pipeline.judge.SPEED_BANDS_MPS``). Per class and band it reports the share of true defects
 found by each, and the median peak |a_z| (m/s^2) within EVENT_TOLERANCE_S of the crossing:
 the camera's, the IMU's in the band the models read (the card's ``imu_band_hz``), and the raw
-IMU's (its own rate, gravity removed), which shows where the jolt's energy lies. Prints a
-table, writes bench/results/detectability.json and .png; with the bundled model (all of
-its test split), its CARD.md gains the table.
+IMU's (its own rate, gravity removed), which shows where the jolt's energy lies. And,
+whatever the model makes of it, how well the signal alone tells a crossing from smooth road:
+the AUC of the camera's (and the IMU's) peak |a_z| at the true crossings on smooth road
+against the same peak at times on truly smooth road (every step within QUIET_S of it
+smooth), the chance that a crossing's peak is the larger. Found shares are also given by the
+road under the crossing (smooth, or a rough stretch). Prints a table, writes bench/results/detectability.json and
+.png; with the bundled model (all of its test split), its CARD.md gains the table.
 """
 
 from __future__ import annotations
@@ -29,10 +33,13 @@ sys.path.insert(0, str(ROOT))
 from pipeline import layout  # noqa: E402
 from pipeline.bundle import matching_result, write_card  # noqa: E402
 from pipeline.evaluate import cell  # noqa: E402
-from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256  # noqa: E402
+from pipeline.io import InputError, atomic_write_text, file_sha256, save_png  # noqa: E402
 from pipeline.judge import EVENT_TOLERANCE_S, judge  # noqa: E402
 
 KINDS = {"camera": layout.MODEL, "imu": layout.IMU_MODEL}
+SMOOTH = layout.CLASSES.index("smooth")
+QUIET_S = 1.5  # s: a smooth-road reference time has only smooth steps this close
+QUIET_EVERY_S = 0.5  # s between smooth-road reference times
 
 
 def peak_near(t: np.ndarray, x: np.ndarray, at: np.ndarray, half_s: float = EVENT_TOLERANCE_S) -> np.ndarray:
@@ -46,6 +53,32 @@ def peak_near(t: np.ndarray, x: np.ndarray, at: np.ndarray, half_s: float = EVEN
     return out
 
 
+def quiet_times(t: np.ndarray, y: np.ndarray, quiet_s: float = QUIET_S,
+                every_s: float = QUIET_EVERY_S) -> np.ndarray:
+    """Step times (s; ``t`` evenly spaced) at which every step within ``quiet_s`` is truly
+    smooth (``y``: class index per step), one per ``every_s`` at most."""
+    dt = float(np.median(np.diff(t)))
+    half = int(round(quiet_s / dt))
+    other = np.convolve((np.asarray(y) != SMOOTH).astype(float), np.ones(2 * half + 1), mode="same") > 0
+    ok = ~other
+    ok[:half], ok[len(ok) - half:] = False, False  # a reference needs the whole span inside the drive
+    idx = np.flatnonzero(ok)
+    return t[idx[::max(1, int(round(every_s / dt)))]] if idx.size else np.array([])
+
+
+def auc(pos, neg) -> float | None:
+    """The chance that a value of ``pos`` exceeds one of ``neg`` (ties count half; NaN left
+    out): the area under the ROC curve of telling them apart by size. None if either is empty."""
+    pos = np.asarray(pos, dtype=float)
+    neg = np.sort(np.asarray(neg, dtype=float)[np.isfinite(neg)])
+    pos = pos[np.isfinite(pos)]
+    if not pos.size or not neg.size:
+        return None
+    below = np.searchsorted(neg, pos, side="left")
+    ties = np.searchsorted(neg, pos, side="right") - below
+    return float(np.mean(below + 0.5 * ties) / neg.size)
+
+
 def measure(model_dir: Path, data: Path, split: str) -> dict:
     """Found shares and peak responses per class and band of crossing speed (module docstring)."""
     from models import checkpoint
@@ -56,11 +89,12 @@ def measure(model_dir: Path, data: Path, split: str) -> dict:
     from pipeline.train import predict_events
 
     ds = Dataset.open(data)
-    ids = ds.ids(split)
+    ids = ds.ids(None if split == "all" else split)
     if not ids:
         raise InputError(f"{data}: no drives in split {split!r}")
     truth = true_defects(ds, ids)
-    result = {"data": str(Path(data).resolve()), "split": split, "n_drives": len(ids), "found": {}, "peaks": {}}
+    result = {"data": str(Path(data).resolve()), "split": split, "n_drives": len(ids), "found": {}, "found_by_road": {},
+              "peaks": {}, "smooth_peaks": {}}
     for kind, file in KINDS.items():
         net, norm, payload = checkpoint.load(file.at(model_dir))
         card = ModelCard.from_dict(payload["card"], file.at(model_dir))
@@ -72,17 +106,22 @@ def measure(model_dir: Path, data: Path, split: str) -> dict:
         m = judge(*predict_events(lambda df, net=net, norm=norm: predict_steps(net, norm, df), seqs, card.rules),
                   truth)
         result["found"][kind] = m["found_by_speed"]
+        result["found_by_road"][kind] = m["found_by_road"]
         peaks = np.concatenate([peak_near(s.t.to_numpy(), s.a_z.to_numpy(dtype=float),
                                           truth.t_front[truth.drive_id == s.drive_id.iloc[0]].to_numpy())
                                 for s in seqs])
         result["peaks"][kind] = peaks.tolist()
+        result["smooth_peaks"][kind] = np.concatenate([
+            peak_near(s.t.to_numpy(), s.a_z.to_numpy(dtype=float), quiet_times(s.t.to_numpy(), s.y_all.to_numpy()))
+            for s in seqs]).tolist()
     raw = []
     for did in ids:
         imu = layout.IMU.read(ds.root, columns=["t", "cam_acc_z"], drive_id=did)
         acc = imu.cam_acc_z.to_numpy(dtype=float)
         raw.append(peak_near(imu.t.to_numpy(), acc - np.median(acc), truth.t_front[truth.drive_id == did].to_numpy()))
     result["peaks"]["imu_raw"] = np.concatenate(raw).tolist()
-    result["truth"] = {"label": truth.label.tolist(), "speed_mps": truth.speed_mps.round(3).tolist()}
+    result["truth"] = {"label": truth.label.tolist(), "speed_mps": truth.speed_mps.round(3).tolist(),
+                       "road": truth.road.tolist()}
     result["band_hz"] = list(card.imu_band_hz)
     result["rows"] = table_rows(result)
     return result
@@ -90,10 +129,12 @@ def measure(model_dir: Path, data: Path, split: str) -> dict:
 
 def table_rows(result: dict) -> list[dict]:
     """Per class and band of crossing speed: label, lo_mps, hi_mps, n, the share found by the
-    camera and by the IMU model, and the median peak |a_z| (m/s^2) of the camera, the IMU in
-    the models' band and the raw IMU (None where no defect)."""
+    camera and by the IMU model, the median peak |a_z| (m/s^2) of the camera, the IMU in
+    the models' band and the raw IMU, and the camera's and the IMU's AUC of the crossings on
+    smooth road (n_on_smooth) against smooth road (None where no defect)."""
     label = np.array(result["truth"]["label"])
     speed = np.array(result["truth"]["speed_mps"])
+    road = np.array(result["truth"]["road"])
     rows = []
     for i, found in enumerate(result["found"]["camera"]):
         sel = (label == found["label"]) & (speed >= found["lo_mps"]) & (speed < found["hi_mps"])
@@ -103,29 +144,41 @@ def table_rows(result: dict) -> list[dict]:
             v = np.array(peaks, dtype=float)[sel]
             v = v[np.isfinite(v)]
             row[f"{source}_peak"] = float(np.median(v)) if v.size else None
+        on_smooth = sel & (road == "smooth")  # a crossing on a rough stretch also carries the roughness
+        row["n_on_smooth"] = int(on_smooth.sum())
+        for kind, neg in result["smooth_peaks"].items():
+            row[f"{kind}_auc"] = auc(np.array(result["peaks"][kind], dtype=float)[on_smooth], neg)
         rows.append(row)
     return rows
 
 
 def print_table(result: dict) -> None:
     print(f"{'class':>8} {'speed m/s':>9} {'n':>4} {'camera found':>12} {'IMU found':>9} "
-          f"{'camera |a_z|':>12} {'IMU |a_z|':>9} {'raw IMU |a_z|':>13}   (median peaks, m/s^2)")
+          f"{'camera |a_z|':>12} {'IMU |a_z|':>9} {'raw IMU |a_z|':>13} {'on smooth':>9} "
+          f"{'camera AUC':>10} {'IMU AUC':>7}"
+          "   (median peaks, m/s^2; AUC: crossings on smooth road against smooth road)")
     for r in result["rows"]:
         band = f"{r['lo_mps']:g}-{r['hi_mps']:g}"
         print(f"{r['label']:>8} {band:>9} {r['n']:4d} {cell(r['camera_found'], '12.0%')} "
               f"{cell(r['imu_found'], '9.0%')} {cell(r['camera_peak'], '12.2f')} "
-              f"{cell(r['imu_peak'], '9.2f')} {cell(r['imu_raw_peak'], '13.2f')}")
+              f"{cell(r['imu_peak'], '9.2f')} {cell(r['imu_raw_peak'], '13.2f')} {r['n_on_smooth']:9d} "
+              f"{cell(r['camera_auc'], '10.2f')} "
+              f"{cell(r['imu_auc'], '7.2f')}")
+    for cam, imu in zip(result["found_by_road"]["camera"], result["found_by_road"]["imu"], strict=True):
+        print(f"{cam['label']:>8} on {cam['road']} road: {cam['n']} true, camera found {cell(cam['found'], '.0%')}, "
+              f"IMU found {cell(imu['found'], '.0%')}")
+    for kind, v in result["smooth_peaks"].items():
+        print(f"smooth road, {kind}: peak |a_z| median {np.nanmedian(v):.2f}, p95 {np.nanpercentile(v, 95):.2f} m/s^2 "
+              f"({np.isfinite(v).sum()} times)")
 
 
 def plot(result: dict, path: Path) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
     bands = list(dict.fromkeys((r["lo_mps"], r["hi_mps"]) for r in result["rows"]))
     x = np.arange(len(bands))
     styles = {"bump": "-", "pothole": "--"}
@@ -141,21 +194,25 @@ def plot(result: dict, path: Path) -> None:
         for source in colours:
             axes[1].plot(x, series(lab, f"{source}_peak"), styles[lab], color=colours[source], marker="o",
                          label=f"{lab}, {source.replace('_', ' ')}")
+        for kind in ("camera", "imu"):
+            axes[2].plot(x, series(lab, f"{kind}_auc"), styles[lab], color=colours[kind], marker="o",
+                         label=f"{lab}, {kind}")
     axes[0].set(title="True defects found, by crossing speed\n(reported as a bump or pothole)", ylabel="share found",
                 ylim=(0, 1.05))
     lo, hi = result["band_hz"]
     axes[1].set(title=f"Median peak |a_z| at the crossing\n(camera and IMU in the models' {lo:g}-{hi:g} Hz; raw IMU)",
                 ylabel="m/s²", yscale="log")
+    axes[2].axhline(0.5, color="k", lw=0.8, ls=":", label="chance")
+    axes[2].set(title=f"Peak |a_z|: crossings on smooth road against smooth road\n(AUC; smooth: {QUIET_S:g} s "
+                "clear of anything else)", ylabel="AUC", ylim=(0.4, 1.02))
     for ax in axes:
         ax.set_xticks(x, [f"{lo:g}-{hi:g}" for lo, hi in bands])
         ax.set_xlabel("speed at the crossing (m/s)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    save_png(fig, path, dpi=110)
     plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def main() -> None:
@@ -164,7 +221,8 @@ def main() -> None:
                    help="model folder from `pipeline train` (default: the bundled model)")
     p.add_argument("--data", type=Path, default=ROOT / "runs" / "bundle" / "data",
                    help="a dataset with cached features whose --split drives the model never saw")
-    p.add_argument("--split", default="test", choices=layout.SPLITS)
+    p.add_argument("--split", default="test", choices=(*layout.SPLITS, "all"),
+                   help="drives to judge (default test; all: every drive, for a dataset the model never saw)")
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/detectability.json")
     args = p.parse_args()
     from models import checkpoint

@@ -195,7 +195,7 @@ def write_card(model_dir: Path, shift: dict | None = None, found: dict | None = 
     else:
         lines += ["## Under shift", "", "Not measured for this model file yet: run `python bench/bench_shift.py`.", ""]
     if found and found.get("model_sha256") == sha:
-        lines += ["## Found by the speed they are crossed at (`python bench/bench_detectability.py`, "
+        lines += ["## Which defects it finds, by crossing speed and road (`python bench/bench_detectability.py`, "
                   f"{found['split']} split)", "", found_table(found), "", FOUND_NOTE, ""]
     lines += ["## Known limits", "", *[f"- {x}" for x in (*false_alarm_limit(metrics), *KNOWN_LIMITS)], ""]
     path = layout.BUNDLED_CARD.at(model_dir)
@@ -234,7 +234,10 @@ FOUND_NOTE = (
     "the camera-mount IMU in the band the models read, and from the raw IMU. Where the camera's peak is a "
     "fraction of the IMU's in the same band, the jolt moves the body by only millimetres, near what the flow "
     "on the road band resolves, and much of its energy lies above the band (the raw IMU's peak): a detector "
-    "on the camera's motion finds few such defects, and a survey driven slower finds more.")
+    "on the camera's motion finds few such defects, and a survey driven slower finds more. AUC: the chance "
+    "that the peak at a true crossing on smooth road exceeds the peak at a time on truly smooth road (every "
+    "step within 1.5 s smooth), whatever the model makes of it: 0.5 is no better than chance, 1 a clean "
+    "separation.")
 
 
 def found_table(found: dict) -> str:
@@ -243,11 +246,20 @@ def found_table(found: dict) -> str:
         return "-" if v is None else format(v, spec)
 
     lines = ["| class | speed (m/s) | true defects | camera found | IMU reference found | camera peak (m/s²) | "
-             "IMU peak (m/s²) | raw IMU peak (m/s²) |", "|---|---|---|---|---|---|---|---|"]
+             "IMU peak (m/s²) | raw IMU peak (m/s²) | of them on smooth road | camera AUC | IMU AUC |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in found["rows"]:
         lines.append(f"| {r['label']} | {r['lo_mps']:g}-{r['hi_mps']:g} | {r['n']} | {f(r['camera_found'], '.0%')} | "
                      f"{f(r['imu_found'], '.0%')} | {f(r['camera_peak'], '.2f')} | {f(r['imu_peak'], '.2f')} | "
-                     f"{f(r['imu_raw_peak'], '.1f')} |")
+                     f"{f(r['imu_raw_peak'], '.1f')} | {r.get('n_on_smooth', '-')} | {f(r.get('camera_auc'), '.2f')} | "
+                     f"{f(r.get('imu_auc'), '.2f')} |")
+    by_road = found.get("found_by_road")
+    if by_road:
+        lines += ["", "| class | road under the crossing | true defects | camera found | IMU reference found |",
+                  "|---|---|---|---|---|"]
+        for cam, imu in zip(by_road["camera"], by_road["imu"], strict=True):
+            lines.append(f"| {cam['label']} | {cam['road']} | {cam['n']} | {f(cam['found'], '.0%')} | "
+                         f"{f(imu['found'], '.0%')} |")
     return "\n".join(lines)
 
 

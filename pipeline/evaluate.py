@@ -234,8 +234,16 @@ def print_curve(out: Path) -> None:
 
 
 def print_found(out: Path) -> None:
-    """The share of true bumps and potholes found, per band of crossing speed (judge's found_by_speed)."""
-    rows = json.loads(layout.EVAL_METRICS.at(out).read_text())["overall"].get("found_by_speed", [])
+    """The share of true bumps and potholes found, per band of crossing speed and by the road
+    they lie on (judge's found_by_speed and found_by_road)."""
+    overall = json.loads(layout.EVAL_METRICS.at(out).read_text())["overall"]
+    by_road = overall.get("found_by_road", [])
+    if by_road:
+        print("\n   found on smooth road / on a rough stretch (n in brackets)")
+        for label in dict.fromkeys(r["label"] for r in by_road):
+            print(f"{label:>8} " + "   ".join(f"{r['road']:>6} {cell(r['found'], '4.0%')} ({r['n']:>3d})"
+                                           for r in by_road if r["label"] == label))
+    rows = overall.get("found_by_speed", [])
     if not rows:
         return
     bands = sorted({(r["lo_mps"], r["hi_mps"]) for r in rows})

@@ -14,7 +14,8 @@ train` judges its held-out drives the same way).
   time falls on a step truly labeled smooth, per hour of such steps.
 - Found by crossing speed (``found_by_speed``, where the truth has the car's speed at each
   defect): per class and band of SPEED_BANDS_MPS, the true defects and the share reported
-  as any defect (a body-motion sensor feels a short pothole crossed fast as a brief jolt).
+  as any defect (a body-motion sensor feels a short pothole crossed fast as a brief jolt);
+  and by the road it lies on (``found_by_road``: smooth or on a rough stretch).
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
     out["false_events_per_smooth_hour"] = false_rate(labeled, defects, {i for i, _ in pairs})
     if "speed_mps" in truth:
         out["found_by_speed"] = found_by_speed(truth, {j for _, j in pairs})
+    if "road" in truth:
+        out["found_by_road"] = found_by_road(truth, {j for _, j in pairs})
     return out
 
 
@@ -75,6 +78,18 @@ def found_by_speed(truth: pd.DataFrame, found: set[int], bands: tuple[float, ...
         for lo, hi in zip(bands[:-1], bands[1:], strict=True):
             idx = truth.index[(truth.label.to_numpy() == label) & (speed >= lo) & (speed < hi)]
             rows.append({"label": label, "lo_mps": lo, "hi_mps": hi, "n": int(len(idx)),
+                         "found": float(np.mean([i in found for i in idx])) if len(idx) else None})
+    return rows
+
+
+def found_by_road(truth: pd.DataFrame, found: set[int]) -> list[dict]:
+    """Per defect class and the road it lies on (truth.road: smooth or rough): label, road, n
+    and found (the share of those true defects whose index is in ``found``; None without any)."""
+    rows = []
+    for label in layout.DEFECTS:
+        for road in ("smooth", "rough"):
+            idx = truth.index[(truth.label.to_numpy() == label) & (truth.road.to_numpy() == road)]
+            rows.append({"label": label, "road": road, "n": int(len(idx)),
                          "found": float(np.mean([i in found for i in idx])) if len(idx) else None})
     return rows
 

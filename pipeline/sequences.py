@@ -51,15 +51,21 @@ def drive_labels(ds: Dataset, did: str, t_steps: np.ndarray) -> pd.DataFrame:
 
 def true_defects(ds: Dataset, ids: list[str]) -> pd.DataFrame:
     """Every bump and pothole of the drives: drive_id, label, kind, t_front (s), t_rear (s),
-    severity_cm (bump height or pothole depth, cm) and speed_mps (the car's speed at t_front,
-    m/s)."""
+    severity_cm (bump height or pothole depth, cm), speed_mps (the car's speed at t_front,
+    m/s) and road ("rough" where t_front lies on a rough stretch, as the step labels have it,
+    else "smooth")."""
     rows = []
     for did in ids:
-        ev = ds.events(did)
-        ev = ev[ev.label.isin(layout.DEFECTS) & np.isfinite(ev.t_front)]
+        everything = ds.events(did)
+        ev = everything[everything.label.isin(layout.DEFECTS) & np.isfinite(everything.t_front)]
         truth = layout.TRUTH.read(ds.root, columns=["t", "speed"], drive_id=did)
+        rough = everything[everything.label == "rough"]
+        start = rough.t_front.to_numpy(float)
+        end = np.where(np.isfinite(rough.t_rear_end), rough.t_rear_end, np.inf)
+        t = ev.t_front.to_numpy(float)[:, None]
+        road = np.where(((t >= start) & (t < end)).any(axis=1), "rough", "smooth")
         rows.append(pd.DataFrame({"drive_id": did, "label": ev.label, "kind": ev.kind, "t_front": ev.t_front,
                                   "t_rear": ev.t_rear, "severity_cm": 100.0 * ev.amplitude_m,
-                                  "speed_mps": np.interp(ev.t_front, truth.t, truth.speed)}))
-    cols = ["drive_id", "label", "kind", "t_front", "t_rear", "severity_cm", "speed_mps"]
+                                  "speed_mps": np.interp(ev.t_front, truth.t, truth.speed), "road": road}))
+    cols = ["drive_id", "label", "kind", "t_front", "t_rear", "severity_cm", "speed_mps", "road"]
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=cols)

@@ -109,3 +109,19 @@ def remux_index_first(src, dst):
             if pkt.dts is not None:
                 pkt.stream = out
                 o.mux(pkt)
+
+
+@pytest.fixture
+def load_bench():
+    """A function loading bench/<name>.py as a module (benches are scripts, not a package)."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

@@ -115,42 +115,54 @@ def test_the_card_takes_shift_figures_of_this_model_only(bundled):
     assert "| faster | speed 31-35 m/s | 0.50 | 0.75 |" in text
 
 
-def _bench(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "bench" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_detectability_judges_as_training_does_and_its_table_joins_the_card(bundled, tmp_path):
+def test_detectability_judges_as_training_does_and_its_table_joins_the_card(bundled, load_bench):
     """bench_detectability's shares found per speed band are exactly what `pipeline train`
     judged on the same split (same sequences, rules and predictions); its table enters the
     card of this model file only."""
     root, target = bundled
-    bench = _bench("bench_detectability")
+    bench = load_bench("bench_detectability")
     metrics = json.loads(layout.METRICS.at(target).read_text())
     result = bench.measure(target, root / "work" / "data", metrics["evaluated_split"])
     for kind in ("camera", "imu"):
         assert result["found"][kind] == metrics[kind]["found_by_speed"]
+        assert result["found_by_road"][kind] == metrics[kind]["found_by_road"]
     n_true = metrics["camera"]["n_true_events"]
     assert sum(r["n"] for r in result["rows"]) == n_true == len(result["peaks"]["imu_raw"])
     other = {**result, "model_sha256": "0" * 64}
-    assert "Found by the speed" not in write_card(target, None, other).read_text()
+    assert "Which defects it finds" not in write_card(target, None, other).read_text()
     text = write_card(target, None, {**result, "model_sha256": file_sha256(layout.MODEL.at(target))}).read_text()
-    assert "Found by the speed they are crossed at" in text and "| pothole | 22-40 |" in text
+    assert "Which defects it finds, by crossing speed and road" in text and "| pothole | 22-40 |" in text
+    assert "| pothole | rough |" in text
 
 
-def test_peak_near_takes_the_largest_magnitude_within_the_window():
-    bench = _bench("bench_detectability")
+def test_peak_near_takes_the_largest_magnitude_within_the_window(load_bench):
+    bench = load_bench("bench_detectability")
     t = np.arange(0.0, 10.0, 0.05)
     x = np.where(np.abs(t - 3.0) < 1e-9, -4.0, 0.1) + np.where(np.abs(t - 6.0) < 1e-9, 2.0, 0.0)
     x[(t > 8.4) & (t < 8.6)] = np.nan
     got = bench.peak_near(t, x, np.array([3.4, 3.6, 6.0, 8.5]), half_s=0.45)
     np.testing.assert_allclose(got[:3], [4.0, 0.1, 2.1])
     assert got[3] == pytest.approx(0.1)  # NaN steps are skipped; the neighbours within 0.45 s remain
+
+
+def test_auc_counts_the_pairs_a_crossing_wins_and_half_the_ties(load_bench):
+    bench = load_bench("bench_detectability")
+    assert bench.auc([3.0, 4.0], [1.0, 2.0]) == 1.0
+    assert bench.auc([1.0, 2.0], [3.0, 4.0]) == 0.0
+    assert bench.auc([2.0], [1.0, 2.0, 3.0, np.nan]) == pytest.approx(0.5)  # one win, one tie, one loss
+    assert bench.auc([np.nan], [1.0]) is None
+
+
+def test_quiet_times_keep_clear_of_every_step_that_is_not_smooth(load_bench):
+    bench = load_bench("bench_detectability")
+    t = np.arange(0.0, 20.0, 0.05)
+    y = np.full(t.size, bench.SMOOTH)
+    y[(t >= 8.0) & (t < 8.2)] = layout.CLASSES.index("pothole")
+    got = bench.quiet_times(t, y, quiet_s=1.5, every_s=0.5)
+    assert got.min() >= 1.5 - 1e-9 and got.max() <= t[-1] - 1.5 + 1e-9  # the whole span lies inside the drive
+    assert not ((got > 8.0 - 1.5 - 1e-9) & (got < 8.15 + 1.5 + 1e-9)).any()
+    assert np.allclose(np.diff(got[got < 6.0]), 0.5)
+    assert (got > 10.0).any() and (got < 6.0).any()
 
 
 def test_score_without_model_uses_the_bundled_one(bundled, monkeypatch, tmp_path, capsys):

@@ -396,3 +396,44 @@ def test_found_by_speed_counts_class_blind_matches_in_each_band():
     assert [(r["label"], r["n"], r["found"]) for r in edge] == [("bump", 1, 0.0), ("bump", 1, 1.0),
                                                                   ("pothole", 3, 0.0), ("pothole", 0, None)]
     assert "found_by_speed" not in judge(steps, events, truth.drop(columns="speed_mps"))
+
+
+def test_found_by_road_splits_the_same_matches_by_the_road_under_the_crossing():
+    from pipeline.judge import judge
+
+    truth = pd.DataFrame({"drive_id": ["a"] * 4, "label": ["bump", "pothole", "pothole", "bump"],
+                          "t_front": [2.0, 6.0, 10.0, 14.0], "severity_cm": [5.0, 6.0, 4.0, 5.0],
+                          "road": ["smooth", "rough", "rough", "rough"]})
+    events = pd.DataFrame({"drive_id": ["a"] * 2, "label": ["pothole", "bump"], "t_s": [2.1, 6.2],
+                           "start_s": [2.0, 6.1], "end_s": [2.2, 6.3], "confidence": 0.9,
+                           "severity_cm": 5.0, "iri_m_km": np.nan})
+    steps = pd.DataFrame({"drive_id": "a", "t": np.arange(0.025, 16.0, 0.05), "true": "smooth", "pred": "smooth",
+                          "iri_true": np.nan, "iri_m_km": np.nan})
+    got = {(r["label"], r["road"]): (r["n"], r["found"]) for r in judge(steps, events, truth)["found_by_road"]}
+    assert got == {("bump", "smooth"): (1, 1.0), ("bump", "rough"): (1, 0.0),
+                   ("pothole", "smooth"): (0, None), ("pothole", "rough"): (2, 0.5)}
+
+
+def test_true_defects_place_each_crossing_on_the_road_the_step_labels_give_it(tmp_path):
+    """A defect inside a rough stretch's [t_front, t_rear_end) is on rough road; one before it,
+    or after its end, on smooth road; speed_mps is the truth's speed at the crossing."""
+    from pipeline import layout
+    from pipeline.sequences import true_defects
+
+    class Fake:
+        root = tmp_path
+
+        def events(self, did):
+            return pd.DataFrame({"label": ["bump", "rough", "pothole", "pothole"],
+                                 "kind": ["hump", "iso", "pothole", "pothole"],
+                                 "t_front": [1.0, 3.0, 4.0, 9.0], "t_rear": [1.2, 3.2, 4.2, 9.2],
+                                 "t_rear_end": [np.nan, 8.0, np.nan, np.nan], "amplitude_m": [0.05, 0.0, 0.04, 0.06]})
+
+    t = np.arange(0.0, 12.0, 0.01)
+    truth = pd.DataFrame({c: np.zeros(t.size) for c, _ in layout.TRUTH.columns}).assign(
+        t=t, frame=np.arange(t.size), x=10.0 * t, speed=5.0 + t)
+    layout.TRUTH.write(truth, tmp_path, {}, drive_id="d")
+    got = true_defects(Fake(), ["d"])
+    assert got.label.tolist() == ["bump", "pothole", "pothole"]
+    assert got.road.tolist() == ["smooth", "rough", "smooth"]
+    np.testing.assert_allclose(got.speed_mps, [6.0, 9.0, 14.0], atol=1e-6)
