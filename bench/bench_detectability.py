@@ -12,10 +12,12 @@ the camera's, the IMU's in the band the models read (the card's ``imu_band_hz``)
 IMU's (its own rate, gravity removed), which shows where the jolt's energy lies. And,
 whatever the model makes of it, how well the signal alone tells a crossing from smooth road:
 the AUC of the camera's (and the IMU's) peak |a_z| at the true crossings on smooth road
-against the same peak at times on truly smooth road (every step within QUIET_S of it
-smooth), the chance that a crossing's peak is the larger. Found shares are also given by the
+against the same peak at times on truly smooth road driven in the same band of speed (every
+step within QUIET_S of it smooth, no rear axle crossing that close), the chance that a
+crossing's peak is the larger. Found shares are also given by the
 road under the crossing (smooth, or a rough stretch). Prints a table, writes bench/results/detectability.json and
-.png; with the bundled model (all of its test split), its CARD.md gains the table.
+.png; with the bundled model on the test split of its own training dataset, its CARD.md gains
+the table.
 """
 
 from __future__ import annotations
@@ -53,17 +55,27 @@ def peak_near(t: np.ndarray, x: np.ndarray, at: np.ndarray, half_s: float = EVEN
     return out
 
 
-def quiet_times(t: np.ndarray, y: np.ndarray, quiet_s: float = QUIET_S,
+def quiet_times(t: np.ndarray, y: np.ndarray, avoid: np.ndarray | None = None, quiet_s: float = QUIET_S,
                 every_s: float = QUIET_EVERY_S) -> np.ndarray:
     """Step times (s; ``t`` evenly spaced) at which every step within ``quiet_s`` is truly
-    smooth (``y``: class index per step), one per ``every_s`` at most."""
+    smooth (``y``: class index per step) and no time of ``avoid`` (s; the rear-axle crossings,
+    which the step labels leave smooth) lies that close, one per ``every_s`` at most."""
     dt = float(np.median(np.diff(t)))
     half = int(round(quiet_s / dt))
     other = np.convolve((np.asarray(y) != SMOOTH).astype(float), np.ones(2 * half + 1), mode="same") > 0
+    avoid = np.asarray([] if avoid is None else avoid, dtype=float)
+    avoid = avoid[np.isfinite(avoid)]
+    if avoid.size:
+        other |= (np.abs(t[:, None] - avoid[None, :]) <= quiet_s).any(axis=1)
     ok = ~other
     ok[:half], ok[len(ok) - half:] = False, False  # a reference needs the whole span inside the drive
     idx = np.flatnonzero(ok)
     return t[idx[::max(1, int(round(every_s / dt)))]] if idx.size else np.array([])
+
+
+def finite_or_none(x: np.ndarray) -> list:
+    """``x`` as a JSON-able list, None where not finite (JSON has no NaN)."""
+    return [float(v) if np.isfinite(v) else None for v in np.asarray(x, dtype=float)]
 
 
 def auc(pos, neg) -> float | None:
@@ -93,8 +105,10 @@ def measure(model_dir: Path, data: Path, split: str) -> dict:
     if not ids:
         raise InputError(f"{data}: no drives in split {split!r}")
     truth = true_defects(ds, ids)
-    result = {"data": str(Path(data).resolve()), "split": split, "n_drives": len(ids), "found": {}, "found_by_road": {},
-              "peaks": {}, "smooth_peaks": {}}
+    result = {"data": str(Path(data).resolve()), "split": split, "n_drives": len(ids), "quiet_s": QUIET_S,
+              "found": {}, "found_by_road": {}, "peaks": {}, "smooth_peaks": {}}
+    by_drive = {did: truth[truth.drive_id == did] for did in ids}
+    quiet, quiet_speed = {}, []  # each drive's smooth-road reference times, and the car's speed at them
     for kind, file in KINDS.items():
         net, norm, payload = checkpoint.load(file.at(model_dir))
         card = ModelCard.from_dict(payload["card"], file.at(model_dir))
@@ -107,21 +121,25 @@ def measure(model_dir: Path, data: Path, split: str) -> dict:
                   truth)
         result["found"][kind] = m["found_by_speed"]
         result["found_by_road"][kind] = m["found_by_road"]
-        peaks = np.concatenate([peak_near(s.t.to_numpy(), s.a_z.to_numpy(dtype=float),
-                                          truth.t_front[truth.drive_id == s.drive_id.iloc[0]].to_numpy())
-                                for s in seqs])
-        result["peaks"][kind] = peaks.tolist()
-        result["smooth_peaks"][kind] = np.concatenate([
-            peak_near(s.t.to_numpy(), s.a_z.to_numpy(dtype=float), quiet_times(s.t.to_numpy(), s.y_all.to_numpy()))
-            for s in seqs]).tolist()
+        if not quiet:  # the same steps and labels for every kind
+            for did, seq in zip(ids, seqs, strict=True):
+                quiet[did] = quiet_times(seq.t.to_numpy(), seq.y_all.to_numpy(), by_drive[did].t_rear.to_numpy())
+                odo = layout.TRUTH.read(ds.root, columns=["t", "speed"], drive_id=did)
+                quiet_speed.append(np.interp(quiet[did], odo.t, odo.speed))
+        a_z = {did: (seq.t.to_numpy(), seq.a_z.to_numpy(dtype=float)) for did, seq in zip(ids, seqs, strict=True)}
+        result["peaks"][kind] = finite_or_none(np.concatenate(
+            [peak_near(*a_z[did], by_drive[did].t_front.to_numpy()) for did in ids]))
+        result["smooth_peaks"][kind] = finite_or_none(np.concatenate([peak_near(*a_z[did], quiet[did]) for did in ids]))
+    result["smooth_speed_mps"] = np.concatenate(quiet_speed).tolist()
     raw = []
     for did in ids:
         imu = layout.IMU.read(ds.root, columns=["t", "cam_acc_z"], drive_id=did)
         acc = imu.cam_acc_z.to_numpy(dtype=float)
-        raw.append(peak_near(imu.t.to_numpy(), acc - np.median(acc), truth.t_front[truth.drive_id == did].to_numpy()))
-    result["peaks"]["imu_raw"] = np.concatenate(raw).tolist()
-    result["truth"] = {"label": truth.label.tolist(), "speed_mps": truth.speed_mps.round(3).tolist(),
+        raw.append(peak_near(imu.t.to_numpy(), acc - np.median(acc), by_drive[did].t_front.to_numpy()))
+    result["peaks"]["imu_raw"] = finite_or_none(np.concatenate(raw))
+    result["truth"] = {"label": truth.label.tolist(), "speed_mps": truth.speed_mps.tolist(),
                        "road": truth.road.tolist()}
+    result["own_dataset"] = ds.info.identity == card.training_data.identity
     result["band_hz"] = list(card.imu_band_hz)
     result["rows"] = table_rows(result)
     return result
@@ -131,7 +149,8 @@ def table_rows(result: dict) -> list[dict]:
     """Per class and band of crossing speed: label, lo_mps, hi_mps, n, the share found by the
     camera and by the IMU model, the median peak |a_z| (m/s^2) of the camera, the IMU in
     the models' band and the raw IMU, and the camera's and the IMU's AUC of the crossings on
-    smooth road (n_on_smooth) against smooth road (None where no defect)."""
+    smooth road (n_on_smooth) against smooth road in the same band (None where either is
+    empty)."""
     label = np.array(result["truth"]["label"])
     speed = np.array(result["truth"]["speed_mps"])
     road = np.array(result["truth"]["road"])
@@ -144,10 +163,13 @@ def table_rows(result: dict) -> list[dict]:
             v = np.array(peaks, dtype=float)[sel]
             v = v[np.isfinite(v)]
             row[f"{source}_peak"] = float(np.median(v)) if v.size else None
-        on_smooth = sel & (road == "smooth")  # a crossing on a rough stretch also carries the roughness
+        on_smooth = sel & (road == layout.SMOOTH)  # a crossing on a rough stretch also carries the roughness
         row["n_on_smooth"] = int(on_smooth.sum())
+        quiet_speed = np.array(result["smooth_speed_mps"], dtype=float)
+        same_band = (quiet_speed >= found["lo_mps"]) & (quiet_speed < found["hi_mps"])  # road noise grows with speed
         for kind, neg in result["smooth_peaks"].items():
-            row[f"{kind}_auc"] = auc(np.array(result["peaks"][kind], dtype=float)[on_smooth], neg)
+            row[f"{kind}_auc"] = auc(np.array(result["peaks"][kind], dtype=float)[on_smooth],
+                                     np.array(neg, dtype=float)[same_band])
         rows.append(row)
     return rows
 
@@ -168,6 +190,7 @@ def print_table(result: dict) -> None:
         print(f"{cam['label']:>8} on {cam['road']} road: {cam['n']} true, camera found {cell(cam['found'], '.0%')}, "
               f"IMU found {cell(imu['found'], '.0%')}")
     for kind, v in result["smooth_peaks"].items():
+        v = np.array(v, dtype=float)
         print(f"smooth road, {kind}: peak |a_z| median {np.nanmedian(v):.2f}, p95 {np.nanpercentile(v, 95):.2f} m/s^2 "
               f"({np.isfinite(v).sum()} times)")
 
@@ -203,8 +226,8 @@ def plot(result: dict, path: Path) -> None:
     axes[1].set(title=f"Median peak |a_z| at the crossing\n(camera and IMU in the models' {lo:g}-{hi:g} Hz; raw IMU)",
                 ylabel="m/s²", yscale="log")
     axes[2].axhline(0.5, color="k", lw=0.8, ls=":", label="chance")
-    axes[2].set(title=f"Peak |a_z|: crossings on smooth road against smooth road\n(AUC; smooth: {QUIET_S:g} s "
-                "clear of anything else)", ylabel="AUC", ylim=(0.4, 1.02))
+    axes[2].set(title=f"Crossings on smooth road against smooth road\n(AUC of the peak |a_z|, same speed band, "
+                f"{result['quiet_s']:g} s clear)", ylabel="AUC", ylim=(0.4, 1.02))
     for ax in axes:
         ax.set_xticks(x, [f"{lo:g}-{hi:g}" for lo, hi in bands])
         ax.set_xlabel("speed at the crossing (m/s)")
@@ -239,7 +262,7 @@ def main() -> None:
     atomic_write_text(args.out, json.dumps(result))
     plot(result, args.out.with_suffix(".png"))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
-    if args.model.resolve() == layout.BUNDLED_MODEL_DIR.resolve() and args.split == "test":
+    if args.model.resolve() == layout.BUNDLED_MODEL_DIR.resolve() and args.split == "test" and result["own_dataset"]:
         shift = matching_result(ROOT / "bench/results/shift.json", result["model_sha256"])
         print(f"updated {write_card(layout.BUNDLED_MODEL_DIR, shift, result)}")
 

@@ -4,17 +4,20 @@ every k-th frame bring it back?
     python bench/bench_frame_step.py --data runs/fresh/data [--fps 30 60] [--steps 1 2 4]
         [--drives N] [--workers 2]
 
-A lossy encoder spends few bits on the small change between two frames of a fast camera: it
-copies blocks, and the road moves less in the decoded video than it did. For the drives of a
+The hypothesis: a lossy encoder spends few bits on the small change between two frames of a
+fast camera, copies blocks, and the road moves less in the decoded video than it did, so a
+step over several frames would show more of it. For the drives of a
 dataset at each frame rate of ``--fps``, the estimator (the default method and MotionConfig)
 reads every k-th frame of the video, for each k of ``--steps``, in the same run: the video at
 fps / k. Per drive and k: the camera's speed error (median over pairs of camera speed /
 true speed - 1, the forward step of the road-plane fit; pairs under 1 m/s true left out), the
 r of its a_z against the camera-mount IMU (0.5-8 Hz, features.fidelity; a_z through the
-dataset's fitted calibration when it has one, the default otherwise) and the median share of
-inliers. Prints a table per frame rate, H.264 CRF band and k; writes
-bench/results/frame_step.json and .png. It tests one explanation of the speed the camera
-loses on lossy video; the pipeline itself reads consecutive frames.
+dataset's fitted calibration when it has one, fitted on every frame, the default otherwise)
+and the median share of inliers. The fit keeps its settings in px (``huber_px``), so as the
+motion between the frames read grows with k, fewer points count as inliers. Prints a table
+per frame rate, H.264 CRF band and k; writes bench/results/frame_step.json and .png. It
+tests one explanation of the speed the camera loses on lossy video; the pipeline itself
+reads consecutive frames.
 """
 
 from __future__ import annotations
@@ -144,6 +147,8 @@ def main() -> None:
         ds = Dataset.open(args.data)
         if any(k < 1 for k in args.steps):
             raise InputError(f"--steps: {args.steps}: each must be at least 1")
+        if args.drives is not None and args.drives < 1:
+            raise InputError(f"--drives: {args.drives}: must be at least 1")
         ids = []
         for fps in args.fps:
             at = ds.drives[np.isclose(ds.drives.fps.astype(float), fps)].drive_id.tolist()

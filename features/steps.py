@@ -123,6 +123,14 @@ def imu_steps(imu: pd.DataFrame, odometry: pd.DataFrame, duration_s: float,
                          "speed": to_steps(t_steps, odometry.t.to_numpy(float), odometry.speed.to_numpy(float))})
 
 
+def rough_span(t: np.ndarray, t_front: float, t_rear_end: float, duration_s: float) -> np.ndarray:
+    """Bool per time in ``t`` (s): inside a rough stretch, from its front axle's entry to its
+    rear axle's exit [t_front, t_rear_end), or to the drive's end ``duration_s`` where the
+    rear axle never leaves it (t_rear_end NaN)."""
+    end = t_rear_end if np.isfinite(t_rear_end) else duration_s
+    return (np.asarray(t, float) >= t_front) & (np.asarray(t, float) < end)
+
+
 def step_labels(t_steps: np.ndarray, events: pd.DataFrame, segments: pd.DataFrame, truth: pd.DataFrame,
                 classes: tuple[str, ...], duration_s: float) -> pd.DataFrame:
     """``y`` (class index), ``severity_cm`` (cm, at defect steps; NaN elsewhere) and
@@ -137,8 +145,7 @@ def step_labels(t_steps: np.ndarray, events: pd.DataFrame, segments: pd.DataFram
     for seg in segments.itertuples():
         iri[(x >= seg.x_start) & (x < seg.x_end)] = seg.iri
     for ev in events[events.label == "rough"].itertuples():
-        end = ev.t_rear_end if np.isfinite(ev.t_rear_end) else duration_s
-        on = (t_steps >= ev.t_front) & (t_steps < end)
+        on = rough_span(t_steps, ev.t_front, ev.t_rear_end, duration_s)
         y[on] = rough
         if np.isfinite(ev.iri):  # the stretch's own IRI: the axles, not the body origin, bound it
             iri[on] = ev.iri

@@ -196,7 +196,8 @@ def write_card(model_dir: Path, shift: dict | None = None, found: dict | None = 
         lines += ["## Under shift", "", "Not measured for this model file yet: run `python bench/bench_shift.py`.", ""]
     if found and found.get("model_sha256") == sha:
         lines += ["## Which defects it finds, by crossing speed and road (`python bench/bench_detectability.py`, "
-                  f"{found['split']} split)", "", found_table(found), "", FOUND_NOTE, ""]
+                  f"{found['split']} split)", "", found_table(found), "",
+                  FOUND_NOTE.format(quiet_s=found.get("quiet_s", 1.5)), ""]
     lines += ["## Known limits", "", *[f"- {x}" for x in (*false_alarm_limit(metrics), *KNOWN_LIMITS)], ""]
     path = layout.BUNDLED_CARD.at(model_dir)
     atomic_write_text(path, "\n".join(lines))
@@ -225,6 +226,10 @@ KNOWN_LIMITS = (
     "error (answering every defect with the median): pothole depths have followed the truth barely or not at "
     "all, bump heights roughly.",
     "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",
+    "A short pothole crossed fast (above about 15 m/s) barely moves the body, and the camera reads the body's "
+    "motion: few such potholes are found, and defects on a rough stretch are found less often than on smooth "
+    "road. `python bench/bench_detectability.py` gives the shares for a model file; a survey for potholes is "
+    "best driven slowly.",
 )
 
 
@@ -235,9 +240,9 @@ FOUND_NOTE = (
     "fraction of the IMU's in the same band, the jolt moves the body by only millimetres, near what the flow "
     "on the road band resolves, and much of its energy lies above the band (the raw IMU's peak): a detector "
     "on the camera's motion finds few such defects, and a survey driven slower finds more. AUC: the chance "
-    "that the peak at a true crossing on smooth road exceeds the peak at a time on truly smooth road (every "
-    "step within 1.5 s smooth), whatever the model makes of it: 0.5 is no better than chance, 1 a clean "
-    "separation.")
+    "that the peak at a true crossing on smooth road exceeds the peak at a time on truly smooth road driven in "
+    "the same speed band (every step within {quiet_s:g} s smooth, no rear axle that close), whatever the model "
+    "makes of it: 0.5 is no better than chance, 1 a clean separation.")
 
 
 def found_table(found: dict) -> str:

@@ -29,8 +29,9 @@ from pipeline import layout
 
 EVENT_TOLERANCE_S = 0.5
 BLIND = "defect"  # every defect class as one, for class-blind event metrics
-#: Bands of the car's speed (m/s) at the front-axle crossing that ``found_by_speed`` splits by.
-SPEED_BANDS_MPS = (0.0, 8.0, 15.0, 22.0, 40.0)
+#: Bands of the car's speed (m/s) at the front-axle crossing that ``found_by_speed`` splits by;
+#: the last reaches 70 m/s, beyond any road vehicle's speed.
+SPEED_BANDS_MPS = (0.0, 8.0, 15.0, 22.0, 70.0)
 
 
 def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dict:
@@ -38,7 +39,8 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
 
     steps: drive_id, t, true (a class, or None where the labels ignore the step), pred (a
     class or ``unknown``), iri_true and iri_m_km (m/km); events: drive_id and
-    layout.EVENT_COLUMNS; truth: drive_id, label, t_front, severity_cm."""
+    layout.EVENT_COLUMNS; truth: drive_id, label, t_front, severity_cm, and optionally
+    speed_mps and road (sequences.true_defects) for found_by_speed and found_by_road."""
     events = events.reset_index(drop=True)
     defects = events[events.label.isin(layout.DEFECTS)].reset_index(drop=True)
     truth = truth.reset_index(drop=True)
@@ -87,7 +89,7 @@ def found_by_road(truth: pd.DataFrame, found: set[int]) -> list[dict]:
     and found (the share of those true defects whose index is in ``found``; None without any)."""
     rows = []
     for label in layout.DEFECTS:
-        for road in ("smooth", "rough"):
+        for road in (layout.SMOOTH, layout.ROUGH):
             idx = truth.index[(truth.label.to_numpy() == label) & (truth.road.to_numpy() == road)]
             rows.append({"label": label, "road": road, "n": int(len(idx)),
                          "found": float(np.mean([i in found for i in idx])) if len(idx) else None})

@@ -34,6 +34,7 @@ from pipeline.io import InputError, read_parquet, write_parquet
 #: The dataset layout's version: a reader refuses another major version.
 DATASET_FORMAT = "2.0"
 CLASSES = ("smooth", "rough", "bump", "pothole")
+SMOOTH, ROUGH = CLASSES[:2]  # the road classes: what lies under a defect (pipeline.judge.found_by_road)
 #: Event labels in ``events.parquet``; every one but smooth (smooth is the absence of events).
 EVENT_LABELS = CLASSES[1:]
 DEFECTS = DEFECT_LABELS

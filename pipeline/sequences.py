@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from features.quality import QualityConfig, mask_unusable
-from features.steps import camera_steps, imu_steps, mark_unusable, step_labels
+from features.steps import camera_steps, imu_steps, mark_unusable, rough_span, step_labels
 from pipeline import layout
 from pipeline.dataset import Dataset
 
@@ -59,11 +59,11 @@ def true_defects(ds: Dataset, ids: list[str]) -> pd.DataFrame:
         everything = ds.events(did)
         ev = everything[everything.label.isin(layout.DEFECTS) & np.isfinite(everything.t_front)]
         truth = layout.TRUTH.read(ds.root, columns=["t", "speed"], drive_id=did)
-        rough = everything[everything.label == "rough"]
-        start = rough.t_front.to_numpy(float)
-        end = np.where(np.isfinite(rough.t_rear_end), rough.t_rear_end, np.inf)
-        t = ev.t_front.to_numpy(float)[:, None]
-        road = np.where(((t >= start) & (t < end)).any(axis=1), "rough", "smooth")
+        duration = float(ds.row(did).duration_s)
+        on_rough = np.zeros(len(ev), bool)
+        for r in everything[everything.label == layout.ROUGH].itertuples():
+            on_rough |= rough_span(ev.t_front.to_numpy(float), r.t_front, r.t_rear_end, duration)
+        road = np.where(on_rough, layout.ROUGH, layout.SMOOTH)
         rows.append(pd.DataFrame({"drive_id": did, "label": ev.label, "kind": ev.kind, "t_front": ev.t_front,
                                   "t_rear": ev.t_rear, "severity_cm": 100.0 * ev.amplitude_m,
                                   "speed_mps": np.interp(ev.t_front, truth.t, truth.speed), "road": road}))

@@ -128,10 +128,12 @@ def test_detectability_judges_as_training_does_and_its_table_joins_the_card(bund
         assert result["found_by_road"][kind] == metrics[kind]["found_by_road"]
     n_true = metrics["camera"]["n_true_events"]
     assert sum(r["n"] for r in result["rows"]) == n_true == len(result["peaks"]["imu_raw"])
+    assert len(result["smooth_peaks"]["camera"]) == len(result["smooth_speed_mps"]) > 0
+    assert result["own_dataset"]
     other = {**result, "model_sha256": "0" * 64}
     assert "Which defects it finds" not in write_card(target, None, other).read_text()
     text = write_card(target, None, {**result, "model_sha256": file_sha256(layout.MODEL.at(target))}).read_text()
-    assert "Which defects it finds, by crossing speed and road" in text and "| pothole | 22-40 |" in text
+    assert "Which defects it finds, by crossing speed and road" in text and "| pothole | 22-70 |" in text
     assert "| pothole | rough |" in text
 
 
@@ -163,6 +165,10 @@ def test_quiet_times_keep_clear_of_every_step_that_is_not_smooth(load_bench):
     assert not ((got > 8.0 - 1.5 - 1e-9) & (got < 8.15 + 1.5 + 1e-9)).any()
     assert np.allclose(np.diff(got[got < 6.0]), 0.5)
     assert (got > 10.0).any() and (got < 6.0).any()
+    # A rear-axle crossing, smooth in the step labels, keeps the references as far away.
+    rear = bench.quiet_times(t, y, avoid=np.array([14.0, np.nan]), quiet_s=1.5, every_s=0.5)
+    assert not (np.abs(rear - 14.0) <= 1.5).any() and (rear > 16.0).any()
+    np.testing.assert_allclose(rear[rear < 12.0], got[got < 12.0])
 
 
 def test_score_without_model_uses_the_bundled_one(bundled, monkeypatch, tmp_path, capsys):

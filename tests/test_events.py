@@ -374,7 +374,7 @@ def test_event_counts_match_each_drive_as_judge_does():
 
 def test_found_by_speed_counts_class_blind_matches_in_each_band():
     """A pothole reported as a bump is found; a band without a defect of the class has no
-    share (None), not 0 %; the last band's upper edge is open to nothing beyond it."""
+    share (None), not 0 %; a speed exactly at a band's edge belongs to the band above it."""
     from pipeline.judge import found_by_speed, judge
 
     truth = pd.DataFrame({"drive_id": ["a"] * 5, "label": ["bump", "pothole", "pothole", "pothole", "bump"],
@@ -415,8 +415,9 @@ def test_found_by_road_splits_the_same_matches_by_the_road_under_the_crossing():
 
 
 def test_true_defects_place_each_crossing_on_the_road_the_step_labels_give_it(tmp_path):
-    """A defect inside a rough stretch's [t_front, t_rear_end) is on rough road; one before it,
-    or after its end, on smooth road; speed_mps is the truth's speed at the crossing."""
+    """A defect inside a rough stretch's [t_front, t_rear_end) is on rough road, one at its exit
+    or before it on smooth road, and a stretch the rear axle never leaves runs to the drive's
+    end; speed_mps is the truth's speed at the crossing."""
     from pipeline import layout
     from pipeline.sequences import true_defects
 
@@ -424,16 +425,21 @@ def test_true_defects_place_each_crossing_on_the_road_the_step_labels_give_it(tm
         root = tmp_path
 
         def events(self, did):
-            return pd.DataFrame({"label": ["bump", "rough", "pothole", "pothole"],
-                                 "kind": ["hump", "iso", "pothole", "pothole"],
-                                 "t_front": [1.0, 3.0, 4.0, 9.0], "t_rear": [1.2, 3.2, 4.2, 9.2],
-                                 "t_rear_end": [np.nan, 8.0, np.nan, np.nan], "amplitude_m": [0.05, 0.0, 0.04, 0.06]})
+            return pd.DataFrame({"label": ["bump", "rough", "pothole", "pothole", "rough", "bump"],
+                                 "kind": ["hump", "iso", "pothole", "pothole", "iso", "hump"],
+                                 "t_front": [1.0, 3.0, 3.0, 8.0, 10.0, 11.0],
+                                 "t_rear": [1.2, 3.2, 3.2, 8.2, 10.2, 11.2],
+                                 "t_rear_end": [np.nan, 8.0, np.nan, np.nan, np.nan, np.nan],
+                                 "amplitude_m": [0.05, 0.0, 0.04, 0.06, 0.0, 0.05]})
+
+        def row(self, did):
+            return pd.Series({"duration_s": 12.0})
 
     t = np.arange(0.0, 12.0, 0.01)
     truth = pd.DataFrame({c: np.zeros(t.size) for c, _ in layout.TRUTH.columns}).assign(
         t=t, frame=np.arange(t.size), x=10.0 * t, speed=5.0 + t)
     layout.TRUTH.write(truth, tmp_path, {}, drive_id="d")
     got = true_defects(Fake(), ["d"])
-    assert got.label.tolist() == ["bump", "pothole", "pothole"]
-    assert got.road.tolist() == ["smooth", "rough", "smooth"]
-    np.testing.assert_allclose(got.speed_mps, [6.0, 9.0, 14.0], atol=1e-6)
+    assert got.label.tolist() == ["bump", "pothole", "pothole", "bump"]
+    assert got.road.tolist() == ["smooth", "rough", "smooth", "rough"]
+    np.testing.assert_allclose(got.speed_mps, [6.0, 8.0, 13.0, 16.0], atol=1e-6)
