@@ -62,6 +62,8 @@ def quiet_times(t: np.ndarray, y: np.ndarray, avoid: np.ndarray | None = None, q
     which the step labels leave smooth) lies that close, one per ``every_s`` at most."""
     dt = float(np.median(np.diff(t)))
     half = int(round(quiet_s / dt))
+    if len(t) <= 2 * half:  # a drive too short to hold one reference span
+        return np.array([])
     other = np.convolve((np.asarray(y) != SMOOTH).astype(float), np.ones(2 * half + 1), mode="same") > 0
     avoid = np.asarray([] if avoid is None else avoid, dtype=float)
     avoid = avoid[np.isfinite(avoid)]
