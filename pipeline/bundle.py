@@ -163,8 +163,9 @@ def matching_result(path: Path, sha256: str) -> dict | None:
 def write_card(model_dir: Path, shift: dict | None = None, found: dict | None = None) -> Path:
     """CARD.md of an installed model: its training data (recipe and hash), its figures on
     held-out drives of its own distribution, per shift (``shift``: bench_shift's JSON), by
-    crossing speed (``found``: bench_detectability's JSON; each used only if it judged this
-    very model file) and its known limits."""
+    crossing speed (``found``: bench_detectability's JSON, used only from the test split of the
+    model's own training dataset; each used only if it judged this very model file) and its
+    known limits."""
     metrics = json.loads(layout.METRICS.at(model_dir).read_text())
     from models import checkpoint
 
@@ -194,7 +195,7 @@ def write_card(model_dir: Path, shift: dict | None = None, found: dict | None = 
                   shift_table(shift), ""]
     else:
         lines += ["## Under shift", "", "Not measured for this model file yet: run `python bench/bench_shift.py`.", ""]
-    if found and found.get("model_sha256") == sha:
+    if found and found.get("model_sha256") == sha and found.get("own_dataset") and found.get("split") == "test":
         lines += ["## Which defects it finds, by crossing speed and road (`python bench/bench_detectability.py`, "
                   f"{found['split']} split)", "", found_table(found), "",
                   FOUND_NOTE.format(quiet_s=found.get("quiet_s", 1.5)), ""]

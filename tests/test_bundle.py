@@ -132,6 +132,9 @@ def test_detectability_judges_as_training_does_and_its_table_joins_the_card(bund
     assert result["own_dataset"]
     other = {**result, "model_sha256": "0" * 64}
     assert "Which defects it finds" not in write_card(target, None, other).read_text()
+    mine = {**result, "model_sha256": file_sha256(layout.MODEL.at(target))}
+    for elsewhere in ({"own_dataset": False}, {"split": "val"}):  # another dataset's drives, or not the test split
+        assert "Which defects it finds" not in write_card(target, None, {**mine, **elsewhere}).read_text()
     text = write_card(target, None, {**result, "model_sha256": file_sha256(layout.MODEL.at(target))}).read_text()
     assert "Which defects it finds, by crossing speed and road" in text and "| pothole | 22-70 |" in text
     assert "| pothole | rough |" in text
