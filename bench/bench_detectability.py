@@ -156,22 +156,22 @@ def table_rows(result: dict) -> list[dict]:
     label = np.array(result["truth"]["label"])
     speed = np.array(result["truth"]["speed_mps"])
     road = np.array(result["truth"]["road"])
+    peaks = {source: np.array(v, dtype=float) for source, v in result["peaks"].items()}
+    smooth_peaks = {kind: np.array(v, dtype=float) for kind, v in result["smooth_peaks"].items()}
+    quiet_speed = np.array(result["smooth_speed_mps"], dtype=float)
     rows = []
     for i, found in enumerate(result["found"]["camera"]):
         sel = (label == found["label"]) & (speed >= found["lo_mps"]) & (speed < found["hi_mps"])
         row = {k: found[k] for k in ("label", "lo_mps", "hi_mps", "n")}
         row |= {"camera_found": found["found"], "imu_found": result["found"]["imu"][i]["found"]}
-        for source, peaks in result["peaks"].items():
-            v = np.array(peaks, dtype=float)[sel]
-            v = v[np.isfinite(v)]
+        for source, v in peaks.items():
+            v = v[sel][np.isfinite(v[sel])]
             row[f"{source}_peak"] = float(np.median(v)) if v.size else None
         on_smooth = sel & (road == layout.SMOOTH)  # a crossing on a rough stretch also carries the roughness
         row["n_on_smooth"] = int(on_smooth.sum())
-        quiet_speed = np.array(result["smooth_speed_mps"], dtype=float)
         same_band = (quiet_speed >= found["lo_mps"]) & (quiet_speed < found["hi_mps"])  # road noise grows with speed
-        for kind, neg in result["smooth_peaks"].items():
-            row[f"{kind}_auc"] = auc(np.array(result["peaks"][kind], dtype=float)[on_smooth],
-                                     np.array(neg, dtype=float)[same_band])
+        for kind, neg in smooth_peaks.items():
+            row[f"{kind}_auc"] = auc(peaks[kind][on_smooth], neg[same_band])
         rows.append(row)
     return rows
 

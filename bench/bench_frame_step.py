@@ -93,12 +93,10 @@ def measure_drive(data: str, did: str, k: int) -> dict:
 def summarise(rows: pd.DataFrame) -> pd.DataFrame:
     """Per frame rate, CRF band and k: drives, median speed error, median r, median inliers."""
     rows = rows.assign(crf_band=pd.cut(rows.crf, CRF_BANDS, right=False).astype(str))
-    out = rows.groupby(["fps", "crf_band", "k"], observed=True).agg(
-        n=("drive_id", "size"), speed_error=("speed_error", "median"), r=("r", "median"),
-        inlier_frac=("inlier_frac", "median")).reset_index()
-    every = rows.groupby(["fps", "k"]).agg(n=("drive_id", "size"), speed_error=("speed_error", "median"),
-                                           r=("r", "median"), inlier_frac=("inlier_frac", "median")).reset_index()
-    return pd.concat([out, every.assign(crf_band="all")], ignore_index=True).sort_values(["fps", "crf_band", "k"])
+    figures = {"n": ("drive_id", "size"), **{c: (c, "median") for c in ("speed_error", "r", "inlier_frac")}}
+    out = rows.groupby(["fps", "crf_band", "k"], observed=True).agg(**figures).reset_index()
+    every = rows.groupby(["fps", "k"]).agg(**figures).reset_index().assign(crf_band="all")
+    return pd.concat([out, every], ignore_index=True).sort_values(["fps", "crf_band", "k"])
 
 
 def print_table(summary: pd.DataFrame) -> None:

@@ -75,25 +75,24 @@ def found_by_speed(truth: pd.DataFrame, found: set[int], bands: tuple[float, ...
     defects) and found (their share whose index is in ``found``; None without any). truth:
     label and speed_mps (m/s at t_front), indexed as ``found`` counts."""
     speed = truth.speed_mps.to_numpy(dtype=float)
-    rows = []
-    for label in layout.DEFECTS:
-        for lo, hi in zip(bands[:-1], bands[1:], strict=True):
-            idx = truth.index[(truth.label.to_numpy() == label) & (speed >= lo) & (speed < hi)]
-            rows.append({"label": label, "lo_mps": lo, "hi_mps": hi, "n": int(len(idx)),
-                         "found": float(np.mean([i in found for i in idx])) if len(idx) else None})
-    return rows
+    return [{"label": label, "lo_mps": lo, "hi_mps": hi,
+             **_share_found(truth, found, (truth.label.to_numpy() == label) & (speed >= lo) & (speed < hi))}
+            for label in layout.DEFECTS for lo, hi in zip(bands[:-1], bands[1:], strict=True)]
 
 
 def found_by_road(truth: pd.DataFrame, found: set[int]) -> list[dict]:
     """Per defect class and the road it lies on (truth.road: smooth or rough): label, road, n
     and found (the share of those true defects whose index is in ``found``; None without any)."""
-    rows = []
-    for label in layout.DEFECTS:
-        for road in (layout.SMOOTH, layout.ROUGH):
-            idx = truth.index[(truth.label.to_numpy() == label) & (truth.road.to_numpy() == road)]
-            rows.append({"label": label, "road": road, "n": int(len(idx)),
-                         "found": float(np.mean([i in found for i in idx])) if len(idx) else None})
-    return rows
+    return [{"label": label, "road": road,
+             **_share_found(truth, found, (truth.label.to_numpy() == label) & (truth.road.to_numpy() == road))}
+            for label in layout.DEFECTS for road in (layout.SMOOTH, layout.ROUGH)]
+
+
+def _share_found(truth: pd.DataFrame, found: set[int], mask: np.ndarray) -> dict:
+    """n, the true defects ``mask`` selects, and found, the share of them whose index is in
+    ``found`` (None without any)."""
+    idx = truth.index[mask]
+    return {"n": int(len(idx)), "found": float(np.mean([i in found for i in idx])) if len(idx) else None}
 
 
 def event_counts(events: pd.DataFrame, truth: pd.DataFrame, drive_ids: list[str]) -> np.ndarray:
