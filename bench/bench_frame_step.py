@@ -36,17 +36,16 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from features.extract import DEFAULT_METHOD, METHODS, intrinsics_for, working_frames, working_intrinsics  # noqa: E402
+from features.extract import DEFAULT_METHOD, METHODS, video_camera, working_frames  # noqa: E402
 from features.fidelity import fidelity  # noqa: E402
 from features.motion import Calibration, MotionConfig, acceleration  # noqa: E402
 from features.road_tracker import estimate_motion  # noqa: E402
-from features.video import probe  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
-from pipeline.evaluate import cell  # noqa: E402
-from pipeline.io import InputError, atomic_write_text, save_png  # noqa: E402
+from pipeline.evaluate import FACTORS, cell  # noqa: E402
+from pipeline.io import InputError, save_png, write_records_json  # noqa: E402
 
-CRF_BANDS = (0, 20, 26, 32, 60)  # H.264 CRF bands [lo, hi) of the table
+CRF_BANDS = FACTORS["crf"][1]  # H.264 CRF bands [lo, hi) of the table: evaluate's slices
 MIN_TRUE_SPEED_MPS = 1.0
 
 
@@ -67,10 +66,8 @@ def measure_drive(data: str, did: str, k: int) -> dict:
     """One drive read at every k-th frame (runs in a worker)."""
     ds = Dataset.open(Path(data))
     path = ds.video_path(did)
-    info = probe(path)
-    cam = intrinsics_for(info, ds.intrinsics(did), strict=True)
     cfg = MotionConfig()
-    pinhole = working_intrinsics(cam, cfg)
+    info, cam, pinhole = video_camera(path, ds.intrinsics(did), cfg)
     flow, _ = METHODS[DEFAULT_METHOD].make()
     fps = info.fps / k
     mount = ds.mount(did)
@@ -162,10 +159,8 @@ def main() -> None:
         rows = pd.DataFrame(list(done))
     summary = summarise(rows)
     print_table(summary)
-    result = {"data": str(args.data.resolve()), "steps": args.steps, "fps": args.fps,
-              "summary": json.loads(summary.to_json(orient="records")),
-              "drives": json.loads(rows.to_json(orient="records"))}
-    atomic_write_text(args.out, json.dumps(result, indent=1))
+    meta = {"data": str(args.data.resolve()), "steps": args.steps, "fps": args.fps}
+    write_records_json(args.out, meta, summary=summary, drives=rows)
     plot(summary, args.out.with_suffix(".png"))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
 

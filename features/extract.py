@@ -60,6 +60,15 @@ def get_method(name: str) -> Method:
     return METHODS[name]
 
 
+def video_camera(path, intrinsics: Intrinsics | None, cfg: MotionConfig,
+                 strict: bool = True) -> tuple[VideoInfo, Intrinsics, Intrinsics]:
+    """A video's ``probe`` info, its camera (``intrinsics_for``) and the pinhole the flow runs
+    on (``working_intrinsics``)."""
+    info = probe(path)
+    k = intrinsics_for(info, intrinsics, strict=strict)
+    return info, k, working_intrinsics(k, cfg)
+
+
 def intrinsics_for(info: VideoInfo, intrinsics: Intrinsics | None, fovy_deg: float = DEFAULT_FOVY_DEG,
                    strict: bool = True) -> Intrinsics:
     """The intrinsics to use for a video: the given ones, rescaled if the video is a

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import json
 import os
 import secrets
 import shutil
@@ -109,6 +110,13 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def write_records_json(path: Path, meta: dict, **tables: pd.DataFrame) -> None:
+    """``meta`` and each of ``tables`` as a list of row records (NaN as null) in one JSON file,
+    written atomically: a bench's results."""
+    records = {name: json.loads(table.to_json(orient="records")) for name, table in tables.items()}
+    atomic_write_text(path, json.dumps({**meta, **records}, indent=1))
 
 
 def write_parquet(df: pd.DataFrame, path: Path, schema: str, extra: dict[str, str] | None = None) -> None:
