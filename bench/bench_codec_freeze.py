@@ -6,7 +6,8 @@ still in the decoded frames, or did the codec take it out?
 For ``--pairs`` frame pairs of each drive, evenly spaced among those whose true speed is at
 least MIN_SPEED_MPS, a photometric scan that uses no optical flow. Both frames are blurred
 as the quality statistics are (features.quality.smooth). Pixels around the road band's grid
-points on the road itself (road_samples) are mapped into the second frame through the road
+points on the road itself (road_samples: the patches the tracker's own photometric check,
+features.road_tracker.PhotoCheck, correlates) are mapped into the second frame through the road
 plane's homography for a straight forward step of ratio x the true one (RATIOS), each also
 shifted by DY_PX rows (a pitch moves the band almost uniformly), and their gray levels are
 correlated with the first frame's. The ratio with the best correlation (over the shifts) is
@@ -34,7 +35,6 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 from features import quality  # noqa: E402
 from features.extract import DEFAULT_METHOD, video_camera, working_frames  # noqa: E402
 from features.motion import MotionConfig, RoadPlane  # noqa: E402
-from features.road_tracker import RoadBand, speed_hypothesis, through_homography  # noqa: E402
+from features.road_tracker import PhotoCheck, RoadBand, correlation, sample_gray, speed_hypothesis, through_homography  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.evaluate import FACTORS, cell  # noqa: E402
@@ -53,8 +53,6 @@ from pipeline.io import InputError, save_png, write_records_json  # noqa: E402
 
 RATIOS = np.round(np.arange(0.0, 1.51, 0.1), 2)  # forward step / true forward step, scanned
 DY_PX = (-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)  # rows: vertical shifts tried with each ratio (pitch)
-ROAD_HALF_WIDTH_M = 3.0  # m: grid points this close to the camera's line (laterally) are on the road
-PATCH_PX = 9  # px: the square of pixels sampled around each such point
 MIN_SPEED_MPS = 3.0  # pairs slower than this (true) are not sampled: a still band is then plausible
 FLAT_CORR = 0.002  # a pair whose correlation varies less than this over the scan is featureless
 STILL_RATIO = 0.5  # a supported (or read) speed under this share of the truth counts as still
@@ -62,30 +60,9 @@ CRF_BANDS = FACTORS["crf"][1]
 
 
 def road_samples(plane: RoadPlane) -> np.ndarray:
-    """(M, 2) px: PATCH_PX x PATCH_PX pixels around each road-band grid point whose ground
-    point lies within ROAD_HALF_WIDTH_M of the camera's line (kerbs and roadside are not on
-    the plane)."""
-    on = np.abs(plane.ground[:, 1]) < ROAD_HALF_WIDTH_M
-    half = PATCH_PX // 2
-    offsets = np.stack(np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1)), -1).reshape(-1, 2)
-    return (plane.points[on][:, None, :] + offsets[None]).reshape(-1, 2).astype(np.float32)
-
-
-def gray_at(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``img`` at ``pts`` (M, 2; x, y px)."""
-    pts = np.asarray(pts, dtype=np.float32)
-    width = 1024  # remap's maps are images, under 32767 px a side: M samples as rows of this many
-    padded = np.zeros((-(-len(pts) // width) * width, 2), np.float32)
-    padded[:len(pts)] = pts
-    grid = padded.reshape(-1, width, 2)
-    out = cv2.remap(img, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.ravel()[:len(pts)]
-
-
-def correlation(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
-    return float(np.dot(a, b)) / den if den > 0 else float("nan")
+    """(M, 2) px: the pixels the tracker's photometric check correlates (PhotoCheck: a patch
+    around each road-band grid point on the road itself), none masked."""
+    return PhotoCheck(plane, 0).samples(np.zeros(len(plane.points), bool))
 
 
 def supported_ratio(prev: np.ndarray, nxt: np.ndarray, plane: RoadPlane, samples: np.ndarray, step_m: float) -> float:
@@ -93,12 +70,15 @@ def supported_ratio(prev: np.ndarray, nxt: np.ndarray, plane: RoadPlane, samples
     shift of DY_PX, correlates the road ``samples`` (road_samples) of the two frames best;
     NaN if no ratio beats another by FLAT_CORR (nothing on the road to match)."""
     prev, nxt = quality.smooth(prev), quality.smooth(nxt)
-    before = gray_at(prev, samples)
+    before = sample_gray(prev, samples.astype(np.float32))
     best = np.empty(len(RATIOS))
     for i, ratio in enumerate(RATIOS):
         after = through_homography(plane.homography(speed_hypothesis(ratio * step_m)), samples)
-        best[i] = max(correlation(before, gray_at(nxt, after + np.array([0.0, dy]))) for dy in DY_PX)
-    return float(RATIOS[np.nanargmax(best)]) if np.nanmax(best) - np.nanmin(best) >= FLAT_CORR else float("nan")
+        best[i] = max(correlation(before, sample_gray(nxt, (after + np.array([0.0, dy])).astype(np.float32)))
+                      for dy in DY_PX)
+    if not np.isfinite(best).any() or np.nanmax(best) - np.nanmin(best) < FLAT_CORR:
+        return float("nan")
+    return float(RATIOS[np.nanargmax(best)])
 
 
 def sample_pairs(true_speed: np.ndarray, n: int) -> np.ndarray:

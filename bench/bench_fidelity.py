@@ -68,10 +68,11 @@ from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_pa
 
 VARIANTS = {
     "baseline (v4)": {"predict": False, "mask_persistent": False, "smoother": False, "heave_prior_mps": 0.0,
-                      "min_point_texture": 0.0},
+                      "min_point_texture": 0.0, "photo_check_s": 0.0},
     "no heave prior": {"heave_prior_mps": 0.0},
     "heave prior 0.3 m/s": {"heave_prior_mps": 0.3},
     "no texture gate": {"min_point_texture": 0.0},
+    "no photometric check (13)": {"photo_check_s": 0.0},
     "current": {},
 }
 METHOD = METHODS[DEFAULT_METHOD]

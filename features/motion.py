@@ -36,7 +36,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "13"
+MOTION_MODEL_VERSION = "14"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
@@ -137,12 +137,21 @@ class MotionConfig:
     # and heave towards 0 (bench_fidelity measures it against the variant "no texture gate").
     # 0.1 was chosen on the demo run's train drives; the bundled model is trained with it.
     min_point_texture: float = field(default=0.1, metadata={"range": (0.0, 100.0)})
+    # Every this many s (0 = never; and on the first pair) the forward step is checked against
+    # the frames themselves (features.road_tracker.PhotoCheck): on flat or codec-smoothed road
+    # the flow stays near still whatever it starts from, and the fit reads a fraction of the
+    # speed while its pitch and heave hold (bench/bench_codec_freeze.py). Where a scan of the
+    # forward step (the fit's pitch and heave kept) finds a step over 20 % longer that
+    # correlates the road's pixels of the two frames better than the fit's own, that step is
+    # the pairs' ``forward`` (the speed) until the next check, unless a pair's own is longer;
+    # pitch, heave, the fit's statistics and the next pair's first guess stay the flow's.
+    photo_check_s: float = field(default=0.5, metadata={"range": (0.0, 60.0)})
 
 
 #: MotionConfig fields added after model cards and features files were first written, each with
 #: the value that computes what the estimator did before it existed: a card or a features file's
 #: metadata without the field was made at it.
-MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0}
+MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).

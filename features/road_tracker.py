@@ -25,6 +25,19 @@ Per pair (``MotionConfig`` switches each step):
    the body's heave (``MotionConfig.heave_prior_mps``, ``features.motion.prior_precision``).
    A fit far faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
 
+5. **The forward step against the frames** (``PhotoCheck``; ``MotionConfig.photo_check_s``):
+   on the first pair and then every ``photo_check_s``, a scan of forward steps, the fit's
+   pitch and heave kept, correlates the road's own pixels of the two frames under each
+   step's plane homography. Where a clearly longer step than the fit's explains them
+   better, it is the pairs' ``forward`` until the next check (where a pair's own step is
+   longer, the pair keeps its own). On flat or codec-smoothed
+   road the flow returns its first guess or the codec's block edges, which stay put, and
+   the fit reads the car as nearly still from any first guess, though on about half of
+   such videos the frames still hold the road's motion (bench/bench_codec_freeze.py; on
+   the rest the codec froze it and nothing is recovered); pitch and heave hold there. Only
+   longer steps are taken: static texture (a hood, an overlay, block edges) pulls the
+   correlation towards a standstill as it does the flow.
+
 After the stream, pitch and heave rates are smoothed (``smoother``; features.smoother)
 with each pair weighted by its fit's standard error.
 """
@@ -68,6 +81,13 @@ SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often 
 TEXTURE_BLOCK_PX = 7  # window (px) of point_texture
 TEXTURED_MIN_SHARE = 0.15  # with fewer textured points than this share of the unmasked ones,...
 TEXTURED_MIN_POINTS = 20  # ...or than this many, every unmasked point is fitted (fit_points)
+ROAD_HALF_WIDTH_M = 3.0  # m: grid points this close to the camera's line (laterally) are on the road
+PATCH_PX = 5  # px: the square of pixels around each such point that PhotoCheck correlates
+#: m/s: the forward speeds PhotoCheck scans first (then refines around the best)
+PHOTO_SPEEDS_MPS = (0.0, 1.0, 2.0, 3.5, 5.0, 7.0, 9.5, 12.5, 16.0, 20.0, 25.0, 31.0, 38.0, 46.0)
+PHOTO_REFINE = 8  # golden-section steps of that refinement
+PHOTO_MARGIN = 0.002  # correlation the scan's step must gain over the fit's to replace it...
+PHOTO_MIN_CHANGE = 0.2  # ...and be longer than it by more than this share of it (nearer, the flow's is finer)
 #: A fit this far beyond what a road vehicle does has diverged and counts as failed: rad/s
 #: for pitch, yaw and roll, m/s for heave, forward and lateral (PARAMS order), read as one
 #: measured pair's step times the clock's rate at the assumed camera height. A car pitches
@@ -147,6 +167,98 @@ def fit_points(texture: np.ndarray | None, masked: np.ndarray, min_texture: floa
         return free
     passed = free & (texture >= min_texture)
     return passed if passed.sum() >= max(TEXTURED_MIN_SHARE * free.sum(), TEXTURED_MIN_POINTS) else free
+
+
+def sample_gray(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Bilinear samples (M,) of ``img`` at ``pts`` (M, 2; x, y px)."""
+    width = 1024  # remap's maps are images, under 32767 px a side: M samples as rows of this many
+    padded = np.zeros((-(-len(pts) // width) * width, 2), np.float32)
+    padded[:len(pts)] = pts
+    grid = padded.reshape(-1, width, 2)
+    out = cv2.remap(img, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:len(pts)]
+
+
+def correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of two samples; NaN without contrast."""
+    a, b = a - a.mean(), b - b.mean()
+    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
+    return float(np.dot(a, b)) / den if den > 1e-6 * a.size else float("nan")
+
+
+class PhotoCheck:
+    """The forward step a frame pair's road pixels support, by the frames alone. The smoothed
+    gray levels of PATCH_PX x PATCH_PX pixels around each road-band grid point on the road
+    itself (within ROAD_HALF_WIDTH_M of the camera's line: kerbs and roadside are not on the
+    plane) and not masked (PersistentOutliers: a hood, a car ahead) are correlated with the
+    next frame's where a motion's plane homography maps them. Works on band crops (rows
+    top..bottom)."""
+
+    def __init__(self, plane: RoadPlane, top: int):
+        self.on = np.abs(plane.ground[:, 1]) < ROAD_HALF_WIDTH_M
+        half = PATCH_PX // 2
+        self.offsets = np.stack(np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1)), -1).reshape(-1, 2)
+        self.plane, self.shift = plane, np.array([0.0, top])
+
+    def samples(self, masked: np.ndarray) -> np.ndarray:
+        """(M, 2) px: the pixels around the grid points on the road and not ``masked`` (all
+        unmasked ones if under 8 are on the road)."""
+        use = self.on & ~masked
+        if use.sum() < 8:
+            use = ~masked
+        return (self.plane.points[use][:, None, :] + self.offsets[None]).reshape(-1, 2).astype(np.float64)
+
+    def correlation(self, p: np.ndarray, samples: np.ndarray, before: np.ndarray, next_crop: np.ndarray) -> float:
+        """Correlation (-1 to 1; NaN without contrast) of ``before`` (the first crop's gray
+        levels at ``samples``) with the next crop's where the motion p maps them."""
+        after = through_homography(self.plane.homography(p), samples)
+        return correlation(before, sample_gray(next_crop, (after - self.shift).astype(np.float32)))
+
+    def forward(self, p: np.ndarray, fps: float, prev_crop: np.ndarray, next_crop: np.ndarray,
+                masked: np.ndarray) -> float | None:
+        """The forward step (m) the frames support with p's pitch and heave (the rest 0), if
+        it is longer than p's own by more than PHOTO_MIN_CHANGE of it and beats it by PHOTO_MARGIN;
+        None otherwise. PHOTO_SPEEDS_MPS are scanned, then the best is refined between its
+        neighbours (golden section). ``masked`` (N,) grid points are left out. Only a longer
+        step is taken: static texture the mask missed (a hood, an overlay, the codec's block
+        edges) favours a standstill in the correlation as in the flow, so the scan's reading
+        can be too short, not too long."""
+        q = np.zeros(len(PARAMS))
+        q[[_PITCH, _HEAVE]] = p[[_PITCH, _HEAVE]]
+        samples = self.samples(masked)
+        before = sample_gray(prev_crop, (samples - self.shift).astype(np.float32))
+
+        def corr(step: float) -> float:
+            q[_FORWARD] = step
+            c = self.correlation(q, samples, before, next_crop)
+            return c if np.isfinite(c) else -np.inf
+
+        own = float(p[_FORWARD])
+        grid = np.array(PHOTO_SPEEDS_MPS) / fps
+        scores = np.array([corr(f) for f in grid])
+        i = int(np.argmax(scores))
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+        g = (math.sqrt(5) - 1) / 2
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        ca, cb = corr(a), corr(b)
+        for _ in range(PHOTO_REFINE):
+            if ca >= cb:
+                hi, b, cb = b, a, ca
+                a = hi - g * (hi - lo)
+                ca = corr(a)
+            else:
+                lo, a, ca = a, b, cb
+                b = lo + g * (hi - lo)
+                cb = corr(b)
+        best, c_best = (a, ca) if ca >= cb else (b, cb)
+        if scores[i] > c_best:
+            best, c_best = grid[i], scores[i]
+        c_own = corr(own)
+        if not np.isfinite(c_best) or c_best <= c_own + PHOTO_MARGIN:
+            return None
+        if best <= own + PHOTO_MIN_CHANGE * abs(own):
+            return None
+        return float(best)
 
 
 class PersistentOutliers:
@@ -250,6 +362,10 @@ class PairMeasurer:
         self.started = False  # a pair has been measured
         self.since_search = 0  # pairs since the last search over speeds
         self.in_fit = np.ones(len(self.road_pts), bool)  # this pair's points the fit uses (steps 2-3)
+        self.masked = np.zeros(len(self.road_pts), bool)  # this pair's persistent outliers (step 2)
+        self.photo = PhotoCheck(self.plane, self.top) if cfg.photo_check_s > 0 else None
+        self.since_photo = math.inf  # pairs since the last PhotoCheck (the first pair has one)
+        self.photo_forward: float | None = None  # m: the forward step PhotoCheck holds, if any
 
     def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray) -> np.ndarray:
         """(N, 2) displacement (px) of each road point from ``prev`` to ``frame``."""
@@ -259,11 +375,12 @@ class PairMeasurer:
             return self.flow(prev[t:b], frame[t:b], self.crop_pts)
         return self.flow(prev[t:b], frame[t:b], self.crop_pts, init=predicted_field(h, prev.shape[1], t, b))
 
-    def measure(self, prev: np.ndarray, frame: np.ndarray,
-                prev_smooth: np.ndarray | None = None) -> tuple[Fit, np.ndarray]:
-        """The pair's fit and the measured flow it was fitted to (N, 2; px). ``prev_smooth`` is
-        ``prev``'s band crop (rows top..bottom) through quality.smooth if the caller has it; the
-        texture gate smooths it here otherwise."""
+    def measure(self, prev: np.ndarray, frame: np.ndarray, prev_smooth: np.ndarray | None = None,
+                frame_smooth: np.ndarray | None = None) -> tuple[Fit, np.ndarray]:
+        """The pair's fit and the measured flow it was fitted to (N, 2; px). ``prev_smooth`` and
+        ``frame_smooth`` are the band crops (rows top..bottom) through quality.smooth if the
+        caller has them; they are smoothed here otherwise. ``photo_forward`` is then the
+        forward step (m) PhotoCheck holds for this pair, or None: the fit's own stands."""
         starts = [predicted_motion(self.last)]
         self.since_search += 1
         lost = self.score < SEARCH_BELOW and self.since_search >= SEARCH_EVERY_S * self.fps
@@ -274,6 +391,7 @@ class PairMeasurer:
             self.since_search = 0
         self.started = True
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(self.road_pts), bool)
+        self.masked = masked
         texture = None
         if self.cfg.min_point_texture > 0:
             band = quality.smooth(prev[self.top:self.bottom]) if prev_smooth is None else prev_smooth
@@ -284,7 +402,23 @@ class PairMeasurer:
             self.outliers.update(self.misses(fit, vec), vec, where=self.in_fit | masked)
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
+        self._check_forward(fit, prev, frame, prev_smooth, frame_smooth)
         return fit, vec
+
+    def _check_forward(self, fit: Fit, prev, frame, prev_smooth, frame_smooth) -> None:
+        """Every photo_check_s (and on the first pair), PhotoCheck's verdict on the fit's forward
+        step, held until the next check; a failed fit drops it."""
+        if self.photo is None or not np.isfinite(fit.p).all():
+            self.photo_forward = None
+            self.since_photo = math.inf  # the next good pair checks again
+            return
+        self.since_photo += 1
+        if self.since_photo < self.cfg.photo_check_s * self.fps:
+            return
+        self.since_photo = 0
+        crops = [quality.smooth(f[self.top:self.bottom]) if s is None else s
+                 for f, s in ((prev, prev_smooth), (frame, frame_smooth))]
+        self.photo_forward = self.photo.forward(fit.p, self.fps, *crops, self.masked)
 
     def misses(self, fit: Fit, vec: np.ndarray) -> np.ndarray:
         """Each point's distance (px) between its measured flow and the fit's."""
@@ -333,10 +467,13 @@ class MotionStream:
         row = None
         if self.prev is not None:
             if self.pair is not None:
-                fit, vec = self.pair.measure(self.prev, frame, self.prev_s)
+                fit, vec = self.pair.measure(self.prev, frame, self.prev_s, frame_s)
                 inliers = self.pair.explained(fit, vec)
                 corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, vec)
                 p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
+                if self.pair.photo_forward is not None and self.pair.photo_forward > p[_FORWARD]:
+                    p = p.copy()  # the held step never shortens a pair's own
+                    p[_FORWARD] = self.pair.photo_forward
             else:
                 p, sd = np.full(len(PARAMS), np.nan), np.full(len(PARAMS), np.nan)
                 resid, n, inliers, corr = np.nan, 0, np.nan, np.nan

@@ -221,7 +221,9 @@ KNOWN_LIMITS = (
     "simulator does not model (rain, night, compression artefacts of specific dashcams, rolling shutter).",
     "The camera's speed estimate feeds the rear-axle rule and the IRI segmenting (a GPS receiver's speed replaces "
     "it in `score --gps`); a hood or overlay that biases the forward step (see the estimator's fidelity bench) "
-    "biases both.",
+    "biases both. On lossy video of flat or dark road the codec can freeze the road band, and the camera then "
+    "reads the car as nearly still (under 1 m/s the speed counts as unknown): `bench/bench_codec_freeze.py` "
+    "measures how often.",
     "Severity is the height or depth the network infers from the car's response; a car much stiffer or softer "
     "than the training range reads defects too large or too small. Judge it by its r and against the no-skill "
     "error (answering every defect with the median): pothole depths have followed the truth barely or not at "

@@ -44,10 +44,12 @@ def test_a_frozen_road_reads_as_still_and_a_blank_one_is_not_judged(scene):
 
 
 def test_road_samples_leave_the_roadside_out(scene):
+    from features.road_tracker import PATCH_PX, ROAD_HALF_WIDTH_M
+
     bench, plane, samples, _ = scene
-    on = np.abs(plane.ground[:, 1]) < bench.ROAD_HALF_WIDTH_M
+    on = np.abs(plane.ground[:, 1]) < ROAD_HALF_WIDTH_M
     assert 0 < on.sum() < len(on)  # the band reaches past the road's edges at its far rows
-    assert len(samples) == on.sum() * bench.PATCH_PX**2
+    assert len(samples) == on.sum() * PATCH_PX**2
 
 
 def test_the_summary_splits_still_drives_by_whether_the_frames_hold_the_motion(load_bench):
