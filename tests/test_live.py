@@ -74,8 +74,9 @@ def defects(events: pd.DataFrame) -> pd.DataFrame:
 
 
 def matched(a: pd.DataFrame, b: pd.DataFrame, tol: float = 0.15) -> bool:
-    """Every event of ``a`` has one of ``b`` with its label within ``tol`` s."""
-    return all(((b.label == e.label) & ((b.t_s - e.t_s).abs() <= tol)).any() for e in a.itertuples())
+    """Every event of ``a`` has one of ``b`` with its label within ``tol`` s (3 steps of 0.05 s;
+    step times are sums of floats, so exactly 3 steps apart may read 0.15 + 4e-16)."""
+    return all(((b.label == e.label) & ((b.t_s - e.t_s).abs() <= tol + 1e-9)).any() for e in a.itertuples())
 
 
 def test_a_file_scored_live_finds_the_bumps_the_offline_score_finds(drive, tmp_path):
