@@ -226,6 +226,8 @@ class PhotoCheck:
         q = np.zeros(len(PARAMS))
         q[[_PITCH, _HEAVE]] = p[[_PITCH, _HEAVE]]
         samples = self.samples(masked)
+        if len(samples) == 0:  # every point masked: nothing to correlate
+            return None
         before = sample_gray(prev_crop, (samples - self.shift).astype(np.float32))
 
         def corr(step: float) -> float:

@@ -106,3 +106,8 @@ def test_the_check_runs_every_photo_check_s_and_its_step_never_shortens_a_pair(m
         m = estimate_motion(frames, FPS, K, MOUNT, MotionConfig(), flow=flow)
         assert len(calls) == 2  # pairs 1 and 16 of 30 (15 pairs = 0.5 s at 30 fps)
         assert np.allclose(m.forward, want, rtol=1e-3)
+
+
+def test_with_every_point_masked_there_is_no_verdict(pair):
+    check, crops, masked = pair
+    assert check.forward(speed_hypothesis(0.1 * STEP_M), FPS, *crops, np.ones_like(masked)) is None
