@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 from features import quality  # noqa: E402
 from features.extract import DEFAULT_METHOD, video_camera, working_frames  # noqa: E402
 from features.motion import MotionConfig, RoadPlane  # noqa: E402
-from features.road_tracker import PhotoCheck, RoadBand, correlation, sample_gray, speed_hypothesis, through_homography  # noqa: E402
+from features.road_tracker import PhotoCheck, RoadBand, speed_hypothesis, through_homography  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.evaluate import FACTORS, cell  # noqa: E402
@@ -70,11 +70,11 @@ def supported_ratio(prev: np.ndarray, nxt: np.ndarray, plane: RoadPlane, samples
     shift of DY_PX, correlates the road ``samples`` (road_samples) of the two frames best;
     NaN if no ratio beats another by FLAT_CORR (nothing on the road to match)."""
     prev, nxt = quality.smooth(prev), quality.smooth(nxt)
-    before = sample_gray(prev, samples.astype(np.float32))
+    before = quality.sample_gray(prev, samples)
     best = np.empty(len(RATIOS))
     for i, ratio in enumerate(RATIOS):
         after = through_homography(plane.homography(speed_hypothesis(ratio * step_m)), samples)
-        best[i] = max(correlation(before, sample_gray(nxt, (after + np.array([0.0, dy])).astype(np.float32)))
+        best[i] = max(quality.correlation(before, quality.sample_gray(nxt, after + np.array([0.0, dy])))
                       for dy in DY_PX)
     if not np.isfinite(best).any() or np.nanmax(best) - np.nanmin(best) < FLAT_CORR:
         return float("nan")

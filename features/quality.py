@@ -44,6 +44,24 @@ def texture(band: np.ndarray) -> float:
     return float(np.partition(mag, mag.size // 2)[mag.size // 2]) / 8.0  # np.median is 10x slower
 
 
+def sample_gray(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Bilinear samples (M,) of ``img`` at ``pts`` (M, 2; x, y px), edges replicated."""
+    pts = np.asarray(pts, dtype=np.float32)
+    width = 1024  # remap's maps are images, under 32767 px a side: M samples as rows of this many
+    padded = np.zeros((-(-len(pts) // width) * width, 2), np.float32)
+    padded[:len(pts)] = pts
+    grid = padded.reshape(-1, width, 2)
+    out = cv2.remap(img, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:len(pts)]
+
+
+def correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of two samples; NaN without contrast in either."""
+    a, b = a - a.mean(), b - b.mean()
+    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
+    return float(np.dot(a, b)) / den if den > 1e-6 * a.size else float("nan")
+
+
 def match_corr(prev: np.ndarray, nxt: np.ndarray, points: np.ndarray, flow: np.ndarray) -> float:
     """Correlation between smoothed ``prev`` at ``points`` (N, 2; x, y px) and smoothed
     ``nxt`` at ``points + flow``. Points with NaN flow are left out; NaN with fewer than 8
@@ -52,12 +70,7 @@ def match_corr(prev: np.ndarray, nxt: np.ndarray, points: np.ndarray, flow: np.n
     if ok.sum() < 8:
         return float("nan")
     p = np.asarray(points, dtype=np.float32)[ok]
-    q = p + flow[ok].astype(np.float32)
-    a = cv2.remap(prev, p[:, :1], p[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-    b = cv2.remap(nxt, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
-    a, b = a - a.mean(), b - b.mean()
-    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
-    return float(np.dot(a, b)) / den if den > 1e-6 * a.size else float("nan")
+    return correlation(sample_gray(prev, p), sample_gray(nxt, p + flow[ok].astype(np.float32)))
 
 
 @dataclass(frozen=True)

@@ -169,23 +169,6 @@ def fit_points(texture: np.ndarray | None, masked: np.ndarray, min_texture: floa
     return passed if passed.sum() >= max(TEXTURED_MIN_SHARE * free.sum(), TEXTURED_MIN_POINTS) else free
 
 
-def sample_gray(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Bilinear samples (M,) of ``img`` at ``pts`` (M, 2; x, y px)."""
-    width = 1024  # remap's maps are images, under 32767 px a side: M samples as rows of this many
-    padded = np.zeros((-(-len(pts) // width) * width, 2), np.float32)
-    padded[:len(pts)] = pts
-    grid = padded.reshape(-1, width, 2)
-    out = cv2.remap(img, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.ravel()[:len(pts)]
-
-
-def correlation(a: np.ndarray, b: np.ndarray) -> float:
-    """Pearson correlation of two samples; NaN without contrast."""
-    a, b = a - a.mean(), b - b.mean()
-    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
-    return float(np.dot(a, b)) / den if den > 1e-6 * a.size else float("nan")
-
-
 class PhotoCheck:
     """The forward step a frame pair's road pixels support, by the frames alone. The smoothed
     gray levels of PATCH_PX x PATCH_PX pixels around each road-band grid point on the road
@@ -212,7 +195,7 @@ class PhotoCheck:
         """Correlation (-1 to 1; NaN without contrast) of ``before`` (the first crop's gray
         levels at ``samples``) with the next crop's where the motion p maps them."""
         after = through_homography(self.plane.homography(p), samples)
-        return correlation(before, sample_gray(next_crop, (after - self.shift).astype(np.float32)))
+        return quality.correlation(before, quality.sample_gray(next_crop, after - self.shift))
 
     def forward(self, p: np.ndarray, fps: float, prev_crop: np.ndarray, next_crop: np.ndarray,
                 masked: np.ndarray) -> float | None:
@@ -228,7 +211,7 @@ class PhotoCheck:
         samples = self.samples(masked)
         if len(samples) == 0:  # every point masked: nothing to correlate
             return None
-        before = sample_gray(prev_crop, (samples - self.shift).astype(np.float32))
+        before = quality.sample_gray(prev_crop, samples - self.shift)
 
         def corr(step: float) -> float:
             q[_FORWARD] = step
