@@ -11,7 +11,12 @@ pothole response is one event, labelled with the larger class at the peak. The n
 the front-axle crossing and may fire again at the rear axle wheelbase/speed later; that weaker
 echo is dropped, so each defect is reported once, at its front crossing.
 
-Times: events use step times (``t_s``, ``start_s``, ``end_s`` are values of ``t``). Rough stretches
+The network's defect probability near a crossing is often a plateau a few steps wide, whose
+highest step moves by a few hundredths of probability (another lag, window or codec). An event's
+time is therefore the probability-weighted mean time of the plateau, the steps around the peak
+within ``peak_level`` of it, not its highest step.
+
+Times: ``start_s`` and ``end_s`` are values of ``t``; ``t_s`` lies between them. Rough stretches
 and unknown spans treat step i as covering [t_i - dt/2, t_i + dt/2], so a run of m steps lasts m*dt.
 """
 
@@ -36,7 +41,10 @@ class EventRules:
 
     threshold: float = _f(0.5, 0.01, 1.0)  # least peak p_bump + p_pothole for an event
     span_level: float = _f(0.5, 0.05, 1.0)  # start/end: where the defect prob falls below span_level * peak
-    max_half_span_s: float = _f(0.75, 0.0, 0.75)  # s: start/end at most this far from t_s (span <= 1.5 s)
+    max_half_span_s: float = _f(0.75, 0.0, 0.75)  # s: start/end at most this far from the peak (span <= 1.5 s)
+    # t_s: the p-weighted mean time of the peak's contiguous usable steps with p >= peak_level * peak
+    # (1.0: the peak step itself, as models trained before it read)
+    peak_level: float = _f(0.9, 0.5, 1.0)
     min_gap_s: float = _f(0.4, 0.0, 5.0)  # s: defect peaks closer than this are one event (the stronger)
     wheelbase_min_m: float = _f(2.2, 1.0, 6.0)  # m: a weaker peak wheelbase/speed later, for any wheelbase
     wheelbase_max_m: float = _f(3.3, 1.0, 6.0)  # m: in [min, max] (+-rear_slack_s), is the rear axle
@@ -56,6 +64,8 @@ class EventRules:
 
 
 DEFAULT_RULES = EventRules()
+#: Rules added after models were trained, at the value those models' cards imply.
+RULES_FIELDS_ADDED = {"peak_level": 1.0}
 
 
 def _grid(t, usable, *columns) -> tuple[np.ndarray, np.ndarray, float, list[np.ndarray]]:
@@ -110,10 +120,11 @@ def _peaks(p: np.ndarray) -> np.ndarray:
 
 def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: EventRules = DEFAULT_RULES,
                   defects: tuple[str, ...] = ("bump", "pothole")) -> pd.DataFrame:
-    """Defect events of one drive: t_s (s, peak = front-axle crossing estimate), start_s, end_s (s,
-    where the defect probability falls below span_level * peak, within max_half_span_s), label,
-    confidence (the label's probability at the peak) and severity_cm (the defect-probability-
-    weighted mean of ``severity_cm`` over usable steps within +-0.1 s of the peak; NaN if none)."""
+    """Defect events of one drive: t_s (s, the front-axle crossing estimate: the peak's plateau
+    time, see peak_level), start_s, end_s (s, where the defect probability falls below
+    span_level * peak, within max_half_span_s), label, confidence (the label's probability at
+    the peak) and severity_cm (the defect-probability-weighted mean of ``severity_cm`` over
+    usable steps within severity_half_s of t_s; NaN if none)."""
     t, usable, _, (sev, speed) = _grid(t, usable, ("severity_cm", severity_cm), ("speed_mps", speed_mps))
     speed = known_speed(speed, rules)
     per = np.stack(_class_probs(probs, classes, defects, t.size), axis=1) if t.size else np.zeros((0, len(defects)))
@@ -134,9 +145,10 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
     for i in fronts:
         k = int(np.argmax(per[i]))
         lo, hi = _span(t, p, usable, i, rules)
-        near = usable & (np.abs(t - t[i]) <= rules.severity_half_s + 1e-9) & np.isfinite(sev) & (p > 0)
+        at = _plateau_time(t, p, usable, i, rules)
+        near = usable & (np.abs(t - at) <= rules.severity_half_s + 1e-9) & np.isfinite(sev) & (p > 0)
         s = float(np.average(sev[near], weights=p[near])) if near.any() else float("nan")
-        rows.append((float(t[i]), float(t[lo]), float(t[hi]), defects[k], float(per[i, k]), s))
+        rows.append((at, float(t[lo]), float(t[hi]), defects[k], float(per[i, k]), s))
     return pd.DataFrame(rows, columns=EVENT_COLUMNS)
 
 
@@ -155,9 +167,23 @@ def _is_rear(dt: float, v: float, rules: EventRules) -> bool:
     return 0 < dt <= rules.rear_gap_s + 1e-9
 
 
+def _plateau_time(t, p, usable, i: int, rules: EventRules) -> float:
+    """The p-weighted mean time (s) of the usable steps around peak ``i`` with p within
+    peak_level of p[i] (and within max_half_span_s of it); t[i] itself at peak_level 1."""
+    if rules.peak_level >= 1.0:
+        return float(t[i])
+    lo, hi = _run(t, p, usable, i, rules.peak_level * p[i], rules.max_half_span_s)
+    return float(np.average(t[lo:hi + 1], weights=p[lo:hi + 1]))
+
+
 def _span(t, p, usable, i: int, rules: EventRules) -> tuple[int, int]:
-    level = rules.span_level * p[i]
-    ok = usable & (p >= level) & (np.abs(t - t[i]) <= rules.max_half_span_s + 1e-9)
+    return _run(t, p, usable, i, rules.span_level * p[i], rules.max_half_span_s)
+
+
+def _run(t, p, usable, i: int, level: float, half_s: float) -> tuple[int, int]:
+    """First and last index of the contiguous usable steps around ``i`` with p >= level, at
+    most ``half_s`` (s) from t[i]."""
+    ok = usable & (p >= level) & (np.abs(t - t[i]) <= half_s + 1e-9)
     lo = hi = i
     while lo > 0 and ok[lo - 1]:
         lo -= 1

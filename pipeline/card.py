@@ -16,7 +16,7 @@ from typing import Any
 from features.motion import MOTION_FIELDS_ADDED, Calibration, Intrinsics, MotionConfig, Mount
 from features.quality import QualityConfig
 from features.steps import STEP_HZ, STEP_SCHEMA_VERSION
-from models.events import EventRules
+from models.events import RULES_FIELDS_ADDED, EventRules
 from pipeline import layout
 from pipeline.config import ConfigError, from_dict, to_dict
 from pipeline.io import InputError
@@ -106,6 +106,8 @@ def _from_plain(data: dict) -> ModelCard:
     data = json.loads(json.dumps(data))  # a private copy of plain values
     if isinstance(data.get("motion"), dict):
         data["motion"] = with_added_motion(data["motion"])
+    if isinstance(data.get("rules"), dict):  # rules added since the card was written, as it was judged
+        data["rules"] = {**RULES_FIELDS_ADDED, **data["rules"]}
     calibration = data.pop("calibration", None)
     if not isinstance(calibration, dict):
         raise ConfigError("calibration: missing or not a table")

@@ -149,31 +149,36 @@ def scored_tables(ds: Dataset, ids: list[str], out: Path,
 def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame,
                     scored: dict[str, pd.DataFrame], rules: EventRules, classes: tuple[str, ...],
                     defects: tuple[str, ...], thresholds: tuple[float, ...] = CURVE_THRESHOLDS) -> list[dict]:
-    """The defect events at each of ``thresholds``: every drive's scored steps (``scored``: drive
-    id -> its steps.parquet, whose class probabilities, severity, camera speed and usable
-    flags score decoded) decoded again by ``rules`` at that threshold through score's own
-    ``decode``, the reported rough stretches kept, and judged (``judge``; ``steps``,
-    ``events`` and ``truth`` as ``scored_tables`` gives them). Per threshold: class-blind
+    """The defect events at each of ``thresholds``: every drive's scored steps decoded again by
+    ``rules`` at that threshold (``redecoded``) and judged (``judge``; ``steps``, ``events``
+    and ``truth`` as ``scored_tables`` gives them). Per threshold: class-blind
     event F1, precision and recall, bump and pothole F1, predicted events and false events
     per smooth hour."""
-    rough = events[events.label == "rough"]
-    preds = {did: StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
-                                 s.iri_m_km.to_numpy()) for did, s in scored.items()}
     rows = []
     for th in thresholds:
-        at = dataclasses.replace(rules, threshold=float(th))
-        found = []
-        for did, s in scored.items():
-            decoded, _ = decode(s.t.to_numpy(), preds[did], s.usable.to_numpy(), s.speed.to_numpy(), classes,
-                                defects, at)
-            found.append(decoded[decoded.label.isin(defects)].assign(drive_id=did))
-        m = judge(steps, pd.concat([*found, rough], ignore_index=True), truth)
+        m = judge(steps, redecoded(scored, events, dataclasses.replace(rules, threshold=float(th)), classes, defects),
+                  truth)
         ev = m["event"]
         rows.append({"threshold": float(th), "event_f1": ev["defect"]["f1"], "precision": ev["defect"]["precision"],
                      "recall": ev["defect"]["recall"], "bump_f1": ev["bump"]["f1"], "pothole_f1": ev["pothole"]["f1"],
                      "n_pred_events": m["n_pred_events"],
                      "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
     return rows
+
+
+def redecoded(scored: dict[str, pd.DataFrame], events: pd.DataFrame, rules: EventRules, classes: tuple[str, ...],
+              defects: tuple[str, ...]) -> pd.DataFrame:
+    """The events of the scored drives (``scored``: drive id -> its steps.parquet) with their
+    defects decoded again by ``rules`` through score's own ``decode`` from the steps' class
+    probabilities, severity, camera speed and usable flags; the reported rough stretches of
+    ``events`` kept."""
+    found = []
+    for did, s in scored.items():
+        pred = StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
+                              s.iri_m_km.to_numpy())
+        decoded, _ = decode(s.t.to_numpy(), pred, s.usable.to_numpy(), s.speed.to_numpy(), classes, defects, rules)
+        found.append(decoded[decoded.label.isin(defects)].assign(drive_id=did))
+    return pd.concat([*found, events[events.label == "rough"]], ignore_index=True)
 
 
 def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_dir: Path) -> tuple[dict, list[dict]]:

@@ -105,6 +105,9 @@ def test_card_round_trip_and_refusals(trained, monkeypatch):
     read = ModelCard.from_dict(older, "m").motion
     assert all(getattr(read, name) == 0.7 for name in old_values)
     monkeypatch.undo()
+    # An event rule added later (the plateau time) reads as the older cards' peak step.
+    older["rules"].pop("peak_level")
+    assert ModelCard.from_dict(older, "m").rules.peak_level == 1.0 != card.rules.peak_level
     bad = json.loads(json.dumps(card.to_dict()))
     bad["motion"]["grid_step_px"] = -3
     with pytest.raises(InputError, match=r"m: invalid model card: motion.grid_step_px: -3 is outside"):

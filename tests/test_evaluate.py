@@ -117,7 +117,7 @@ def model(featured_tiny, tmp_path_factory):
     return root / "m"
 
 
-def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model, tmp_path, capsys):
+def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model, tmp_path, capsys, load_bench):
     out = tmp_path / "eval"
     assert main(["evaluate", str(featured_tiny), "--model", str(model), "--split", "all", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -142,6 +142,11 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     assert own[0]["false_per_smooth_hour"] == m["overall"]["false_events_per_smooth_hour"]
     counts = [r["n_pred_events"] for r in m["thresholds"]]
     assert counts == sorted(counts, reverse=True) and len(counts) >= 7
+    # bench_event_time decodes the scored steps again: at the card's own rules, evaluate's figures.
+    again = load_bench("bench_event_time").measure(featured_tiny, out, (m["rules"]["peak_level"],))[0]
+    assert m["overall"]["n_pred_events"] > 0 and again["event_f1"] == m["overall"]["event"]["defect"]["f1"]
+    # (events.csv, which evaluate judges, keeps t_s to the ms)
+    assert again["time_error_median_s"] == pytest.approx(m["overall"]["event"]["time_error_s"]["median"], abs=5e-4)
 
     # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"

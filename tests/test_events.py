@@ -58,6 +58,21 @@ def test_below_threshold_no_event_and_a_wide_response_is_capped_at_max_half_span
     assert wide.start_s == pytest.approx(4.25) and wide.end_s == pytest.approx(5.75)
 
 
+def test_a_plateau_is_timed_at_its_weighted_middle_however_its_top_wobbles():
+    # A flat top 3.90-4.15 s at 0.95 +- 0.01 around a crossing at 4.025 s: the highest step
+    # lies at either end depending on the wobble; the plateau time does not move.
+    t = grid(10.0)
+    top = (t >= 3.9 - 1e-9) & (t <= 4.15 + 1e-9)
+    base = np.where(top, 0.95, gauss(t, 4.025, 0.95, sigma=0.12))
+    times = {}
+    for sign in (1.0, -1.0):
+        wobble = np.where(top, sign * 0.01 * (t - 4.025) / 0.125, 0.0)
+        times[sign] = [events(t, bump=base + wobble, rules=EventRules(peak_level=lv)).t_s.item() for lv in (1.0, 0.9)]
+    assert times[1.0][0] == pytest.approx(4.15) and times[-1.0][0] == pytest.approx(3.90)  # peak step: 0.25 s apart
+    assert times[1.0][1] == pytest.approx(4.025, abs=0.01) and times[-1.0][1] == pytest.approx(4.025, abs=0.01)
+    assert EventRules().peak_level == 0.9
+
+
 def test_mixed_bump_pothole_response_is_one_event_of_the_larger_class():
     t = grid(10.0)
     ev = events(t, bump=gauss(t, 3.0, 0.35), pothole=gauss(t, 3.0, 0.3))  # neither alone reaches 0.5
