@@ -36,7 +36,7 @@ import pandas as pd
 from features.signal import band_derivative, nyquist_cap
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
-MOTION_MODEL_VERSION = "14"
+MOTION_MODEL_VERSION = "15"
 MOTION_COLUMNS = ["t", "d_paper", "pitch", "yaw", "roll", "heave", "forward", "lateral", "resid_px",
                   "n_used", "inlier_frac", "texture", "match_corr", "pitch_fit", "heave_fit", "pitch_sd", "heave_sd"]
 
@@ -146,12 +146,18 @@ class MotionConfig:
     # the pairs' ``forward`` (the speed) until the next check, unless a pair's own is longer;
     # pitch, heave, the fit's statistics and the next pair's first guess stay the flow's.
     photo_check_s: float = field(default=0.5, metadata={"range": (0.0, 60.0)})
+    # Where the predicted step grows the nearest road point's image by more than this share
+    # (0 = never), the flow also runs on the second frame warped by the predicted motion, and
+    # the trial that explains more points wins (features.road_tracker): the flow's patches
+    # match by translation, and at high speed or a low frame rate the near road zooms between
+    # frames. 0.1 is about 0.43 m per frame on a camera 1.5 m high: 13 m/s at 30 fps.
+    warp_zoom: float = field(default=0.1, metadata={"range": (0.0, 10.0)})
 
 
 #: MotionConfig fields added after model cards and features files were first written, each with
 #: the value that computes what the estimator did before it existed: a card or a features file's
 #: metadata without the field was made at it.
-MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0}
+MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).

@@ -8,7 +8,13 @@ Per pair (``MotionConfig`` switches each step):
    changed (pitch, heave, speed change): a few px instead of tens at low frame rates or
    high speed, where block matching would otherwise lock onto a neighbouring paver,
    slab or lane dash. (Warping the frame instead resamples one image of the pair and
-   costs accuracy: pitch r 0.65 against 0.84 unwarped on a 60 fps drive.) The first
+   costs accuracy: pitch r 0.65 against 0.84 unwarped on a 60 fps drive.) But the flow's
+   patches match by translation, and where the predicted step grows the nearest road
+   point's image by more than ``warp_zoom`` (a long step per frame: high speed, a low frame
+   rate) the near road no longer looks the same in both frames: there the flow also runs
+   on the second frame warped by the prediction (``warped_crop``), and the trial that
+   explains more points wins; the way that won is kept for WARP_CHECK_S before both are
+   tried again. The first
    pair, and at most every ``SEARCH_EVERY_S`` a pair after a failed or poor fit, also
    start from every speed in ``SEARCH_SPEEDS_MPS`` and keep the fit that explains most
    points. (Running the flow once more from the fit when it moved far from the
@@ -95,6 +101,9 @@ PHOTO_MIN_CHANGE = 0.2  # ...and be longer than it by more than this share of it
 #: (4 rad/s, 5, 70 and 10 m/s) times 7.5, because one pair may span 3 ticks of a clock
 #: that dropped frames (features.timing.MAX_BRIDGE) and the camera height from GPS may
 #: rescale translations by up to 2.5x afterwards. A diverged solve reads far beyond them.
+#: A warped pixel counts where the road under it is still this share of its depth ahead after the step.
+WARP_MIN_DEPTH = 0.3
+WARP_CHECK_S = 0.5  # s: how often a zooming pair's flow is run both ways (plain and warped) to pick one
 MAX_RATES = (30.0, 30.0, 30.0, 37.5, 525.0, 75.0)
 _PITCH, _YAW, _HEAVE, _FORWARD, _LATERAL = (PARAMS.index(n) for n in ("pitch", "yaw", "heave", "forward", "lateral"))
 
@@ -115,6 +124,20 @@ def speed_hypothesis(forward_m: float) -> np.ndarray:
     return p
 
 
+def mapped_rows(h: np.ndarray, width: int, top: int, bottom: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the homography h sends every pixel of the crop rows top..bottom: x and y (px,
+    float32, (bottom - top, width)) and w, the ratio of a road point's camera depth after
+    the step to before (w <= 0 below the horizon: the camera reaches it within the step)."""
+    x = np.arange(width, dtype=np.float32)[None, :]
+    y = np.arange(top, bottom, dtype=np.float32)[:, None]
+    h = h.astype(np.float32)
+    w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        mx = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w
+        my = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w
+    return mx, my, w
+
+
 def predicted_field(h: np.ndarray, width: int, top: int, bottom: int) -> np.ndarray:
     """(bottom - top, width, 2) float32 flow (px) that the homography h gives the pixels of
     the crop rows top..bottom: the first guess handed to the flow. w is the ratio of a road
@@ -124,18 +147,27 @@ def predicted_field(h: np.ndarray, width: int, top: int, bottom: int) -> np.ndar
     (Not handled: a crop margin that reaches above the horizon, on cameras with fy under
     about 265 px, where both depths are negative, w > 0, and the guess points at the
     horizon.)"""
-    x = np.arange(width, dtype=np.float32)[None, :]
-    y = np.arange(top, bottom, dtype=np.float32)[:, None]
-    h = h.astype(np.float32)
-    w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    mx, my, w = mapped_rows(h, width, top, bottom)
     field = np.empty((bottom - top, width, 2), np.float32)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        field[..., 0] = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w - x
-        field[..., 1] = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w - y
+    with np.errstate(invalid="ignore"):
+        field[..., 0] = mx - np.arange(width, dtype=np.float32)[None, :]
+        field[..., 1] = my - np.arange(top, bottom, dtype=np.float32)[:, None]
     reach = float(max(width, bottom))
     bad = ~(w > 0) | ~(np.abs(field) <= reach).all(axis=-1)
     field[bad] = 0.0
     return field
+
+
+def warped_crop(h: np.ndarray, frame: np.ndarray, top: int, bottom: int) -> tuple[np.ndarray, np.ndarray]:
+    """``frame`` (the pair's second image, whole) sampled where h sends each pixel of the crop
+    rows top..bottom (bilinear), so that road the step moved and zoomed lies where it was in
+    the first image; and which of those pixels land inside the frame, on road still at least
+    WARP_MIN_DEPTH of its depth ahead after the step (bool, same shape: nearer, h magnifies
+    the flow's error without bound)."""
+    mx, my, w = mapped_rows(h, frame.shape[1], top, bottom)
+    inside = (w >= WARP_MIN_DEPTH) & (mx >= 0) & (mx <= frame.shape[1] - 1) & (my >= 0) & (my <= frame.shape[0] - 1)
+    mx, my = np.where(inside, mx, -1.0).astype(np.float32), np.where(inside, my, -1.0).astype(np.float32)
+    return cv2.remap(frame, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), inside
 
 
 def through_homography(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -339,6 +371,7 @@ class PairMeasurer:
         self.road_pts, self.top, self.bottom, self.crop_pts = road.points, road.top, road.bottom, road.crop_points
         self.plane = RoadPlane(self.road_pts, k, mount)
         s = mount.height_m / self.plane.ground[:, 0]  # h / forward distance of each point
+        self.s_max, self.height_m = float(s.max()), mount.height_m
         self.outliers = PersistentOutliers(len(self.road_pts), fps, depth_weight=(s / s.max()) ** 2)
         self.fps = fps
         self.prior = prior_precision(cfg, fps, mount.lever_m)
@@ -351,13 +384,34 @@ class PairMeasurer:
         self.photo = PhotoCheck(self.plane, self.top) if cfg.photo_check_s > 0 else None
         self.since_photo = math.inf  # pairs since the last PhotoCheck (the first pair has one)
         self.photo_forward: float | None = None  # m: the forward step PhotoCheck holds, if any
+        self.warped = False  # the last pair tried both ways found the warped frame's flow better
+        self.pair_warped = False  # this pair's flow ran through the warped frame
+        self.since_warp_check = math.inf  # pairs since both ways were last tried
 
-    def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray) -> np.ndarray:
-        """(N, 2) displacement (px) of each road point from ``prev`` to ``frame``."""
+    def zoom(self, p: np.ndarray) -> float:
+        """How much the nearest road point's image grows over the step ``p`` (share)."""
+        return self.s_max * abs(float(p[_FORWARD])) / self.height_m
+
+    def warps(self, p: np.ndarray) -> bool:
+        """Whether a trial from the first guess ``p`` also runs through the warped frame."""
+        return self.cfg.predict and 0 < self.cfg.warp_zoom < self.zoom(p)
+
+    def _flow(self, prev: np.ndarray, frame: np.ndarray, p_pred: np.ndarray, warp: bool = False) -> np.ndarray:
+        """(N, 2) displacement (px) of each road point from ``prev`` to ``frame``: from the
+        predicted motion's first guess, or (``warp``) through ``frame`` warped by it (the flow
+        then finds what the prediction missed, between images of one scale)."""
         t, b = self.top, self.bottom
         h = self.plane.homography(p_pred) if self.cfg.predict and p_pred.any() else None
         if h is None or not np.isfinite(h).all():
             return self.flow(prev[t:b], frame[t:b], self.crop_pts)
+        if warp:
+            warped, inside = warped_crop(h, frame, t, b)
+            rest = self.flow(prev[t:b], warped, self.crop_pts)
+            landed = through_homography(h, self.road_pts + rest)
+            cx, cy = np.clip(self.crop_pts.astype(int).T, 0, [[inside.shape[1] - 1], [inside.shape[0] - 1]])
+            off = ~inside[cy, cx] | ~((landed >= 0) & (landed <= [frame.shape[1] - 1, frame.shape[0] - 1])).all(axis=1)
+            landed[off] = np.nan
+            return landed - self.road_pts
         return self.flow(prev[t:b], frame[t:b], self.crop_pts, init=predicted_field(h, prev.shape[1], t, b))
 
     def measure(self, prev: np.ndarray, frame: np.ndarray, prev_smooth: np.ndarray | None = None,
@@ -382,13 +436,27 @@ class PairMeasurer:
             band = quality.smooth(prev[self.top:self.bottom]) if prev_smooth is None else prev_smooth
             texture = point_texture(band, self.crop_pts)
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
-        fit, vec, score = max((self._trial(prev, frame, p0) for p0 in starts), key=lambda trial: trial[2])
+        fit, vec, score, self.pair_warped = max(self._trials(prev, frame, starts), key=lambda trial: trial[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
             self.outliers.update(self.misses(fit, vec), vec, where=self.in_fit | masked)
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
         self._check_forward(fit, prev, frame, prev_smooth, frame_smooth)
         return fit, vec
+
+    def _trials(self, prev: np.ndarray, frame: np.ndarray, starts: list[np.ndarray]) -> list[tuple]:
+        """(fit, flow, score, warped) from each first guess: plain, and, where its step zooms the near
+        road (``warps``), through the warped frame too on the first such pair, every
+        WARP_CHECK_S and while lost; in between, only the way that won last."""
+        self.since_warp_check += 1
+        both = self.since_warp_check >= WARP_CHECK_S * self.fps or self.score < SEARCH_BELOW
+        out = []
+        for p0 in starts:
+            ways = ((False, True) if both else (self.warped,)) if self.warps(p0) else (False,)
+            out += [(*self._trial(prev, frame, p0, warp), warp) for warp in ways]
+        if both and any(self.warps(p0) for p0 in starts):
+            self.warped, self.since_warp_check = max(out, key=lambda trial: trial[2])[3], 0
+        return out
 
     def _check_forward(self, fit: Fit, prev, frame, prev_smooth, frame_smooth) -> None:
         """Every photo_check_s (and on the first pair), PhotoCheck's verdict on the fit's forward
@@ -416,9 +484,11 @@ class PairMeasurer:
         used = self.in_fit & np.isfinite(vec).all(axis=1)
         return float(np.mean(self.misses(fit, vec)[used] < 3 * self.cfg.huber_px)) if used.any() else 0.0
 
-    def _trial(self, prev: np.ndarray, frame: np.ndarray, p0: np.ndarray) -> tuple[Fit, np.ndarray, float]:
-        """Flow from the first guess p0 and its fit, scored by the share of points it explains."""
-        vec = self._flow(prev, frame, p0)
+    def _trial(self, prev: np.ndarray, frame: np.ndarray, p0: np.ndarray,
+               warp: bool = False) -> tuple[Fit, np.ndarray, float]:
+        """Flow from the first guess p0 (through the frame warped by it: ``warp``) and its fit,
+        scored by the share of points it explains."""
+        vec = self._flow(prev, frame, p0, warp)
         left_out = ~self.in_fit
         self.plane.last_forward = float(p0[_FORWARD])
         fit = plausible(fit_motion(self.plane, np.where(left_out[:, None], np.nan, vec), self.cfg, self.prior),
@@ -454,7 +524,9 @@ class MotionStream:
             if self.pair is not None:
                 fit, vec = self.pair.measure(self.prev, frame, self.prev_s, frame_s)
                 inliers = self.pair.explained(fit, vec)
-                corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, vec)
+                # Through a warped frame a static overlay's points get no true flow: left out.
+                seen = np.where(self.pair.masked[:, None], np.nan, vec) if self.pair.pair_warped else vec
+                corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, seen)
                 p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
                 if self.pair.photo_forward is not None and self.pair.photo_forward > p[_FORWARD]:
                     p = p.copy()  # the held step never shortens a pair's own

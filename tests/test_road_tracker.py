@@ -302,3 +302,60 @@ def test_inlier_frac_counts_only_the_points_the_fit_used():
     assert pair.explained(Fit(np.full(6, np.nan), np.full(6, np.nan), np.nan, 0), vec) == 0.0
     pair.in_fit[:] = False
     assert pair.explained(fit, vec) == 0.0
+
+
+@pytest.mark.parametrize("step_m", [1.0, 2.0])
+def test_a_step_that_zooms_the_near_road_is_measured_through_the_warped_frame(step_m):
+    """A forward step of 1 or 2 m per frame (10-20 m/s at 10 fps) with a pitch of 4 mrad: the
+    near road's image grows by 23-46 % between the frames, so the flow's patches, which match
+    by translation, miss it from the predicted first guess (the fit reads the pitch low and
+    explains under 85 % of its points). Through the second frame warped by the predicted
+    motion, the flow finds only what the prediction missed, between images of one scale, and
+    the fit reads the pitch and step to within 10 % and 0.5 %."""
+    from features.road_tracker import PARAMS, PairMeasurer
+
+    k, mount = Intrinsics.from_fov(320, 240, 60), Mount(height_m=1.4, tilt_deg=6.0, lever_m=2.0)
+    first = cv2.GaussianBlur(np.random.default_rng(3).uniform(40, 200, (240, 320)).astype(np.float32), (0, 0),
+                             1.5).astype(np.uint8)
+    p = np.zeros(len(PARAMS))
+    p[PARAMS.index("forward")], p[PARAMS.index("pitch")] = step_m, 0.004
+    fits = {}
+    for zoom in (0.0, 0.1):
+        m = PairMeasurer(k, mount, MotionConfig(warp_zoom=zoom, heave_prior_mps=0.0), make_flow("dis"), 10.0)
+        second = cv2.warpPerspective(first, m.plane.homography(p), (320, 240), flags=cv2.INTER_LINEAR)
+        m.last, m.started, m.score = p.copy(), True, 1.0  # tracking: the last pair's motion is the guess
+        fit, vec = m.measure(first, second)
+        fits[zoom] = (fit.p, m.explained(fit, vec), m.zoom(p))
+    plain, warped = fits[0.0], fits[0.1]
+    assert warped[2] > 0.2  # the near road zooms
+    assert abs(warped[0][PARAMS.index("pitch")] / 0.004 - 1) < 0.1 and warped[1] > 0.9
+    assert abs(warped[0][PARAMS.index("forward")] / step_m - 1) < 0.005
+    assert abs(plain[0][PARAMS.index("pitch")] / 0.004 - 1) > 0.2 and plain[1] < 0.85
+
+
+def test_a_zooming_stream_runs_the_flow_both_ways_only_every_warp_check():
+    """Both ways (plain and warped) on the first zooming pair and every WARP_CHECK_S; in
+    between only the way that won (the warped one, on this zooming road): one flow per pair."""
+    from features.road_tracker import PARAMS, WARP_CHECK_S, PairMeasurer
+
+    k, mount, fps = Intrinsics.from_fov(320, 240, 60), Mount(height_m=1.4, tilt_deg=6.0, lever_m=2.0), 10.0
+    first = cv2.GaussianBlur(np.random.default_rng(5).uniform(40, 200, (240, 320)).astype(np.float32), (0, 0),
+                             1.5).astype(np.uint8)
+    dis = make_flow("dis")
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return dis(*args, **kwargs)
+
+    m = PairMeasurer(k, mount, MotionConfig(warp_zoom=0.1, heave_prior_mps=0.0), counted, fps)
+    p = np.zeros(len(PARAMS))
+    p[PARAMS.index("forward")] = 1.5
+    second = cv2.warpPerspective(first, m.plane.homography(p), (320, 240), flags=cv2.INTER_LINEAR)
+    m.last, m.started, m.score = p.copy(), True, 1.0
+    per_pair = []
+    for _ in range(int(WARP_CHECK_S * fps) + 1):
+        calls.clear()
+        m.measure(first, second)
+        per_pair.append(len(calls))
+    assert m.warped and per_pair == [2] + [1] * (int(WARP_CHECK_S * fps) - 1) + [2], per_pair
