@@ -8,8 +8,10 @@ motion (`pipeline features`) this bench scores, against the camera-mount IMU (r 
 ``features.fidelity``, as the features stage's fidelity line does):
 
 - the simulator's exact body motion (truth.parquet at the frame times, differentiated twice):
-  pitch alone (-lever x pitch''), the centre of mass's heave alone, and both: what an
-  estimator reading each could reach at best at that frame rate;
+  pitch alone (-lever x pitch''), the body's heave alone (truth's ``heave``, the chassis
+  origin's height, within a few cm of the sprung centre of mass on the drawn vehicles the
+  lever is measured from), and both: what an estimator reading each could reach at best at
+  that frame rate;
 - the exact pitch through the wheelbase relation: if the rear axle's body height repeats the
   front's wheelbase / speed later, the heave follows from the pitch's history
   (``wheelbase_heave``, the drive's own wheelbase, axle loads and mean speed);
@@ -107,6 +109,9 @@ def measure_drive(ds: Dataset, did: str, method: str) -> dict | None:
         return None
     t = truth.t.to_numpy()
     pitch, heave = truth.pitch.to_numpy(), truth.heave.to_numpy()
+    if "wheelbase_m" not in meta or "front_weight" not in meta:
+        raise InputError(f"{did}: drive.json has no wheelbase_m / front_weight (a preset vehicle); "
+                         "this bench needs varied drives")
     wheelbase = float(meta["wheelbase_m"])
     proxies = {
         "exact_pitch": -lever * second_derivative(pitch, fps),
@@ -144,8 +149,10 @@ def measure(data: Path, split: str, method: str) -> list[dict]:
                          f"run `pipeline features --data {data} --method {method}`")
     from tqdm import tqdm
 
-    rows = [measure_drive(ds, did, method) for did in tqdm(ids, unit="drive", desc="az ceiling")]
-    return [r for r in rows if r is not None]
+    rows = [r for did in tqdm(ids, unit="drive", desc="az ceiling") if (r := measure_drive(ds, did, method))]
+    if not rows:
+        raise InputError(f"{data}: none of the {len(ids)} drives has usable motion on 90 % of its pairs")
+    return rows
 
 
 def summary(rows: list[dict]) -> list[dict]:

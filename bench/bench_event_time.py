@@ -25,9 +25,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.events import RULES_FIELDS_ADDED, EventRules  # noqa: E402
+from models.events import EventRules  # noqa: E402
 from pipeline import layout  # noqa: E402
-from pipeline.config import from_dict  # noqa: E402
+from pipeline.card import with_added_rules  # noqa: E402
+from pipeline.config import ConfigError, from_dict  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.evaluate import redecoded, scored_steps, scored_tables  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, save_png  # noqa: E402
@@ -42,7 +43,12 @@ def measure(data: Path, evaluated: Path, levels: tuple[float, ...] = LEVELS) -> 
     if not metrics.is_file():
         raise InputError(f"{evaluated}: no {layout.EVAL_METRICS.path}; run `pipeline evaluate` into it first")
     recorded = json.loads(metrics.read_text())
-    rules = from_dict(EventRules, {**RULES_FIELDS_ADDED, **recorded["rules"]})
+    if not isinstance(recorded.get("rules"), dict) or not (evaluated / "drives").is_dir():
+        raise InputError(f"{evaluated}: not a `pipeline evaluate` folder (no rules in its metrics.json, or no drives/)")
+    try:
+        rules = from_dict(EventRules, with_added_rules(recorded["rules"]))
+    except ConfigError as exc:
+        raise InputError(f"{metrics}: {exc}") from None
     ds = Dataset.open(data)
     ids = sorted(p.name for p in (evaluated / "drives").iterdir() if p.is_dir())
     scored = {did: scored_steps(evaluated, did) for did in ids}

@@ -104,6 +104,7 @@ PHOTO_MIN_CHANGE = 0.2  # ...and be longer than it by more than this share of it
 #: A warped pixel counts where the road under it is still this share of its depth ahead after the step.
 WARP_MIN_DEPTH = 0.3
 WARP_CHECK_S = 0.5  # s: how often a zooming pair's flow is run both ways (plain and warped) to pick one
+WARP_EDGE_PX = 4  # px: half the flow's patch (DIS medium: 8 px); points this near a dropped pixel are dropped
 MAX_RATES = (30.0, 30.0, 30.0, 37.5, 525.0, 75.0)
 _PITCH, _YAW, _HEAVE, _FORWARD, _LATERAL = (PARAMS.index(n) for n in ("pitch", "yaw", "heave", "forward", "lateral"))
 
@@ -165,8 +166,14 @@ def warped_crop(h: np.ndarray, frame: np.ndarray, top: int, bottom: int) -> tupl
     WARP_MIN_DEPTH of its depth ahead after the step (bool, same shape: nearer, h magnifies
     the flow's error without bound)."""
     mx, my, w = mapped_rows(h, frame.shape[1], top, bottom)
-    inside = (w >= WARP_MIN_DEPTH) & (mx >= 0) & (mx <= frame.shape[1] - 1) & (my >= 0) & (my <= frame.shape[0] - 1)
-    mx, my = np.where(inside, mx, -1.0).astype(np.float32), np.where(inside, my, -1.0).astype(np.float32)
+    x_max, y_max = frame.shape[1] - 1, frame.shape[0] - 1
+    inside = (w >= WARP_MIN_DEPTH) & (mx >= 0) & (mx <= x_max) & (my >= 0) & (my <= y_max)
+    # Pixels that fall off sample the frame's nearest edge, so the image stays continuous
+    # around the points kept (the flow's patches reach a few px past a point); the points
+    # within WARP_EDGE_PX of a dropped pixel are dropped too.
+    inside = cv2.erode(inside.astype(np.uint8), np.ones((2 * WARP_EDGE_PX + 1,) * 2, np.uint8)).astype(bool)
+    mx = np.clip(np.nan_to_num(mx, nan=0.0, posinf=x_max, neginf=0.0), 0, x_max).astype(np.float32)
+    my = np.clip(np.nan_to_num(my, nan=0.0, posinf=y_max, neginf=0.0), 0, y_max).astype(np.float32)
     return cv2.remap(frame, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), inside
 
 
@@ -389,7 +396,8 @@ class PairMeasurer:
         self.since_warp_check = math.inf  # pairs since both ways were last tried
 
     def zoom(self, p: np.ndarray) -> float:
-        """How much the nearest road point's image grows over the step ``p`` (share)."""
+        """The step ``p``'s forward step over the nearest road point's depth: to first order,
+        the share by which that point's image grows."""
         return self.s_max * abs(float(p[_FORWARD])) / self.height_m
 
     def warps(self, p: np.ndarray) -> bool:
@@ -438,7 +446,10 @@ class PairMeasurer:
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
         fit, vec, score, self.pair_warped = max(self._trials(prev, frame, starts), key=lambda trial: trial[2])
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
-            self.outliers.update(self.misses(fit, vec), vec, where=self.in_fit | masked)
+            where = self.in_fit | masked
+            if self.pair_warped:  # a point the warp dropped has no flow this pair, not a miss
+                where &= np.isfinite(vec).all(axis=1)
+            self.outliers.update(self.misses(fit, vec), vec, where=where)
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
         self._check_forward(fit, prev, frame, prev_smooth, frame_smooth)

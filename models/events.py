@@ -169,10 +169,12 @@ def _is_rear(dt: float, v: float, rules: EventRules) -> bool:
 
 def _plateau_time(t, p, usable, i: int, rules: EventRules) -> float:
     """The p-weighted mean time (s) of the usable steps around peak ``i`` with p within
-    peak_level of p[i] (and within max_half_span_s of it); t[i] itself at peak_level 1."""
+    peak_level (or span_level, the higher) of p[i], within max_half_span_s of it; t[i]
+    itself at peak_level 1."""
     if rules.peak_level >= 1.0:
         return float(t[i])
-    lo, hi = _run(t, p, usable, i, rules.peak_level * p[i], rules.max_half_span_s)
+    # never wider than the span (span_level may be the higher), so start_s <= t_s <= end_s
+    lo, hi = _run(t, p, usable, i, max(rules.peak_level, rules.span_level) * p[i], rules.max_half_span_s)
     return float(np.average(t[lo:hi + 1], weights=p[lo:hi + 1]))
 
 

@@ -102,12 +102,18 @@ def with_added_motion(motion: dict) -> dict:
     return {**MOTION_FIELDS_ADDED, **motion}
 
 
+def with_added_rules(rules: dict) -> dict:
+    """A plain rules table (a card's, or one evaluate recorded) with every rule added after it
+    was written (models.events.RULES_FIELDS_ADDED) at the value it was judged with."""
+    return {**RULES_FIELDS_ADDED, **rules}
+
+
 def _from_plain(data: dict) -> ModelCard:
     data = json.loads(json.dumps(data))  # a private copy of plain values
     if isinstance(data.get("motion"), dict):
         data["motion"] = with_added_motion(data["motion"])
-    if isinstance(data.get("rules"), dict):  # rules added since the card was written, as it was judged
-        data["rules"] = {**RULES_FIELDS_ADDED, **data["rules"]}
+    if isinstance(data.get("rules"), dict):
+        data["rules"] = with_added_rules(data["rules"])
     calibration = data.pop("calibration", None)
     if not isinstance(calibration, dict):
         raise ConfigError("calibration: missing or not a table")

@@ -161,7 +161,7 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    assert MOTION_FIELDS_UNHASHED == ()  # motion model 14 counts every setting
+    assert MOTION_FIELDS_UNHASHED == ()  # motion model 15 counts every setting
     assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture",))
     monkeypatch.setattr(features_stage, "MOTION_FIELDS_UNHASHED", ("min_point_texture",))
     # The identity before the setting existed, for the default and for a prior switched off.
