@@ -94,6 +94,10 @@ PHOTO_SPEEDS_MPS = (0.0, 1.0, 2.0, 3.5, 5.0, 7.0, 9.5, 12.5, 16.0, 20.0, 25.0, 3
 PHOTO_REFINE = 8  # golden-section steps of that refinement
 PHOTO_MARGIN = 0.002  # correlation the scan's step must gain over the fit's to replace it...
 PHOTO_MIN_CHANGE = 0.2  # ...and be longer than it by more than this share of it (nearer, the flow's is finer)
+#: A warped pixel counts where the road under it is still this share of its depth ahead after the step.
+WARP_MIN_DEPTH = 0.3
+WARP_CHECK_S = 0.5  # s: how often a zooming pair's flow is run both ways (plain and warped) to pick one
+WARP_EDGE_PX = 4  # px: half the flow's patch (DIS medium: 8 px); points this near a dropped pixel are dropped
 #: A fit this far beyond what a road vehicle does has diverged and counts as failed: rad/s
 #: for pitch, yaw and roll, m/s for heave, forward and lateral (PARAMS order), read as one
 #: measured pair's step times the clock's rate at the assumed camera height. A car pitches
@@ -101,10 +105,6 @@ PHOTO_MIN_CHANGE = 0.2  # ...and be longer than it by more than this share of it
 #: (4 rad/s, 5, 70 and 10 m/s) times 7.5, because one pair may span 3 ticks of a clock
 #: that dropped frames (features.timing.MAX_BRIDGE) and the camera height from GPS may
 #: rescale translations by up to 2.5x afterwards. A diverged solve reads far beyond them.
-#: A warped pixel counts where the road under it is still this share of its depth ahead after the step.
-WARP_MIN_DEPTH = 0.3
-WARP_CHECK_S = 0.5  # s: how often a zooming pair's flow is run both ways (plain and warped) to pick one
-WARP_EDGE_PX = 4  # px: half the flow's patch (DIS medium: 8 px); points this near a dropped pixel are dropped
 MAX_RATES = (30.0, 30.0, 30.0, 37.5, 525.0, 75.0)
 _PITCH, _YAW, _HEAVE, _FORWARD, _LATERAL = (PARAMS.index(n) for n in ("pitch", "yaw", "heave", "forward", "lateral"))
 
