@@ -99,6 +99,9 @@ def measure_drive(ds: Dataset, did: str, method: str) -> dict | None:
     """One drive's r per proxy and its camera's heave composition; None if its motion is
     mostly missing (unusable video)."""
     meta = json.loads(layout.DRIVE_META.at(ds.root, drive_id=did).read_text())
+    if "wheelbase_m" not in meta or "front_weight" not in meta:
+        raise InputError(f"{did}: drive.json has no wheelbase_m / front_weight (a preset vehicle); "
+                         "this bench needs varied drives")
     fps, lever = float(meta["fps"]), float(meta["cam_lever_m"])
     truth = layout.TRUTH.read(ds.root, drive_id=did)
     imu = layout.IMU.read(ds.root, columns=["t", "cam_acc_z"], drive_id=did)
@@ -109,9 +112,6 @@ def measure_drive(ds: Dataset, did: str, method: str) -> dict | None:
         return None
     t = truth.t.to_numpy()
     pitch, heave = truth.pitch.to_numpy(), truth.heave.to_numpy()
-    if "wheelbase_m" not in meta or "front_weight" not in meta:
-        raise InputError(f"{did}: drive.json has no wheelbase_m / front_weight (a preset vehicle); "
-                         "this bench needs varied drives")
     wheelbase = float(meta["wheelbase_m"])
     proxies = {
         "exact_pitch": -lever * second_derivative(pitch, fps),

@@ -20,8 +20,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -129,5 +127,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    np.seterr(invalid="ignore")
     main()

@@ -72,7 +72,7 @@ VARIANTS = {
     "no heave prior": {"heave_prior_mps": 0.0},
     "heave prior 0.3 m/s": {"heave_prior_mps": 0.3},
     "no texture gate": {"min_point_texture": 0.0},
-    "no photometric check (13)": {"photo_check_s": 0.0},
+    "no photometric check (13)": {"photo_check_s": 0.0, "warp_zoom": 0.0},
     "no warp (14)": {"warp_zoom": 0.0},
     "warp above 3% zoom": {"warp_zoom": 0.03},
     "current": {},

@@ -461,11 +461,12 @@ class PairMeasurer:
         WARP_CHECK_S and while lost; in between, only the way that won last."""
         self.since_warp_check += 1
         both = self.since_warp_check >= WARP_CHECK_S * self.fps or self.score < SEARCH_BELOW
+        zooming = [self.warps(p0) for p0 in starts]
         out = []
-        for p0 in starts:
-            ways = ((False, True) if both else (self.warped,)) if self.warps(p0) else (False,)
+        for p0, zooms in zip(starts, zooming, strict=True):
+            ways = ((False, True) if both else (self.warped,)) if zooms else (False,)
             out += [(*self._trial(prev, frame, p0, warp), warp) for warp in ways]
-        if both and any(self.warps(p0) for p0 in starts):
+        if both and any(zooming):
             self.warped, self.since_warp_check = max(out, key=lambda trial: trial[2])[3], 0
         return out
 
