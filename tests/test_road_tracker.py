@@ -333,29 +333,87 @@ def test_a_step_that_zooms_the_near_road_is_measured_through_the_warped_frame(st
     assert abs(plain[0][PARAMS.index("pitch")] / 0.004 - 1) > 0.2 and plain[1] < 0.85
 
 
-def test_a_zooming_stream_runs_the_flow_both_ways_only_every_warp_check():
-    """Both ways (plain and warped) on the first zooming pair and every WARP_CHECK_S; in
-    between only the way that won (the warped one, on this zooming road): one flow per pair."""
-    from features.road_tracker import PARAMS, WARP_CHECK_S, PairMeasurer
+def zooming_tracker(warp_zoom: float, calls: list):
+    """(measurer, first frame, second frame, step) of a tracking PairMeasurer at 10 fps on a
+    textured road whose true step (1.5 m forward) zooms its near road by about a third; each
+    flow call appends whether it was given a first guess to ``calls``."""
+    from features.road_tracker import PARAMS, PairMeasurer
 
-    k, mount, fps = Intrinsics.from_fov(320, 240, 60), Mount(height_m=1.4, tilt_deg=6.0, lever_m=2.0), 10.0
+    k, mount = Intrinsics.from_fov(320, 240, 60), Mount(height_m=1.4, tilt_deg=6.0, lever_m=2.0)
     first = cv2.GaussianBlur(np.random.default_rng(5).uniform(40, 200, (240, 320)).astype(np.float32), (0, 0),
                              1.5).astype(np.uint8)
     dis = make_flow("dis")
-    calls = []
 
     def counted(*args, **kwargs):
-        calls.append(1)
+        calls.append(kwargs.get("init") is not None)
         return dis(*args, **kwargs)
 
-    m = PairMeasurer(k, mount, MotionConfig(warp_zoom=0.1, heave_prior_mps=0.0), counted, fps)
+    m = PairMeasurer(k, mount, MotionConfig(warp_zoom=warp_zoom, heave_prior_mps=0.0), counted, 10.0)
     p = np.zeros(len(PARAMS))
     p[PARAMS.index("forward")] = 1.5
     second = cv2.warpPerspective(first, m.plane.homography(p), (320, 240), flags=cv2.INTER_LINEAR)
-    m.last, m.started, m.score = p.copy(), True, 1.0
+    m.last, m.started, m.score = p.copy(), True, 1.0  # tracking: the last pair's motion is the guess
+    return m, first, second, p
+
+
+def test_a_zooming_stream_runs_the_flow_both_ways_only_every_warp_check():
+    """Both ways (plain and warped) on the first zooming pair and every WARP_CHECK_S; in
+    between only the way that won (the warped one, on this zooming road): one flow per pair."""
+    from features.road_tracker import WARP_CHECK_S
+
+    calls = []
+    m, first, second, _ = zooming_tracker(0.1, calls)
+    pairs = int(WARP_CHECK_S * m.fps)
     per_pair = []
-    for _ in range(int(WARP_CHECK_S * fps) + 1):
+    for _ in range(pairs + 1):
         calls.clear()
         m.measure(first, second)
         per_pair.append(len(calls))
-    assert m.warped and per_pair == [2] + [1] * (int(WARP_CHECK_S * fps) - 1) + [2], per_pair
+    assert m.warped and per_pair == [2] + [1] * (pairs - 1) + [2], per_pair
+
+
+def test_warp_zoom_zero_never_warps_a_zooming_stream(monkeypatch):
+    """warp_zoom = 0 is motion model 14's flow: on a road that zooms 30 % per pair it never
+    warps the frame and runs one flow per pair from the predicted first guess."""
+    import features.road_tracker as rt
+
+    def no_warp(*args, **kwargs):
+        raise AssertionError("warped_crop ran with warp_zoom = 0")
+
+    monkeypatch.setattr(rt, "warped_crop", no_warp)
+    calls = []
+    m, first, second, p = zooming_tracker(0.0, calls)
+    assert m.zoom(p) > 0.3 and not m.warps(p)
+    for _ in range(int(rt.WARP_CHECK_S * m.fps) + 2):
+        calls.clear()
+        m.measure(first, second)
+        assert calls == [True] and not m.pair_warped
+
+
+@pytest.mark.parametrize("warped", [False, True])
+def test_match_corr_leaves_out_masked_points_only_through_the_warped_frame(monkeypatch, warped):
+    """Through a warped frame a masked point (a static overlay) gets no true flow, so the
+    stream's match correlation leaves it out; from the plain first guess its flow is real
+    (the overlay's own, near zero) and it stays in."""
+    import features.road_tracker as rt
+    from features.motion import PARAMS, Fit
+
+    stream = rt.MotionStream(10.0, K, MOUNT, MotionConfig(), make_flow("dis"))
+    n = len(stream.pair.road_pts)
+    vec = np.ones((n, 2))
+    masked = np.zeros(n, bool)
+    masked[: n // 3] = True
+
+    def measure(prev, frame, prev_s=None, frame_s=None):
+        stream.pair.masked, stream.pair.pair_warped, stream.pair.photo_forward = masked, warped, None
+        return Fit(np.zeros(len(PARAMS)), np.full(len(PARAMS), 0.01), 0.3, n), vec
+
+    seen = []
+    monkeypatch.setattr(stream.pair, "measure", measure)
+    monkeypatch.setattr(rt.quality, "match_corr", lambda a, b, pts, v: seen.append(v.copy()) or 0.9)
+    frame = np.random.default_rng(0).integers(0, 255, (K.height, K.width), dtype=np.uint8)
+    stream.push(frame)
+    row = stream.push(frame)
+    assert row[rt.MOTION_COLUMNS.index("match_corr")] == 0.9
+    left_out = ~np.isfinite(seen[0]).all(axis=1)
+    assert (left_out == (masked if warped else np.zeros(n, bool))).all()
