@@ -378,7 +378,9 @@ class PairMeasurer:
         self.road_pts, self.top, self.bottom, self.crop_pts = road.points, road.top, road.bottom, road.crop_points
         self.plane = RoadPlane(self.road_pts, k, mount)
         s = mount.height_m / self.plane.ground[:, 0]  # h / forward distance of each point
-        self.s_max, self.height_m = float(s.max()), mount.height_m
+        self.nearest_m = float(self.plane.ground[:, 0].min())  # m: the nearest road point's forward distance
+        # each point's pixel in the band crop (clipped into it), where warped_crop says whether it landed
+        self.crop_px = np.clip(self.crop_pts.astype(int), 0, [k.width - 1, self.bottom - self.top - 1])
         self.outliers = PersistentOutliers(len(self.road_pts), fps, depth_weight=(s / s.max()) ** 2)
         self.fps = fps
         self.prior = prior_precision(cfg, fps, mount.lever_m)
@@ -398,7 +400,7 @@ class PairMeasurer:
     def zoom(self, p: np.ndarray) -> float:
         """The step ``p``'s forward step over the nearest road point's depth: to first order,
         the share by which that point's image grows."""
-        return self.s_max * abs(float(p[_FORWARD])) / self.height_m
+        return abs(float(p[_FORWARD])) / self.nearest_m
 
     def warps(self, p: np.ndarray) -> bool:
         """Whether a trial from the first guess ``p`` also runs through the warped frame."""
@@ -416,8 +418,8 @@ class PairMeasurer:
             warped, inside = warped_crop(h, frame, t, b)
             rest = self.flow(prev[t:b], warped, self.crop_pts)
             landed = through_homography(h, self.road_pts + rest)
-            cx, cy = np.clip(self.crop_pts.astype(int).T, 0, [[inside.shape[1] - 1], [inside.shape[0] - 1]])
-            off = ~inside[cy, cx] | ~((landed >= 0) & (landed <= [frame.shape[1] - 1, frame.shape[0] - 1])).all(axis=1)
+            off = ~inside[self.crop_px[:, 1], self.crop_px[:, 0]] | \
+                ~((landed >= 0) & (landed <= [frame.shape[1] - 1, frame.shape[0] - 1])).all(axis=1)
             landed[off] = np.nan
             return landed - self.road_pts
         return self.flow(prev[t:b], frame[t:b], self.crop_pts, init=predicted_field(h, prev.shape[1], t, b))
