@@ -14,7 +14,7 @@ motion (`pipeline features`) this bench scores, against the camera-mount IMU (r 
   that frame rate;
 - the exact pitch through the wheelbase relation: if the rear axle's body height repeats the
   front's wheelbase / speed later, the heave follows from the pitch's history
-  (``wheelbase_heave``, the drive's own wheelbase, axle loads and mean speed);
+  (``wheelbase_heave``, the drive's own wheelbase, axle loads and speed);
 - the camera: its a_z (the features' accel) and its pitch term alone;
 
 and which part of the body's motion the camera's heave step follows: the least-squares
@@ -39,15 +39,13 @@ sys.path.insert(0, str(ROOT))
 
 from features.fidelity import fidelity  # noqa: E402
 from features.signal import bandpass, nyquist_cap  # noqa: E402
+from features.wheelbase import LEAK, front_heave  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, save_png  # noqa: E402
 
 BAND_HZ = (0.5, 8.0)
 SPEED_BANDS_MPS = (0.0, 10.0, 20.0, 40.0)
-#: The wheelbase relation's leakage: each wheelbase-delayed copy weighs this much less, so
-#: the inversion stays finite where the delay is a whole period (0 Hz and speed / wheelbase).
-LEAK = 0.05
 PROXIES = {
     "exact_pitch": "exact pitch only (-lever x pitch'')",
     "exact_heave": "exact heave only (centre of mass)",
@@ -63,23 +61,16 @@ def second_derivative(x: np.ndarray, fps: float) -> np.ndarray:
     return np.gradient(np.gradient(np.asarray(x, dtype=float), dt), dt)
 
 
-def wheelbase_heave(pitch: np.ndarray, fps: float, speed_mps: float, wheelbase_m: float,
-                    cg_to_front_m: float, leak: float = LEAK) -> np.ndarray:
+def wheelbase_heave(pitch: np.ndarray, fps: float, speed_mps, wheelbase_m: float,
+                    cg_to_front_m: float) -> np.ndarray:
     """Heave (m) of the centre of mass implied by a pitch trace (rad, nose down > 0, one per
-    frame) if the body's height over the rear axle repeats that over the front one
-    tau = wheelbase / speed later: z_f - z_r = -wheelbase x pitch (nose down: the front
-    lower), z_r(t) = z_f(t - tau), and heave = z_f + cg_to_front x pitch. Solved in the
-    frequency domain (the trace band-passed to 0.3 Hz up, zero-padded), 1 / (1 - e^{-iw tau})
-    regularised by ``leak``."""
-    n = pitch.size
-    size = 1 << int(np.ceil(np.log2(4 * n)))
-    x = np.zeros(size)
-    x[:n] = bandpass(pitch - np.mean(pitch), fps, 0.3, nyquist_cap(12.0, fps))
-    w = 2 * np.pi * np.fft.rfftfreq(size, 1.0 / fps)
-    delay = np.exp(-1j * w * wheelbase_m / max(speed_mps, 1.0))
-    spectrum = np.fft.rfft(x)
-    front = -wheelbase_m * spectrum * np.conj(1 - delay) / (np.abs(1 - delay) ** 2 + leak)
-    return np.fft.irfft(front + cg_to_front_m * spectrum, size)[:n]
+    frame) if the body's height over the rear axle repeats that over the front one a
+    wheelbase later (``features.wheelbase.front_heave``, at ``speed_mps``: m/s, one value or
+    one per frame), and heave = z_f + cg_to_front x pitch."""
+    pitch = np.asarray(pitch, dtype=float)
+    speed = np.broadcast_to(np.asarray(speed_mps, dtype=float), pitch.shape)
+    rate = np.diff(pitch, prepend=pitch[0]) * fps  # per-frame increments: their running sum is the pitch
+    return front_heave(rate, speed, fps, wheelbase_m) + cg_to_front_m * (pitch - pitch.mean())
 
 
 def heave_composition(camera_heave: np.ndarray, heave: np.ndarray, lever_pitch: np.ndarray,
@@ -118,7 +109,7 @@ def measure_drive(ds: Dataset, did: str, method: str) -> dict | None:
         "exact_heave": second_derivative(heave, fps),
         "exact_both": second_derivative(heave - lever * pitch, fps),
         "exact_wheelbase": second_derivative(
-            wheelbase_heave(pitch, fps, float(np.mean(truth.speed)), wheelbase,
+            wheelbase_heave(pitch, fps, truth.speed.to_numpy(), wheelbase,
                             wheelbase * (1 - float(meta["front_weight"]))) - lever * pitch, fps),
     }
     row = {"drive_id": did, "fps": fps, "speed_mps": float(meta["speed_mps"]), "lever_m": lever}

@@ -4,9 +4,11 @@ held-out and distribution-shifted drives, for several estimator variants in one 
     python bench/bench_fidelity.py [--train runs/demo/data] [--held-out DIR ...]
         [--variants NAME ...] [--drives N] [--workers 2]
 
-Each variant (VARIANTS: MotionConfig overrides) gets the DIS motion of every drive (cached
-under runs/bench_fidelity/<variant>/<dataset>/<drive_id>.parquet, keyed by the features
-stage's motion identity: config, method, video SHA-256, MOTION_MODEL_VERSION) and a
+Each variant (VARIANTS: MotionConfig overrides, and ``wheelbase_m``, the calibration's
+wheelbase term: FeaturesConfig's) gets the DIS motion of every drive (cached under
+runs/bench_fidelity/<variant>/<dataset>/<drive_id>.parquet, keyed by the features stage's
+motion identity: config, method, video SHA-256, MOTION_MODEL_VERSION; a variant that moves
+only the calibration reads the cache of the first variant with its motion) and a
 calibration fitted on the train drives of --train (pipeline.features.calibrate). Evaluated:
 the val+test drives of --train and every drive of each --held-out dataset (default: every
 dataset under runs/shift/, from bench/bench_shift.py, named by its folder). Per drive:
@@ -59,11 +61,19 @@ from features.motion import Calibration, MotionConfig, acceleration  # noqa: E40
 from features.quality import QualityConfig, mask_unusable  # noqa: E402
 from features.signal import bandpass, bridged_bandpass  # noqa: E402
 from features.video import VideoError  # noqa: E402
+from features.wheelbase import NOMINAL_WHEELBASE_M  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.config import ConfigError  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.executor import Executor, run_tasks  # noqa: E402
-from pipeline.features import FIDELITY_BAND, calibrate, imu_target, motion_identity, read_imu  # noqa: E402
+from pipeline.features import (  # noqa: E402
+    FIDELITY_BAND,
+    FeaturesConfig,
+    calibrate,
+    imu_target,
+    motion_identity,
+    read_imu,
+)
 from pipeline.io import InputError, atomic_write_text, parquet_metadata, read_parquet, save_png, write_parquet  # noqa: E402
 
 VARIANTS = {
@@ -76,7 +86,10 @@ VARIANTS = {
     "no warp (14)": {"warp_zoom": 0.0},
     "warp above 3% zoom": {"warp_zoom": 0.03},
     "current": {},
+    "wheelbase term 2.75 m": {"wheelbase_m": NOMINAL_WHEELBASE_M},
 }
+#: The VARIANTS key that is the calibration's, not MotionConfig's.
+CALIBRATION_KEY = "wheelbase_m"
 METHOD = METHODS[DEFAULT_METHOD]
 CACHE = ROOT / "runs/bench_fidelity"
 MIN_TRAIN = 3  # train drives kept under --drives, for the calibration
@@ -195,19 +208,25 @@ def drive_figures(ds: Dataset, d, motion: pd.DataFrame, cal: Calibration, cfg: M
             "unusable_share": unusable, "usable_drive": unusable < MAX_UNUSABLE}
 
 
+def motion_overrides(name: str) -> dict:
+    return {k: v for k, v in VARIANTS[name].items() if k != CALIBRATION_KEY}
+
+
 def run_variant(name: str, cfg: MotionConfig, train: tuple[str, Dataset, pd.DataFrame],
                 held_out: list[tuple[str, Dataset, pd.DataFrame]], executor: Executor) -> tuple[list[dict], dict]:
     """Per-drive rows of one variant, and its calibration and stage real-time factors."""
     motions, timing, computed = {}, [], 0
+    cache = next(n for n in VARIANTS if motion_overrides(n) == motion_overrides(name))
     for dname, ds, drives in [train, *held_out]:
         print(f"{name}: motion of {len(drives)} drives of {dname}", flush=True)
-        motions[dname], n = cached_motion(ds, drives, cfg, CACHE / slug(name) / dname, executor)
+        motions[dname], n = cached_motion(ds, drives, cfg, CACHE / slug(cache) / dname, executor)
         computed += n
         timing += [(d.duration_s, motions[dname][d.drive_id][1], f"{d.width}x{d.height}") for d in drives.itertuples()]
     tname, tds, tdrives = train
     fit_on = tdrives[tdrives.split == "train"]
     cal = calibrate({d.drive_id: (motions[tname][d.drive_id][0], read_imu(tds.root, d.drive_id), float(d.fps),
-                                  tds.mount(d.drive_id)) for d in fit_on.itertuples()})
+                                  tds.mount(d.drive_id)) for d in fit_on.itertuples()},
+                    VARIANTS[name].get(CALIBRATION_KEY, FeaturesConfig().wheelbase_m))
     rows = []
     for dname, ds, drives in [(tname, tds, tdrives[tdrives.split != "train"]), *held_out]:
         for d in drives.itertuples():
@@ -343,7 +362,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.drives is not None and args.drives < 1 or args.workers < 1:
         raise ConfigError("--drives and --workers: must be at least 1")
     try:
-        cfgs = {v: dataclasses.replace(MotionConfig(), **VARIANTS[v]) for v in args.variants}
+        cfgs = {v: dataclasses.replace(MotionConfig(), **motion_overrides(v)) for v in args.variants}
     except TypeError as exc:
         raise ConfigError(f"VARIANTS: {exc}") from None
     held_paths = args.held_out if args.held_out is not None else find_datasets(ROOT / "runs/shift")

@@ -1,14 +1,19 @@
 """A model judged under distribution shift: a fixed suite of held-out datasets, each moving
 one factor beyond the default scenario's ranges (the ones `pipeline demo` trains on).
 
-    python bench/bench_shift.py [MODEL] [--drives 6] [--duration 20] [--workers 2]
+    python bench/bench_shift.py [MODEL] [--drives 20] [--duration 20] [--seed 1000] [--workers 2]
 
 MODEL defaults to the bundled model; its CARD.md then gains the per-shift table.
 
-Each dataset is made with `pipeline generate` (its own seed, resumable, under --root) and
-judged with `pipeline evaluate --split all` (every drive scored as `pipeline score` would,
-with the drive's recorded camera). Prints a table, worst shift last, and writes
-bench/results/shift.json. A model counts by its worst shift, not its best.
+Each dataset is made with `pipeline generate` (resumable, under --root) and judged with
+`pipeline evaluate --split all` (every drive scored as `pipeline score` would, with the
+drive's recorded camera). Every dataset is drawn from the one --seed, so the suite is
+paired: drive i of each dataset has the vehicle, camera, road and speed of drive i of
+``in_distribution`` except for what its scenario moves (sim's draws come from separate
+streams per part of the drive, ``pipeline.generate.plan_drives``). A difference between a
+shift's row and ``in_distribution``'s is then the factor's, not the luck of other drives.
+Prints a table, worst shift last, and writes bench/results/shift.json. A model counts by its
+worst shift, not its best.
 """
 
 from __future__ import annotations
@@ -20,13 +25,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from models.metrics import f1_standard_error, paired_f1_difference  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.bundle import matching_result, write_card  # noqa: E402
 from pipeline.cli import main as pipeline  # noqa: E402
-from pipeline.evaluate import cell  # noqa: E402
+from pipeline.evaluate import cell, scored_tables  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, file_sha256  # noqa: E402
 from pipeline.scoring import load_model  # noqa: E402
 
@@ -74,10 +82,26 @@ SUITE = {
 }
 
 
-def run_suite(model: Path, root: Path, drives: int, duration: float, workers: int, names: list[str]) -> dict:
+def scored_by_other(eval_dir: Path, model: Path) -> bool:
+    """True if a drive under ``eval_dir`` holds the scores of a model file other than
+    ``model``'s (its result record's identity names the model's sha256)."""
+    from pipeline.outputs import RECORD
+
+    sha = file_sha256(load_model(model).path)
+    for record in (eval_dir / "drives").glob(f"*/{RECORD}"):
+        try:
+            identity = json.loads(json.loads(record.read_text())["identity"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return True  # unreadable: let evaluate replace it
+        if identity.get("model") != sha:
+            return True
+    return False
+
+
+def run_suite(model: Path, root: Path, drives: int, duration: float, seed: int, workers: int,
+              names: list[str]) -> dict:
     rows = {}
     for name in names:
-        k = list(SUITE).index(name)  # the dataset's seed does not depend on which others run
         moved, default, toml = SUITE[name]
         folder = root / name
         folder.mkdir(parents=True, exist_ok=True)
@@ -85,18 +109,19 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
         t0 = time.perf_counter()
         w = ["--workers", str(workers)]
         if pipeline(["-q", "generate", "--out", str(folder / "data"), "--drives", str(drives), "--seed",
-                     str(1000 + k), "--duration", str(duration), "--config", str(folder / "scenario.toml"), *w]):
+                     str(seed), "--duration", str(duration), "--config", str(folder / "scenario.toml"), *w]):
             raise SystemExit(f"generate failed for {name}")
         t1 = time.perf_counter()
         done = layout.EVAL_METRICS.at(folder / "eval")
-        # Each drive's score folder knows its model (its identity holds the model's hash), so a
-        # rerun rescores only drives another model scored (--force) and reuses the rest.
+        # Each drive's score folder knows its model (its identity holds the model's hash): a rerun
+        # with the same model reuses them all; where another model scored any, --force rescores.
+        force = ["--force"] if scored_by_other(folder / "eval", model) else []
         if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
-                     "--out", str(folder / "eval"), "--force", *w]):
+                     "--out", str(folder / "eval"), *force, *w]):
             raise SystemExit(f"evaluate failed for {name}")
         m = json.loads(done.read_text())["overall"]
         e = m["event"]
-        rows[name] = {"moved": moved, "training_range": default, "drives": drives, "duration_s": duration,
+        rows[name] = {"moved": moved, "training_range": default, "drives": drives, "duration_s": duration, "seed": seed,
                       "macro_f1": m["step"]["macro_f1"], "event_f1": e["defect"]["f1"],
                       "bump_f1": e["bump"]["f1"], "pothole_f1": e["pothole"]["f1"],
                       "defect_precision": e["defect"]["precision"], "defect_recall": e["defect"]["recall"],
@@ -120,28 +145,115 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, workers: in
     return rows
 
 
-def print_table(rows: dict) -> None:
-    print(f"\n{'dataset':>16} {'macro-F1':>8} {'event F1':>8} {'bump':>5} {'pothole':>7} {'t err p50':>9} "
-          f"{'sev MAE':>7} {'sev r':>5} {'false/h':>7} {'unknown':>7} {'IMU ev F1':>9}  moved")
+def drive_counts(folder: Path) -> tuple[np.ndarray, int, list[str]]:
+    """A suite dataset's evaluation: (drives, 3) each drive's class-blind tp, fp and fn, in
+    drive-id order, with the dataset's seed and drive ids (drive i of every dataset drawn from
+    one seed is drive i with one factor moved)."""
+    from pipeline.dataset import Dataset
+    from pipeline.judge import event_counts
+
+    ds = Dataset.open(folder / "data")
+    ids = ds.ids()
+    _, events, truth = scored_tables(ds, ids, folder / "eval")
+    return event_counts(events, truth, ids), ds.info.seed, ids
+
+
+def paired(counts: dict[str, tuple[np.ndarray, int, list[str]]], names: list[str]) -> bool:
+    """The datasets ``names`` hold the same drives, one factor apart: one seed, one id list."""
+    first = counts[names[0]]
+    return all(counts[n][1] == first[1] and counts[n][2] == first[2] for n in names)
+
+
+def pooled_units(counts: dict[str, tuple[np.ndarray, int, list[str]]], names: list[str]) -> np.ndarray:
+    """The bootstrap units of the datasets ``names`` pooled: drive i of every paired dataset is
+    one unit (its rows share the road, car and speed, so they are drawn together: the counts
+    summed over the datasets); unpaired datasets' drives are units of their own."""
+    if paired(counts, names):
+        return np.sum([counts[n][0] for n in names], axis=0)
+    return np.vstack([counts[n][0] for n in names])
+
+
+def with_uncertainty(rows: dict, counts: dict[str, tuple[np.ndarray, int, list[str]]]) -> dict:
+    """Each row with its any-defect F1's bootstrap standard error over drives and, where it
+    holds the drives of ``in_distribution`` (``paired``), its F1 less in_distribution's with
+    the paired standard error (``paired_f1_difference``); and the pooled figures over the
+    shifted datasets (every one but in_distribution): found, false, missed, F1 and its
+    standard error (``pooled_units``)."""
     for name, r in rows.items():
-        print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:8.3f} {r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
+        r["event_f1_se"] = f1_standard_error(counts[name][0])
+        if name != "in_distribution" and "in_distribution" in counts and paired(counts, ["in_distribution", name]):
+            r["paired_delta"], r["paired_delta_se"] = paired_f1_difference(counts[name][0],
+                                                                           counts["in_distribution"][0])
+    shifted = [n for n in rows if n != "in_distribution"]
+    if not shifted:
+        return {}
+    units = pooled_units(counts, shifted)
+    tp, fp, fn = (int(v) for v in units.sum(axis=0))
+    return {"datasets": shifted, "paired": paired(counts, shifted), "found": tp, "false": fp, "missed": fn,
+            "event_f1": 2 * tp / max(2 * tp + fp + fn, 1), "event_f1_se": f1_standard_error(units),
+            "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1)}
+
+
+def check_against(root: Path, other: Path, names: list[str]) -> None:
+    """Refuse (InputError) an --against run that does not hold an evaluation of these very
+    datasets: each name's data there must be the same dataset (identity and drives)."""
+    from pipeline.dataset import Dataset
+
+    if not [n for n in names if n != "in_distribution"]:
+        raise InputError("--against: the pooled difference is over shifted datasets; --only holds none")
+    for n in names:
+        if not layout.EVAL_METRICS.at(other / n / "eval").is_file():
+            raise InputError(f"--against {other}: no evaluation of {n} there; run this bench with that model "
+                             "and --root first")
+        mine, theirs = root / n / "data", other / n / "data"
+        if mine.is_dir():  # before its first run this suite's dataset does not exist yet
+            a, b = Dataset.open(mine), Dataset.open(theirs)
+            if a.info.identity != b.info.identity or a.ids() != b.ids():
+                raise InputError(f"--against {other}: its {n} is another dataset than {mine}; link it to this one")
+
+
+def against_other_model(counts: dict, theirs: dict, names: list[str]) -> dict:
+    """This run's pooled any-defect F1 over the shifted datasets of ``names`` less that of
+    another model's run on the same datasets (``theirs``: its ``drive_counts``), with the
+    standard error of the difference over the pooled units (``pooled_units``) drawn in pairs."""
+    shifted = [n for n in names if n != "in_distribution"]
+    diff, se = paired_f1_difference(pooled_units(counts, shifted), pooled_units(theirs, shifted))
+    return {"datasets": shifted, "delta_event_f1": diff, "delta_se": se}
+
+
+def print_table(rows: dict, pooled: dict) -> None:
+    print(f"\n{'dataset':>16} {'macro-F1':>8} {'event F1 +- se':>14} {'vs in-dist +- se':>16} {'bump':>5} "
+          f"{'pothole':>7} {'t err p50':>9} {'sev MAE':>7} {'sev r':>5} {'false/h':>7} {'unknown':>7} {'IMU ev F1':>9}"
+          "  moved")
+    for name, r in rows.items():
+        delta = (f"{r['paired_delta']:+7.3f} +- {r['paired_delta_se']:.3f}" if "paired_delta" in r else "-").rjust(16)
+        print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:6.3f} +- {r['event_f1_se']:.3f} {delta} "
+              f"{r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
               f"{cell(r['time_error_median_s'], '9.2f')} {cell(r['severity_mae_cm'], '7.1f')} "
               f"{cell(r['severity_r'], '5.2f')} "
               f"{cell(r['false_per_smooth_hour'], '7.0f')} {r['unknown_share']:7.0%} "
               f"{cell(r.get('imu_event_f1'), '9.3f')}  {r['moved']}")
     worst = min(rows, key=lambda n: rows[n]["event_f1"])
     print(f"worst shift: {worst} (event F1 {rows[worst]['event_f1']:.3f})")
+    if pooled:
+        print(f"pooled over the {len(pooled['datasets'])} shifted datasets: found {pooled['found']}, false "
+              f"{pooled['false']}, missed {pooled['missed']}: event F1 {pooled['event_f1']:.3f} +- "
+              f"{pooled['event_f1_se']:.3f} (P {pooled['precision']:.2f} / R {pooled['recall']:.2f})")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("model", type=Path, nargs="?", default=layout.BUNDLED_MODEL_DIR,
                    help="model folder from `pipeline train` (default: the bundled model)")
-    p.add_argument("--drives", type=int, default=6, help="drives per dataset")
+    p.add_argument("--drives", type=int, default=20, help="drives per dataset")
     p.add_argument("--duration", type=float, default=20.0, help="seconds per drive")
+    p.add_argument("--seed", type=int, default=1000, help="the one seed every dataset is drawn from (paired)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--root", type=Path, default=ROOT / "runs" / "shift", help="where the datasets are made")
     p.add_argument("--only", nargs="*", choices=tuple(SUITE), help="a subset of the suite")
+    p.add_argument("--against", type=Path, metavar="ROOT",
+                   help="another model's run of this suite (its --root, datasets linked to these): "
+                        "print the pooled F1 difference with its paired standard error")
     p.add_argument("--out", type=Path, help="JSON to write (default bench/results/shift.json; "
                    "shift_only.json with --only, so a subset never replaces the whole suite's)")
     args = p.parse_args()
@@ -156,17 +268,28 @@ def main() -> None:
         if layout.IMU_MODEL.at(args.model).is_file():
             _, _, payload = checkpoint.load(layout.IMU_MODEL.at(args.model))
             ModelCard.from_dict(payload.get("card"), layout.IMU_MODEL.at(args.model))
+        if args.against:
+            check_against(args.root, args.against, names)
     except (checkpoint.CheckpointError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    rows = run_suite(args.model, args.root, args.drives, args.duration, args.workers, names)
-    print_table(rows)
+    rows = run_suite(args.model, args.root, args.drives, args.duration, args.seed, args.workers, names)
+    counts = {name: drive_counts(args.root / name) for name in names}
+    pooled = with_uncertainty(rows, counts)
+    print_table(rows, pooled)
     model = load_model(args.model)
     trained_on = dataclasses.asdict(model.card.training_data)
     result = {"model": str(args.model.resolve()), "model_sha256": file_sha256(model.path), "trained_on": trained_on,
-              "rows": rows}
+              "rows": rows, "pooled": pooled}
     atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
+    if args.against:  # after the suite's own figures are safe
+        theirs = {name: drive_counts(args.against / name) for name in names}
+        result["against"] = {"other_root": str(args.against.resolve()), **against_other_model(counts, theirs, names)}
+        print(f"against {args.against}: pooled any-defect F1 {result['against']['delta_event_f1']:+.3f} +- "
+              f"{result['against']['delta_se']:.3f} (drive i of the {len(result['against']['datasets'])} "
+              "datasets drawn together, for both models)")
+        atomic_write_text(args.out, json.dumps(result, indent=2))
     if args.model.resolve() == layout.BUNDLED_MODEL_DIR.resolve() and set(names) == set(SUITE):
         found = matching_result(ROOT / "bench/results/detectability.json", result["model_sha256"])
         print(f"updated {write_card(layout.BUNDLED_MODEL_DIR, result, found)}")

@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from features.signal import band_derivative, nyquist_cap
+from features.wheelbase import front_heave
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
 MOTION_MODEL_VERSION = "15"
@@ -368,40 +369,64 @@ BANDS = ((0.5, 1.5), (1.5, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 14.0))
 class Calibration:
     """a_z = sum over bands b of gain_pitch[b] * P_b + gain_heave[b] * H_b (m/s^2), where
     P_b = -lever * pitch acceleration and H_b = translation (heave) acceleration, both
-    restricted to band b. The default, for videos without an IMU to fit against, takes the
-    translation estimate in the lowest band and the pitch estimate above it."""
+    restricted to band b; with ``wheelbase_m`` > 0 (m) also + gain_wheelbase[b] * W_b, the
+    acceleration in band b of the heave the pitch implies through that wheelbase
+    (features.wheelbase.front_heave). The default, for videos without an IMU to fit against,
+    takes the translation estimate in the lowest band and the pitch estimate above it."""
 
     bands: tuple[tuple[float, float], ...] = BANDS
     gain_pitch: tuple[float, ...] = (0.0, 1.0, 1.0, 1.0, 1.0)
     gain_heave: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 0.0)
     fitted_on: tuple[str, ...] = ()
+    # 0 = no wheelbase term, as in every calibration fitted before it (their a_z is unchanged).
+    gain_wheelbase: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    wheelbase_m: float = 0.0
+
+    @property
+    def uses_wheelbase(self) -> bool:
+        return self.wheelbase_m > 0
 
     def coefficients(self) -> np.ndarray:
-        return np.ravel(np.column_stack([self.gain_pitch, self.gain_heave]))
+        """The gains in the column order of ``band_components`` for this calibration."""
+        gains = [self.gain_pitch, self.gain_heave, *([self.gain_wheelbase] if self.uses_wheelbase else [])]
+        return np.ravel(np.column_stack(gains))
 
     def to_dict(self) -> dict:
         return {"bands": [list(b) for b in self.bands], "gain_pitch": list(self.gain_pitch),
-                "gain_heave": list(self.gain_heave), "fitted_on": list(self.fitted_on)}
+                "gain_heave": list(self.gain_heave), "gain_wheelbase": list(self.gain_wheelbase),
+                "wheelbase_m": self.wheelbase_m, "fitted_on": list(self.fitted_on)}
 
     @classmethod
     def from_dict(cls, d: dict) -> Calibration:
-        return cls(bands=tuple(tuple(b) for b in d["bands"]), gain_pitch=tuple(d["gain_pitch"]),
-                   gain_heave=tuple(d["gain_heave"]), fitted_on=tuple(d.get("fitted_on", ())))
+        bands = tuple(tuple(b) for b in d["bands"])
+        return cls(bands=bands, gain_pitch=tuple(d["gain_pitch"]), gain_heave=tuple(d["gain_heave"]),
+                   fitted_on=tuple(d.get("fitted_on", ())),
+                   gain_wheelbase=tuple(d.get("gain_wheelbase", (0.0,) * len(bands))),
+                   wheelbase_m=float(d.get("wheelbase_m", 0.0)))
 
 
 def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
-                    bands: tuple[tuple[float, float], ...] = BANDS) -> np.ndarray:
-    """(n, 2 * len(bands)) columns P_b, H_b (m/s^2) for each band, interleaved."""
+                    bands: tuple[tuple[float, float], ...] = BANDS, wheelbase_m: float = 0.0) -> np.ndarray:
+    """Columns P_b, H_b (m/s^2) for each band, interleaved: (n, 2 * len(bands)); with
+    ``wheelbase_m`` > 0 (m) P_b, H_b, W_b: (n, 3 * len(bands)), W_b from the camera's own
+    speed (the forward step). See Calibration."""
     pitch_rate = motion.pitch.to_numpy() * fps
     heave_rate = motion.heave.to_numpy() * fps
+    n = len(pitch_rate)
+    per_band = 3 if wheelbase_m > 0 else 2
+    front = np.zeros(n)
+    if wheelbase_m > 0 and np.isfinite(pitch_rate).any():
+        front = front_heave(pitch_rate, motion.forward.to_numpy() * fps, fps, wheelbase_m)
     cols = []
     for lo, hi in bands:
         hi = nyquist_cap(hi, fps)
         if lo >= hi:  # the band lies above this frame rate's Nyquist frequency: nothing to see
-            cols += [np.zeros(len(pitch_rate)), np.zeros(len(pitch_rate))]
+            cols += [np.zeros(n)] * per_band
             continue
         cols.append(-mount.lever_m * band_derivative(pitch_rate, fps, lo, hi))
         cols.append(band_derivative(heave_rate, fps, lo, hi))
+        if per_band == 3:
+            cols.append(band_derivative(front, fps, lo, hi, order=2))
     return np.column_stack(cols)
 
 
@@ -411,7 +436,8 @@ MAX_RMS_FACTOR = 2.0
 
 
 def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], names: list[str],
-                    bands: tuple[tuple[float, float], ...] = BANDS, ridge: float = 1e-5) -> Calibration:
+                    bands: tuple[tuple[float, float], ...] = BANDS, ridge: float = 1e-5,
+                    wheelbase_m: float = 0.0) -> Calibration:
     """Band gains mapping each drive's components to its IMU target (camera-mount acc_z,
     band-passed, at the pair times): least squares (ridge keeps an empty band tame), then
     all scaled by one common factor, at most MAX_RMS_FACTOR, so the calibrated a_z has the
@@ -419,11 +445,14 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
     correlation R with the target (about a third on varied drives), reading every bump low;
     the factor 1 / R leaves each band's share, and so the correlation, as least squares chose
     them, but raises the per-sample error (mean square 2 - 2R instead of 1 - R^2 of the
-    target's variance) and the noise on smooth road with the signal."""
+    target's variance) and the noise on smooth road with the signal. ``wheelbase_m`` (m): the
+    one the components' W_b were computed with (0: they have none)."""
     x = np.vstack(components)
     y = np.concatenate(targets)
     ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
     x, y = x[ok], y[ok]
+    if x.shape[1] != (3 if wheelbase_m > 0 else 2) * len(bands):
+        raise ValueError(f"{x.shape[1]} component columns for {len(bands)} bands at wheelbase {wheelbase_m:g} m")
     if y.size < 4 * x.shape[1]:
         raise ValueError(f"{y.size} samples are too few to calibrate {x.shape[1]} gains")
     norm = np.sqrt(np.mean(x**2, axis=0)) + 1e-12
@@ -433,8 +462,11 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
         factor = np.sqrt(np.mean(y**2) / np.mean((x @ c) ** 2))
     if np.isfinite(factor) and factor > 0:
         c = c * min(float(factor), MAX_RMS_FACTOR)
-    return Calibration(bands=bands, gain_pitch=tuple(float(v) for v in c[0::2]),
-                       gain_heave=tuple(float(v) for v in c[1::2]), fitted_on=tuple(names))
+    per_band = 3 if wheelbase_m > 0 else 2
+    return Calibration(bands=bands, gain_pitch=tuple(float(v) for v in c[0::per_band]),
+                       gain_heave=tuple(float(v) for v in c[1::per_band]), fitted_on=tuple(names),
+                       gain_wheelbase=tuple(float(v) for v in c[2::3]) if per_band == 3 else (0.0,) * len(bands),
+                       wheelbase_m=float(wheelbase_m))
 
 
 def acceleration(motion: pd.DataFrame, fps: float, mount: Mount,
@@ -448,7 +480,8 @@ def acceleration(motion: pd.DataFrame, fps: float, mount: Mount,
     out = pd.DataFrame({"t": motion.t.to_numpy(), "pitch_rate": motion.pitch.to_numpy() * fps,
                         "roll_rate": motion.roll.to_numpy() * fps, "speed": motion.forward.to_numpy() * fps})
     if np.isfinite(motion.pitch.to_numpy()).any():
-        out["a_z"] = band_components(motion, fps, mount, calibration.bands) @ calibration.coefficients()
+        out["a_z"] = (band_components(motion, fps, mount, calibration.bands, calibration.wheelbase_m)
+                      @ calibration.coefficients())
     else:
         out["a_z"] = np.nan
     d = motion.d_paper.to_numpy()

@@ -13,6 +13,18 @@ import numpy as np
 import pandas as pd
 
 
+def _pooled_f1(counts: np.ndarray) -> np.ndarray:
+    """Pooled F1 = 2 tp / (2 tp + fp + fn) of each row of (..., 3) summed counts; 0 where empty."""
+    denom = 2 * counts[..., 0] + counts[..., 1] + counts[..., 2]
+    return np.divide(2 * counts[..., 0], denom, out=np.zeros(denom.shape), where=denom > 0)
+
+
+def _unit_draws(n: int, resamples: int, seed: int) -> np.ndarray:
+    """(resamples, n): how often each of n units is drawn in each bootstrap resample."""
+    rng = np.random.default_rng(seed)
+    return rng.multinomial(n, np.full(n, 1.0 / n), size=resamples)
+
+
 def f1_standard_error(counts: np.ndarray, resamples: int = 1000, seed: int = 0) -> float:
     """The bootstrap standard error of a pooled event F1 over independent units (drives):
     ``counts`` (n, 3) holds each unit's tp, fp and fn; units are drawn with replacement
@@ -21,11 +33,24 @@ def f1_standard_error(counts: np.ndarray, resamples: int = 1000, seed: int = 0) 
     counts = np.asarray(counts, dtype=float).reshape(-1, 3)
     if len(counts) < 2:
         return 0.0
-    rng = np.random.default_rng(seed)
-    draws = rng.multinomial(len(counts), np.full(len(counts), 1.0 / len(counts)), size=resamples) @ counts
-    denom = 2 * draws[:, 0] + draws[:, 1] + draws[:, 2]
-    f1 = np.divide(2 * draws[:, 0], denom, out=np.zeros(resamples), where=denom > 0)
-    return float(np.std(f1, ddof=1))
+    return float(np.std(_pooled_f1(_unit_draws(len(counts), resamples, seed) @ counts), ddof=1))
+
+
+def paired_f1_difference(a: np.ndarray, b: np.ndarray, resamples: int = 1000, seed: int = 0) -> tuple[float, float]:
+    """Pooled event F1 of ``a`` less that of ``b``, and the bootstrap standard error of the
+    difference, where row i of each ((n, 3): tp, fp, fn) is the same unit under two
+    conditions (drive i generated twice, one factor moved): a resample draws unit i for both,
+    so what the two share (road, speed, vehicle) cancels out of the spread. SE 0 for fewer
+    than 2 units."""
+    a = np.asarray(a, dtype=float).reshape(-1, 3)
+    b = np.asarray(b, dtype=float).reshape(-1, 3)
+    if a.shape != b.shape:
+        raise ValueError(f"paired counts differ in shape: {a.shape} and {b.shape}")
+    diff = float(_pooled_f1(a.sum(axis=0)) - _pooled_f1(b.sum(axis=0)))
+    if len(a) < 2:
+        return diff, 0.0
+    w = _unit_draws(len(a), resamples, seed)
+    return diff, float(np.std(_pooled_f1(w @ a) - _pooled_f1(w @ b), ddof=1))
 
 
 def window_metrics(y_true: list[str], y_pred: list[str], classes: tuple[str, ...]) -> dict:

@@ -300,21 +300,39 @@ CARD_MIN_R_PAIRS = 8
 
 
 def shift_table(shift: dict) -> str:
-    rows = ["| shift | what moves | step macro-F1 | any-defect F1 | bump F1 | pothole F1 | severity MAE / no-skill "
-            "MAE (cm) | severity r (matched defects) | false events per smooth hour | unknown | IMU reference: "
-            "any-defect F1 |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| shift | what moves | step macro-F1 | any-defect F1 (± SE over drives) | against in_distribution "
+            "(± paired SE) | bump F1 | pothole F1 | severity MAE / no-skill MAE (cm) | severity r (matched defects) | "
+            "false events per smooth hour | unknown | IMU reference: any-defect F1 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in shift["rows"].items():
         def f(v, spec=".2f"):
             return "-" if v is None else format(v, spec)
         n = r.get("severity_n")
         sev_r = r.get("severity_r") if n is not None and n >= CARD_MIN_R_PAIRS else None
-        rows.append(f"| {name} | {r['moved']} | {f(r['macro_f1'])} | {f(r['event_f1'])} | {f(r['bump_f1'])} | "
+        se = f" ± {r['event_f1_se']:.2f}" if "event_f1_se" in r else ""
+        delta = f"{r['paired_delta']:+.2f} ± {r['paired_delta_se']:.2f}" if "paired_delta" in r else "-"
+        rows.append(f"| {name} | {r['moved']} | {f(r['macro_f1'])} | {f(r['event_f1'])}{se} | {delta} | "
+                    f"{f(r['bump_f1'])} | "
                     f"{f(r['pothole_f1'])} | {f(r.get('severity_mae_cm'), '.1f')} / "
                     f"{f(r.get('severity_constant_mae_cm'), '.1f')} | {f(sev_r)} ({f(n, 'd')}) | "
                     f"{f(r['false_per_smooth_hour'], '.1f')} | {f(r['unknown_share'], '.0%')} | "
                     f"{f(r.get('imu_event_f1'))} |")
-    return "\n".join(rows) + (f"\n\nA severity r over fewer than {CARD_MIN_R_PAIRS} matched defects is not shown. "
-                              "No-skill MAE: the error of answering every matched defect with the true median.")
+    notes = [f"A severity r over fewer than {CARD_MIN_R_PAIRS} matched defects is not shown. "
+             "No-skill MAE: the error of answering every matched defect with the true median."]
+    first = next(iter(shift["rows"].values()), {})
+    pooled = shift.get("pooled")
+    if first.get("drives") is not None:
+        notes.append(f"Each dataset holds {first['drives']} drives of {first['duration_s']:g} s"
+                     + (f", all drawn from seed {first['seed']}: drive i of a shift is drive i of in_distribution "
+                        "with one factor moved, so the paired SE is the difference's own, and the pooled SE draws "
+                        "drive i of every dataset together" if pooled and pooled.get("paired") else "")
+                     + ".")
+    if pooled:
+        notes.append(f"Pooled over the {len(pooled['datasets'])} shifted datasets: {pooled['found']} defects found, "
+                     f"{pooled['false']} false, {pooled['missed']} missed; any-defect F1 {pooled['event_f1']:.2f} ± "
+                     f"{pooled['event_f1_se']:.2f} (precision {pooled['precision']:.2f}, recall "
+                     f"{pooled['recall']:.2f}).")
+    return "\n".join(rows) + "\n\n" + " ".join(notes)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

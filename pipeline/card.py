@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -85,12 +86,14 @@ class ModelCard:
             raise InputError(f"{where}: classes {list(self.classes)} differ from {list(layout.CLASSES)}")
         try:
             cal = self.calibration_obj()
-            ok = len(cal.bands) == len(cal.gain_pitch) == len(cal.gain_heave) and len(cal.bands) > 0
+            gains = (*cal.gain_pitch, *cal.gain_heave, *cal.gain_wheelbase, cal.wheelbase_m)
+            ok = (len(cal.bands) == len(cal.gain_pitch) == len(cal.gain_heave) == len(cal.gain_wheelbase) > 0
+                  and all(math.isfinite(float(g)) for g in gains) and cal.wheelbase_m >= 0)
         except (KeyError, TypeError, ValueError):
             ok = False
         if not ok:
-            raise InputError(f"{where}: invalid model card: calibration needs bands, gain_pitch and gain_heave "
-                             "of one length")
+            raise InputError(f"{where}: invalid model card: calibration needs bands, gain_pitch, gain_heave and "
+                             "gain_wheelbase of one length, finite gains and wheelbase_m >= 0 (0: no wheelbase term)")
         if not self.channels or not set(self.log_channels) <= set(self.channels):
             raise InputError(f"{where}: invalid model card: it needs input channels, log_channels among them")
         return self

@@ -125,6 +125,8 @@ def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test",
     for did in ids:
         ds.check_video(did)
     check_out_dir(out)
+    # The drives' shared parent is made here, not by the workers at once.
+    check_out_dir((Path(out) / layout.EVAL_DRIVE.format(drive_id=ids[0])).parent)
     args = [(str(ds.video_path(did)), os.path.abspath(model_dir),
              os.path.abspath(Path(out) / layout.EVAL_DRIVE.format(drive_id=did)),
              CameraSpec(ds.intrinsics(did), ds.mount(did)), force) for did in ids]

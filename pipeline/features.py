@@ -58,6 +58,12 @@ class FeaturesConfig:
     windows: WindowConfig = dataclasses.field(default_factory=WindowConfig)
     quality: QualityConfig = dataclasses.field(default_factory=QualityConfig)
     calibrate: bool = True
+    # m: the wheelbase of the calibration's pitch-implied heave term (features.wheelbase; 0 =
+    # no such term, the default; features.wheelbase.NOMINAL_WHEELBASE_M is a mid-size car's).
+    # Scoring reads it from the model card's calibration. Measured on 102 held-out drives
+    # (bench_fidelity's variant "wheelbase term 2.75 m"): r 0.774 against 0.761, but the noise
+    # floor on smooth road 0.34 against 0.29 m/s^2, and worse on slabs and pavers.
+    wheelbase_m: float = dataclasses.field(default=0.0, metadata={"range": (0.0, 6.0)})
 
 
 def motion_identity(method: Method, cfg: MotionConfig, video_sha256: str) -> str:
@@ -122,15 +128,17 @@ def imu_target(imu: pd.DataFrame, t: np.ndarray, fps: float, band: tuple[float, 
     return dynamic_acc(imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band, t, fps)
 
 
-def calibrate(drives: dict[str, tuple[pd.DataFrame, pd.DataFrame, float, Mount]]) -> Calibration:
+def calibrate(drives: dict[str, tuple[pd.DataFrame, pd.DataFrame, float, Mount]],
+              wheelbase_m: float = FeaturesConfig.wheelbase_m) -> Calibration:
     """Band gains fitted on drives (id -> motion, IMU, fps (Hz), mount) against each one's
-    camera-mount IMU, band-passed to the calibration bands below its Nyquist frequency."""
+    camera-mount IMU, band-passed to the calibration bands below its Nyquist frequency; with
+    the pitch-implied heave of a ``wheelbase_m`` car (0: without)."""
     bands = Calibration().bands
     comps, targets = [], []
     for motion, imu, fps, mount in drives.values():
-        comps.append(band_components(motion, fps, mount, bands))
+        comps.append(band_components(motion, fps, mount, bands, wheelbase_m))
         targets.append(imu_target(imu, motion.t.to_numpy(), fps, (bands[0][0], nyquist_cap(bands[-1][1], fps))))
-    return fit_calibration(comps, targets, list(drives), bands)
+    return fit_calibration(comps, targets, list(drives), bands, wheelbase_m=wheelbase_m)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,7 +177,7 @@ def run_method(ds: Dataset, method: Method, cfg: FeaturesConfig, inputs: DriveIn
     calibration = Calibration()
     train = ds.ids("train")
     if method.flow is not None and cfg.calibrate and train:
-        calibration = calibrate({d: (motions[d], imus[d], fps[d], mounts[d]) for d in train})
+        calibration = calibrate({d: (motions[d], imus[d], fps[d], mounts[d]) for d in train}, cfg.wheelbase_m)
     atomic_write_text(layout.CALIBRATION.at(root, method=method.name),
                       json.dumps({"schema": layout.CALIBRATION.schema, **calibration.to_dict()}, indent=2))
 

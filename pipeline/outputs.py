@@ -253,7 +253,12 @@ def _prepare(out: Path, what: str, min_free_bytes: int) -> list[Path]:
     probe = None
     try:
         for d in reversed(missing):
-            d.mkdir()
+            try:
+                d.mkdir()
+            except FileExistsError:
+                if not d.is_dir():
+                    raise
+                continue  # another process made it since the scan (parallel drives share a parent)
             created.append(d)
         probe = temp_path(out / "roadvib-probe")
         with open(probe, "xb") as f:

@@ -112,7 +112,16 @@ def test_the_card_takes_shift_figures_of_this_model_only(bundled):
     assert "speed 31-35 m/s" not in write_card(target, other).read_text()
     this = {"model_sha256": file_sha256(layout.MODEL.at(target)), "rows": {"faster": row}}
     text = write_card(target, this).read_text()
-    assert "| faster | speed 31-35 m/s | 0.50 | 0.75 |" in text
+    assert "| faster | speed 31-35 m/s | 0.50 | 0.75 | - |" in text
+    # bench_shift's uncertainty: the F1's SE over drives, the paired difference, the pooled line.
+    paired = {**row, "drives": 20, "duration_s": 20.0, "seed": 1000, "event_f1_se": 0.051,
+              "paired_delta": -0.104, "paired_delta_se": 0.043}
+    pooled = {"datasets": ["faster"], "paired": True, "found": 30, "false": 2, "missed": 10, "event_f1": 0.833,
+              "event_f1_se": 0.04, "precision": 0.94, "recall": 0.75}
+    text = write_card(target, {**this, "rows": {"faster": paired}, "pooled": pooled}).read_text()
+    assert "| faster | speed 31-35 m/s | 0.50 | 0.75 ± 0.05 | -0.10 ± 0.04 | 0.80 |" in text
+    assert "20 drives of 20 s, all drawn from seed 1000" in text
+    assert "Pooled over the 1 shifted datasets: 30 defects found, 2 false, 10 missed; any-defect F1 0.83 ± 0.04" in text
 
 
 def test_detectability_judges_as_training_does_and_its_table_joins_the_card(bundled, load_bench):

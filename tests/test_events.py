@@ -367,6 +367,27 @@ def test_the_f1_standard_error_over_drives_is_the_delta_method_figure():
     assert f1_standard_error(np.array([[2, 1, 1]])) == 0.0
 
 
+def test_a_paired_f1_difference_cancels_what_the_pairs_share():
+    """Drive i under two conditions: 20 drives hold 3 true defects each and 20 hold 1; both
+    conditions find all but one defect on every drive. Unpaired, the two F1s each spread
+    with the draw of big and small drives; paired, a resample moves both alike, so the
+    difference's error is far below sqrt(2) x either one's. The moved factor's own effect
+    (here one more defect found on 10 drives) comes out exactly."""
+    from models.metrics import f1_standard_error, paired_f1_difference
+
+    base = np.array([[2, 0, 1]] * 20 + [[0, 0, 1]] * 20)
+    moved = base.copy()
+    moved[:10] = [3, 0, 0]
+    diff, se = paired_f1_difference(moved, base, resamples=4000)
+    f1 = lambda c: 2 * c[:, 0].sum() / (2 * c[:, 0].sum() + c[:, 1].sum() + c[:, 2].sum())  # noqa: E731
+    assert diff == pytest.approx(f1(moved) - f1(base), abs=1e-12) and diff > 0.1
+    unpaired = np.hypot(f1_standard_error(moved, 4000), f1_standard_error(base, 4000))
+    assert 0 < se < 0.6 * unpaired
+    assert paired_f1_difference(base, base) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="shape"):
+        paired_f1_difference(base, base[:5])
+
+
 def test_event_counts_match_each_drive_as_judge_does():
     """Per drive: a defect found within the tolerance (class-blind: a pothole report of a true
     bump counts), a false report, a missed defect, and a drive with no events at all."""

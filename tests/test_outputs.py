@@ -80,6 +80,26 @@ def test_an_out_that_is_a_file_is_refused_by_name(tmp_path):
 
 
 
+def test_a_parent_another_process_creates_meanwhile_is_shared_not_refused(tmp_path, monkeypatch):
+    """Two evaluate workers score drives into one new drives/ folder: each finds it missing,
+    and the slower one's mkdir meets the faster one's folder. That folder is used, and a
+    run that fails later removes only the folders it made itself."""
+    from pipeline import outputs
+
+    shared = tmp_path / "eval" / "drives"
+    real_mkdir = Path.mkdir
+
+    def racing_mkdir(self, *args, **kwargs):
+        if self == shared and not self.exists():
+            real_mkdir(self)  # the other worker, just in time
+        return real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", racing_mkdir)
+    created = outputs._prepare(shared / "drive_00000", "--out", 0)
+    assert (shared / "drive_00000").is_dir()
+    assert created == [tmp_path / "eval", shared / "drive_00000"]  # drives/ is the other worker's
+
+
 def test_an_unwritable_out_is_refused_and_nothing_is_created(unwritable_dir):
     for out in (unwritable_dir, unwritable_dir / "new" / "deeper"):
         with pytest.raises(InputError, match=rf"^--out {out}: cannot write here \((Operation not permitted|"
