@@ -8,10 +8,13 @@ MODEL defaults to the bundled model; its CARD.md then gains the per-shift table.
 Each dataset is made with `pipeline generate` (resumable, under --root) and judged with
 `pipeline evaluate --split all` (every drive scored as `pipeline score` would, with the
 drive's recorded camera). Every dataset is drawn from the one --seed, so the suite is
-paired: drive i of each dataset has the vehicle, camera, road and speed of drive i of
-``in_distribution`` except for what its scenario moves (sim's draws come from separate
-streams per part of the drive, ``pipeline.generate.plan_drives``). A difference between a
-shift's row and ``in_distribution``'s is then the factor's, not the luck of other drives.
+paired: drive i of each dataset has the plan of drive i of ``in_distribution`` (vehicle,
+camera, imaging, speed: separate streams of the drive's seed, ``pipeline.generate.plan_drives``)
+except for what its scenario moves. Where the factor changes the road's length (the speed,
+the car's axle position, the road's roughness: ``sim.drive.road_for``) the road's defects are
+drawn anew; the imaging shifts and the traffic keep them too. A row's difference from
+``in_distribution`` is then the factor's and, on the shifts that keep the defects, free of
+the luck of other roads.
 Prints a table, worst shift last, and writes bench/results/shift.json. A model counts by its
 worst shift, not its best.
 """
@@ -84,16 +87,17 @@ SUITE = {
 
 def scored_by_other(eval_dir: Path, model: Path) -> bool:
     """True if a drive under ``eval_dir`` holds the scores of a model file other than
-    ``model``'s (its result record's identity names the model's sha256)."""
+    ``model``'s, or of another roadvib version (its result record's identity names both):
+    evaluate's --force then rescores every drive."""
     from pipeline.outputs import RECORD
 
-    sha = file_sha256(load_model(model).path)
+    want = {"model": file_sha256(load_model(model).path), "version": layout.package_version()}
     for record in (eval_dir / "drives").glob(f"*/{RECORD}"):
         try:
             identity = json.loads(json.loads(record.read_text())["identity"])
         except (OSError, ValueError, KeyError, TypeError):
             return True  # unreadable: let evaluate replace it
-        if identity.get("model") != sha:
+        if not isinstance(identity, dict) or any(identity.get(k) != v for k, v in want.items()):
             return True
     return False
 
@@ -270,6 +274,12 @@ def main() -> None:
             ModelCard.from_dict(payload.get("card"), layout.IMU_MODEL.at(args.model))
         if args.against:
             check_against(args.root, args.against, names)
+        for n in names:  # a root of the unpaired bench (one seed per dataset), or of another --seed
+            info = layout.INFO.at(args.root / n / "data")
+            if info.is_file() and json.loads(info.read_text()).get("seed") != args.seed:
+                raise InputError(f"--root {args.root}: its {n} was drawn from seed "
+                                 f"{json.loads(info.read_text()).get('seed')}, not --seed {args.seed}; "
+                                 "give the paired suite a new --root")
     except (checkpoint.CheckpointError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -283,7 +293,12 @@ def main() -> None:
               "rows": rows, "pooled": pooled}
     atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"wrote {args.out}")
-    if args.against:  # after the suite's own figures are safe
+    if args.against:  # after the suite's own figures are safe, on datasets checked now they exist
+        try:
+            check_against(args.root, args.against, names)
+        except InputError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
         theirs = {name: drive_counts(args.against / name) for name in names}
         result["against"] = {"other_root": str(args.against.resolve()), **against_other_model(counts, theirs, names)}
         print(f"against {args.against}: pooled any-defect F1 {result['against']['delta_event_f1']:+.3f} +- "

@@ -405,6 +405,11 @@ class Calibration:
                    wheelbase_m=float(d.get("wheelbase_m", 0.0)))
 
 
+def components_per_band(wheelbase_m: float) -> int:
+    """Columns per band of ``band_components``: P_b, H_b, and W_b with a wheelbase (m) > 0."""
+    return 3 if wheelbase_m > 0 else 2
+
+
 def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
                     bands: tuple[tuple[float, float], ...] = BANDS, wheelbase_m: float = 0.0) -> np.ndarray:
     """Columns P_b, H_b (m/s^2) for each band, interleaved: (n, 2 * len(bands)); with
@@ -413,7 +418,7 @@ def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
     pitch_rate = motion.pitch.to_numpy() * fps
     heave_rate = motion.heave.to_numpy() * fps
     n = len(pitch_rate)
-    per_band = 3 if wheelbase_m > 0 else 2
+    per_band = components_per_band(wheelbase_m)
     front = np.zeros(n)
     if wheelbase_m > 0 and np.isfinite(pitch_rate).any():
         front = front_heave(pitch_rate, motion.forward.to_numpy() * fps, fps, wheelbase_m)
@@ -451,7 +456,8 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
     y = np.concatenate(targets)
     ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
     x, y = x[ok], y[ok]
-    if x.shape[1] != (3 if wheelbase_m > 0 else 2) * len(bands):
+    per_band = components_per_band(wheelbase_m)
+    if x.shape[1] != per_band * len(bands):
         raise ValueError(f"{x.shape[1]} component columns for {len(bands)} bands at wheelbase {wheelbase_m:g} m")
     if y.size < 4 * x.shape[1]:
         raise ValueError(f"{y.size} samples are too few to calibrate {x.shape[1]} gains")
@@ -462,10 +468,9 @@ def fit_calibration(components: list[np.ndarray], targets: list[np.ndarray], nam
         factor = np.sqrt(np.mean(y**2) / np.mean((x @ c) ** 2))
     if np.isfinite(factor) and factor > 0:
         c = c * min(float(factor), MAX_RMS_FACTOR)
-    per_band = 3 if wheelbase_m > 0 else 2
     return Calibration(bands=bands, gain_pitch=tuple(float(v) for v in c[0::per_band]),
                        gain_heave=tuple(float(v) for v in c[1::per_band]), fitted_on=tuple(names),
-                       gain_wheelbase=tuple(float(v) for v in c[2::3]) if per_band == 3 else (0.0,) * len(bands),
+                       gain_wheelbase=tuple(float(v) for v in c[2::per_band]) if per_band == 3 else (0.0,) * len(bands),
                        wheelbase_m=float(wheelbase_m))
 
 

@@ -57,7 +57,7 @@ def running_median(x: np.ndarray, size: int) -> np.ndarray:
 
 def front_heave(pitch_rate: np.ndarray, speed_mps: np.ndarray, fps: float,
                 wheelbase_m: float = NOMINAL_WHEELBASE_M, leak: float = LEAK) -> np.ndarray:
-    """The body's height over the front axle (m, up > 0, mean 0) per sample, implied by the
+    """The body's height over the front axle (m, up > 0, about mean 0) per sample, implied by the
     pitch rate (rad/s, nose down > 0) and speed (m/s) sampled at ``fps`` (Hz); NaNs in either
     are bridged. The speed is a running median over SPEED_MEDIAN_S, at least MIN_SPEED_MPS.
     The inversion reads the pitch on both sides of each point, so near a trace's ends (a

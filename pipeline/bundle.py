@@ -323,9 +323,11 @@ def shift_table(shift: dict) -> str:
     pooled = shift.get("pooled")
     if first.get("drives") is not None:
         notes.append(f"Each dataset holds {first['drives']} drives of {first['duration_s']:g} s"
-                     + (f", all drawn from seed {first['seed']}: drive i of a shift is drive i of in_distribution "
-                        "with one factor moved, so the paired SE is the difference's own, and the pooled SE draws "
-                        "drive i of every dataset together" if pooled and pooled.get("paired") else "")
+                     + (f", all drawn from seed {first['seed']}: drive i of a shift has the plan (car, camera, "
+                        "imaging, speed) of drive i of in_distribution with one factor moved, and its road's defects "
+                        "too unless the factor changes the road's length (speed, car, roughness). The paired SE is "
+                        "the difference's own; the pooled SE draws drive i of every dataset together"
+                        if pooled and pooled.get("paired") else "")
                      + ".")
     if pooled:
         notes.append(f"Pooled over the {len(pooled['datasets'])} shifted datasets: {pooled['found']} defects found, "

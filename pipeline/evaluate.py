@@ -112,8 +112,8 @@ def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
 def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
              progress: bool = True, force: bool = False) -> dict:
     """Score the split's drives with the model of ``model_dir`` (None: the bundled one),
-    resuming (``force`` rescores drives that hold another model's results), and judge
-    them; returns what metrics.json holds."""
+    resuming (``force`` rescores every drive, those that hold another model's results too),
+    and judge them; returns what metrics.json holds."""
     ds = Dataset.open(root)
     model = load_model(model_dir)  # refuses a bad model before any video work
     model_dir = model.path.parent

@@ -285,7 +285,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default=DEFAULT_METHOD,
                    help=f"{', '.join(METHODS)} or all (default {DEFAULT_METHOD})")
     p.add_argument("--config", type=Path,
-                   help="TOML with [motion], [windows] and calibrate (example: pipeline/configs/features.toml)")
+                   help="TOML with [motion], [windows], [quality], calibrate and wheelbase_m "
+                        "(example: pipeline/configs/features.toml)")
     executor.add_arguments(p)
     p.add_argument("--report", action="store_true",
                    help="also draw the paper's Fig. 3 (a_z timeline) and Fig. 4 (spectrum) for a test drive")

@@ -38,9 +38,10 @@ def covered(path: str, allowed: set[str]) -> bool:
 
 def test_every_suite_dataset_moves_only_its_own_factor(tmp_path, load_bench):
     """Drive i of each dataset, planned from the suite's one seed, equals drive i of
-    in_distribution in every drawn field but those of its factor (and does move one of
-    them where the plan holds it), so a row's difference from in_distribution is the
-    factor's."""
+    in_distribution in every drawn field of its plan but those of its factor (and does move
+    each of them). The road is drawn at generation from the drive's seed and its length, so
+    a factor that changes the length (speed, the car, roughness) redraws its defects: the
+    plan is what this checks."""
     bench = load_bench("bench_shift")
     assert set(MOVES) == set(bench.SUITE)
     plans = {}

@@ -120,7 +120,7 @@ def test_the_card_takes_shift_figures_of_this_model_only(bundled):
               "event_f1_se": 0.04, "precision": 0.94, "recall": 0.75}
     text = write_card(target, {**this, "rows": {"faster": paired}, "pooled": pooled}).read_text()
     assert "| faster | speed 31-35 m/s | 0.50 | 0.75 ± 0.05 | -0.10 ± 0.04 | 0.80 |" in text
-    assert "20 drives of 20 s, all drawn from seed 1000" in text
+    assert "20 drives of 20 s, all drawn from seed 1000: drive i of a shift has the plan" in text
     assert "Pooled over the 1 shifted datasets: 30 defects found, 2 false, 10 missed; any-defect F1 0.83 ± 0.04" in text
 
 
