@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.metrics import f1_standard_error, paired_f1_difference  # noqa: E402
+from models.metrics import f1_standard_error, paired_f1_difference, pooled_f1  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.bundle import matching_result, write_card  # noqa: E402
 from pipeline.cli import main as pipeline  # noqa: E402
@@ -85,13 +85,13 @@ SUITE = {
 }
 
 
-def scored_by_other(eval_dir: Path, model: Path) -> bool:
-    """True if a drive under ``eval_dir`` holds the scores of a model file other than
-    ``model``'s, or of another roadvib version (its result record's identity names both):
-    evaluate's --force then rescores every drive."""
+def scored_by_other(eval_dir: Path, model_sha256: str) -> bool:
+    """True if a drive under ``eval_dir`` holds the scores of a model file other than the one
+    of ``model_sha256``, or of another roadvib version (its result record's identity names
+    both): evaluate's --force then rescores every drive."""
     from pipeline.outputs import RECORD
 
-    want = {"model": file_sha256(load_model(model).path), "version": layout.package_version()}
+    want = {"model": model_sha256, "version": layout.package_version()}
     for record in (eval_dir / "drives").glob(f"*/{RECORD}"):
         try:
             identity = json.loads(json.loads(record.read_text())["identity"])
@@ -105,6 +105,7 @@ def scored_by_other(eval_dir: Path, model: Path) -> bool:
 def run_suite(model: Path, root: Path, drives: int, duration: float, seed: int, workers: int,
               names: list[str]) -> dict:
     rows = {}
+    sha = file_sha256(load_model(model).path)
     for name in names:
         moved, default, toml = SUITE[name]
         folder = root / name
@@ -119,7 +120,7 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, seed: int, 
         done = layout.EVAL_METRICS.at(folder / "eval")
         # Each drive's score folder knows its model (its identity holds the model's hash): a rerun
         # with the same model reuses them all; where another model scored any, --force rescores.
-        force = ["--force"] if scored_by_other(folder / "eval", model) else []
+        force = ["--force"] if scored_by_other(folder / "eval", sha) else []
         if pipeline(["-q", "evaluate", str(folder / "data"), "--model", str(model), "--split", "all",
                      "--out", str(folder / "eval"), *force, *w]):
             raise SystemExit(f"evaluate failed for {name}")
@@ -194,7 +195,7 @@ def with_uncertainty(rows: dict, counts: dict[str, tuple[np.ndarray, int, list[s
     units = pooled_units(counts, shifted)
     tp, fp, fn = (int(v) for v in units.sum(axis=0))
     return {"datasets": shifted, "paired": paired(counts, shifted), "found": tp, "false": fp, "missed": fn,
-            "event_f1": 2 * tp / max(2 * tp + fp + fn, 1), "event_f1_se": f1_standard_error(units),
+            "event_f1": float(pooled_f1(units.sum(axis=0))), "event_f1_se": f1_standard_error(units),
             "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1)}
 
 

@@ -28,6 +28,17 @@ def band_weights(freqs: np.ndarray, lo: float, hi: float, octave: float = 0.5) -
     return w
 
 
+def fill_nans(x: np.ndarray) -> np.ndarray:
+    """``x`` (float) with its NaNs and infs linearly interpolated by index from the finite
+    samples, the ends held; unchanged if all or none are finite."""
+    x = np.asarray(x, dtype=float)
+    bad = ~np.isfinite(x)
+    if bad.all() or not bad.any():
+        return x
+    idx = np.arange(x.size)
+    return np.interp(idx, idx[~bad], x[~bad])
+
+
 def band_derivative(x: np.ndarray, fs: float, lo: float, hi: float, order: int = 1) -> np.ndarray:
     """Band-limited ``order``-th time derivative of x sampled at fs (Hz), done in the
     frequency domain (exact i*omega gain, zero phase); NaNs are interpolated first and
@@ -36,12 +47,9 @@ def band_derivative(x: np.ndarray, fs: float, lo: float, hi: float, order: int =
     n = x.size
     if n < 4:
         raise ValueError(f"need at least 4 samples to differentiate, got {n}")
-    bad = ~np.isfinite(x)
-    if bad.all():
+    if not np.isfinite(x).any():
         return np.full(n, np.nan)
-    if bad.any():
-        idx = np.arange(n)
-        x = np.interp(idx, idx[~bad], x[~bad])
+    x = fill_nans(x)
     pad = min(n - 1, max(8, n // 4))
     y = np.concatenate([x[pad:0:-1], x, x[-2:-pad - 2:-1]])
     y = y - np.linspace(y[0], y[-1], y.size)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from features.signal import band_derivative, nyquist_cap
+from features.signal import band_derivative, fill_nans, nyquist_cap
 
 #: m: a wheelbase for a car whose own is not known: a mid-size car's (sim.variety draws
 #: 2.3-3.2 m), the one bench_fidelity's variant "wheelbase term 2.75 m" measures.
@@ -37,13 +37,9 @@ PITCH_LO_HZ = 0.2
 
 
 def _filled(x: np.ndarray) -> np.ndarray:
-    """``x`` with NaNs linearly interpolated (zeros if nothing is finite)."""
-    x = np.asarray(x, dtype=float)
-    ok = np.isfinite(x)
-    if ok.all() or not ok.any():
-        return np.where(ok, x, 0.0)
-    i = np.arange(x.size)
-    return np.interp(i, i[ok], x[ok])
+    """``x`` with its gaps bridged (``fill_nans``); zeros if nothing is finite."""
+    x = fill_nans(x)
+    return x if np.isfinite(x).any() else np.zeros(x.size)
 
 
 def running_median(x: np.ndarray, size: int) -> np.ndarray:

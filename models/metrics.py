@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 
-def _pooled_f1(counts: np.ndarray) -> np.ndarray:
+def pooled_f1(counts: np.ndarray) -> np.ndarray:
     """Pooled F1 = 2 tp / (2 tp + fp + fn) of each row of (..., 3) summed counts; 0 where empty."""
     denom = 2 * counts[..., 0] + counts[..., 1] + counts[..., 2]
     return np.divide(2 * counts[..., 0], denom, out=np.zeros(denom.shape), where=denom > 0)
@@ -33,7 +33,7 @@ def f1_standard_error(counts: np.ndarray, resamples: int = 1000, seed: int = 0) 
     counts = np.asarray(counts, dtype=float).reshape(-1, 3)
     if len(counts) < 2:
         return 0.0
-    return float(np.std(_pooled_f1(_unit_draws(len(counts), resamples, seed) @ counts), ddof=1))
+    return float(np.std(pooled_f1(_unit_draws(len(counts), resamples, seed) @ counts), ddof=1))
 
 
 def paired_f1_difference(a: np.ndarray, b: np.ndarray, resamples: int = 1000, seed: int = 0) -> tuple[float, float]:
@@ -46,11 +46,11 @@ def paired_f1_difference(a: np.ndarray, b: np.ndarray, resamples: int = 1000, se
     b = np.asarray(b, dtype=float).reshape(-1, 3)
     if a.shape != b.shape:
         raise ValueError(f"paired counts differ in shape: {a.shape} and {b.shape}")
-    diff = float(_pooled_f1(a.sum(axis=0)) - _pooled_f1(b.sum(axis=0)))
+    diff = float(pooled_f1(a.sum(axis=0)) - pooled_f1(b.sum(axis=0)))
     if len(a) < 2:
         return diff, 0.0
     w = _unit_draws(len(a), resamples, seed)
-    return diff, float(np.std(_pooled_f1(w @ a) - _pooled_f1(w @ b), ddof=1))
+    return diff, float(np.std(pooled_f1(w @ a) - pooled_f1(w @ b), ddof=1))
 
 
 def window_metrics(y_true: list[str], y_pred: list[str], classes: tuple[str, ...]) -> dict:
