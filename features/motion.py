@@ -419,9 +419,10 @@ def band_components(motion: pd.DataFrame, fps: float, mount: Mount,
     heave_rate = motion.heave.to_numpy() * fps
     n = len(pitch_rate)
     per_band = components_per_band(wheelbase_m)
-    front = np.zeros(n)
-    if wheelbase_m > 0 and np.isfinite(pitch_rate).any():
-        front = front_heave(pitch_rate, motion.forward.to_numpy() * fps, fps, wheelbase_m)
+    front = None  # the pitch-implied heave (m), only with the wheelbase term
+    if per_band == 3:
+        front = (front_heave(pitch_rate, motion.forward.to_numpy() * fps, fps, wheelbase_m)
+                 if np.isfinite(pitch_rate).any() else np.zeros(n))
     cols = []
     for lo, hi in bands:
         hi = nyquist_cap(hi, fps)
