@@ -112,7 +112,7 @@ def summary_row(item: BatchItem, out: Path, res: dict | None, error: str) -> dic
         ev = pd.read_csv(layout.SCORE_EVENTS.at(folder))
         calibration = json.loads(layout.SCORE_CALIBRATION.at(folder).read_text())
         row.update(status="already scored", duration_s=len(steps) / STEP_HZ,
-                   warnings=" | ".join(calibration["camera"]["warnings"]),
+                   warnings=" | ".join(saved_warnings(calibration)),
                    unknown_share=float((steps.label == layout.UNKNOWN).mean()) if len(steps) else 0.0)
     else:
         ev = res["events"]
@@ -121,6 +121,13 @@ def summary_row(item: BatchItem, out: Path, res: dict | None, error: str) -> dic
     row.update(bumps=int((ev.label == "bump").sum()), potholes=int((ev.label == "pothole").sum()),
                rough_stretches=int((ev.label == "rough").sum()))
     return _checked(row)
+
+
+def saved_warnings(calibration: dict) -> list[str]:
+    """The warnings a scored folder's calibration.json keeps: the camera's and, from results
+    that record it, the codec's (features.codec)."""
+    codec = (calibration.get("codec") or {}).get("warning")
+    return [*calibration["camera"]["warnings"], *([codec] if codec else [])]
 
 
 def _checked(row: dict) -> dict:

@@ -91,6 +91,34 @@ def test_scoring_a_generated_drive_finds_its_bump(trained, tmp_path, capsys):
         assert len(near) == 1, (b.t_front, found)
         assert abs(near.severity_cm.iloc[0] - 100 * b.amplitude_m) <= 3.0, (b.amplitude_m, near)
     assert (out / "report.png").stat().st_size > 10_000
+    codec = json.loads((out / "calibration.json").read_text())["codec"]
+    assert codec["codec"] == "h264" and codec["qp_median"] == 0 and codec["warning"] is None  # lossless
+    assert (steps.label != "unknown").all()
+
+
+def test_a_heavily_compressed_video_is_warned_about(trained, tmp_path, capsys):
+    """The same drive re-encoded at CRF 48: the codec took most of the camera's motion out,
+    and score says so on stderr and in calibration.json (features.codec)."""
+    from features.video import gray_frames
+    from sim.video import VideoWriter
+
+    data, model = trained
+    drives = pd.read_parquet(data / "meta" / "drives.parquet")
+    test = drives[drives.split == "test"].iloc[0]
+    lossy = tmp_path / "lossy.mp4"
+    w = VideoWriter(lossy, int(test.fps), int(test.width), int(test.height), codec="h264lossy", crf=48)
+    for f in gray_frames(data / "drives" / test.drive_id / "video.mp4"):
+        w.write(np.repeat(f[..., None], 3, axis=2))
+    w.close()
+    assert main(["score", str(lossy), "--model", str(model), "--out", str(tmp_path / "scored")]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {lossy}: H.264 quantizer QP 40 or more on 100% of the frames (median QP 48)" in err, err
+    codec = json.loads((tmp_path / "scored" / "calibration.json").read_text())["codec"]
+    assert codec["qp_median"] == 48 and codec["over_limit_share"] == 1.0 and codec["warning"] in err
+    # No step is claimed smooth; the flow itself was usable (a textured road), so the steps
+    # are unknown for the codec, not for the flow.
+    steps = pd.read_parquet(tmp_path / "scored" / "steps.parquet")
+    assert not (steps.label == "smooth").any() and steps.usable.all(), steps.label.value_counts()
 
 
 def write_video(path, n_frames, size=(160, 120), fps=30.0):
