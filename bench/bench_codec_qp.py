@@ -6,8 +6,9 @@ motion, and is the motion then gone from the decoded frames themselves?
 Each argument is a folder holding a generated dataset in ``data/`` and its ``pipeline evaluate``
 results in ``eval/`` (as ``bench/bench_shift.py --root`` leaves them). Per drive:
 
-- ``qp``: the median of the frames' H.264 QP (``features.codec.frame_quantizers``, read from
-  the decoder, no flow);
+- ``qp``: the median over the frames of their H.264 QP, each the mean over the frame's blocks
+  (``features.codec.frame_quantizers``, read from the decoder, no flow), and ``warned``:
+  whether ``pipeline score`` warns about the video (``features.codec.codec_warning``);
 - ``r`` and ``amplitude_err_pct``: the scored a_z against the camera-mount IMU in 0.5-8 Hz
   (``features.fidelity``);
 - ``frame_gain`` and ``frame_r``: flow-free, how the decoded frames' far field follows the true
@@ -19,8 +20,7 @@ results in ``eval/`` (as ``bench/bench_shift.py --root`` leaves them). Per drive
   the scene's own motion (traffic, roadside parallax) keep r under 1 on any video.
 
 A drive whose frames follow the pitch at a fraction of its size lost the motion in the codec: no
-flow can read it back, and ``pipeline score`` warns at ``features.codec.H264_QP_LIMIT``. Prints a
-table per QP band and writes bench/results/codec_qp.json and .png.
+flow can read it back. Prints a table per QP band and writes bench/results/codec_qp.json and .png.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from pipeline.io import InputError, save_png, write_records_json  # noqa: E402
 FAR_ABOVE, FAR_BELOW = 0.25, 0.03  # far-field rows around the horizon, as shares of the height
 BAND_HZ = (0.5, 8.0)
 TRIM_S = 1.0  # dropped at each end of the band-passed traces (filter edges)
-QP_BANDS = (0, 30, 36, 40, 44, 52)  # H.264 QP bands of the table, left-closed
+QP_BANDS = (0, 30, 36, 42, 46, 52)  # H.264 QP bands of the table, left-closed
 
 
 def far_field_rows(meta: pd.Series) -> slice:
@@ -132,9 +132,9 @@ def plot(rows: pd.DataFrame, path: Path) -> None:
                label="decoded frames' far-field shift / true pitch's (no flow)")
     ax.axhline(1.0, color="0.5", lw=0.8)
     ax.axvline(H264_QP_LIMIT - 0.5, color="tab:red", ls=":", lw=1,
-               label=f"score warns from QP {H264_QP_LIMIT:g} (features.codec)")
+               label=f"QP {H264_QP_LIMIT:g}: score warns where 10 % of a video is at or above it")
     ax.set(title="How much of the camera's motion survives H.264 compression",
-           xlabel="H.264 QP of the video (median over frames; CRF on these drives)",
+           xlabel="H.264 QP of the video (median over frames of the mean over blocks)",
            ylabel="measured / true (1: all of it)", ylim=(0, 2.0))
     ax.legend(fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)

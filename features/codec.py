@@ -9,8 +9,10 @@ the far field of the decoded frames itself follows the true pitch at a fraction 
 and the camera's a_z loses most of its amplitude.
 
 FFmpeg's decoders export the quantizers as frame side data (``export_side_data venc_params``):
-H.264 its QP (0-51) per frame and per macroblock; MPEG-1/2/4 part 2 (OpenCV's ``mp4v``) a qscale (1-31) on
-another scale, which is reported but not judged; most other codecs (FFV1, HEVC) nothing.
+H.264 the QP (0-51) of every macroblock; MPEG-1/2/4 part 2 (OpenCV's ``mp4v``) its blocks'
+quantizer on another scale, reported but not judged; most other codecs (FFV1, HEVC) nothing.
+The frame's figure is the mean over its blocks, so it follows the rate control whether the
+encoder aims at a constant quality (CRF) or a bitrate.
 """
 
 from __future__ import annotations
@@ -20,11 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-#: H.264 QP of a frame (its slice QP, before per-block offsets): at this or above the codec
-#: keeps too little of the camera's small motion to measure (bench/bench_codec_qp.py: every
-#: drive of the shift suite coded at 40-48 read at least 15 % low, median 75 %; none of the
-#: training range, 18-35, did).
-H264_QP_LIMIT = 40.0
+from features.video import decoded
+
+#: H.264 QP, a frame's mean over its blocks and then the median over SMOOTH_S: at this or
+#: above the codec keeps too little of the camera's small motion to measure
+#: (bench/bench_codec_qp.py: on the shift suite's drives of median QP 42-51 the decoded frames
+#: follow a fifth of the true pitch, at 41 or less nearly all of it).
+H264_QP_LIMIT = 42.0
+#: s: the running median's span, so that B-frames (coded coarser than the P-frames they sit
+#: between) and keyframes (finer) do not count alone.
+SMOOTH_S = 1.0
 #: Warn when at least this share of a video's frames is coded at or above the limit.
 MIN_OVER_SHARE = 0.1
 
@@ -34,24 +41,32 @@ _CODECS = {"H264": "h264", "MPEG2": "mpeg", "VP9": "vp9"}
 
 @dataclass(frozen=True)
 class Quantizers:
-    """A video's quantizer per decoded frame: ``qp`` the frame's own (H.264: the slice QP;
-    NaN where the decoder exported none); ``codec`` the scale it is on ("h264", "mpeg", "vp9"),
-    "" when the decoder exports none."""
+    """A video's quantizer per decoded frame: ``qp`` the mean over the frame's blocks (NaN
+    where the decoder exported none); ``codec`` the scale it is on ("h264", "mpeg", "vp9"),
+    "" when the decoder exports none; ``fps`` the stream's nominal rate (Hz)."""
 
     codec: str
     qp: np.ndarray
+    fps: float = 30.0
 
     @property
     def judged(self) -> bool:
         """True if the quantizers are on the H.264 scale H264_QP_LIMIT is measured on."""
         return self.codec == "h264" and bool(np.isfinite(self.qp).any())
 
+    def smoothed(self) -> np.ndarray:
+        """The finite quantizers' running median over SMOOTH_S (centred; shorter at the ends)."""
+        import pandas as pd
+
+        q = pd.Series(self.qp[np.isfinite(self.qp)])
+        return q.rolling(max(1, int(round(SMOOTH_S * self.fps))), center=True, min_periods=1).median().to_numpy()
+
     def over_share(self) -> float | None:
-        """Share of the frames coded at or above H264_QP_LIMIT; None unless judged."""
+        """Share of the frames whose smoothed quantizer is at or above H264_QP_LIMIT; None
+        unless judged."""
         if not self.judged:
             return None
-        q = self.qp[np.isfinite(self.qp)]
-        return float(np.mean(q >= H264_QP_LIMIT))
+        return float(np.mean(self.smoothed() >= H264_QP_LIMIT))
 
     def record(self) -> dict:
         """The figures score writes to calibration.json."""
@@ -63,51 +78,41 @@ class Quantizers:
 
 
 def frame_quantizers(path: str | Path) -> Quantizers:
-    """The quantizers of every frame of ``path`` (one extra decode: about 2 ms per 1280x720
-    frame, against about 100 ms for the flow). A video PyAV cannot open gives no quantizers (codec "")."""
+    """The quantizer of every frame of ``path``: the mean over its blocks of the QP each was
+    coded with (H.264: the picture's QP with its slice and macroblock offsets). One extra
+    decode: about 0.4, 1.4 and 4 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
+    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN."""
     import av
     from av.sidedata.sidedata import Type
 
-    qp, codec = [], ""
+    qp, codec, fps = [], "", 30.0
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError, ValueError):
         return Quantizers("", np.empty(0))
     try:
         stream = container.streams.video[0]
+        if stream.codec_context is None:  # no decoder for it
+            return Quantizers("", np.empty(0))
+        fps = float(stream.average_rate or stream.guessed_rate or 30.0)
         stream.codec_context.options = {"export_side_data": "venc_params"}
         stream.thread_type = "AUTO"
-        for packet in container.demux(stream):
+        for frame in decoded(container, stream):
+            params = frame.side_data.get(Type.VIDEO_ENC_PARAMS)
             try:
-                frames = packet.decode()
-            except av.FFmpegError:
-                continue
-            for frame in frames:
-                params = frame.side_data.get(Type.VIDEO_ENC_PARAMS)
-                if params is None:
-                    qp.append(np.nan)
-                    continue
-                codec = codec or _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
-                # H.264's slice QP is the frame's own; MPEG's lives in its blocks' qscale.
-                mpeg = codec == "mpeg" and params.nb_blocks
-                qp.append(float(np.mean(params.qp_map())) if mpeg else float(params.qp))
+                # The blocks' own QPs: ``params.qp`` alone is the stream's starting QP
+                # (H.264's pic_init_qp), the same on every frame whatever the rate control did.
+                value = float(np.mean(params.qp_map())) if params is not None and params.nb_blocks else np.nan
+            except (RuntimeError, ValueError):  # a block map PyAV cannot lay out
+                value = np.nan
+            if params is not None and not codec:
+                codec = _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
+            qp.append(value)
     except (av.FFmpegError, OSError, IndexError):
         pass  # a read error ends the stream, as in the flow's reader
     finally:
         container.close()
-    return Quantizers(codec, np.asarray(qp, float))
-
-
-def pairs_over_limit(q: Quantizers, n_pairs: int) -> np.ndarray:
-    """Per frame pair (frames i and i + 1, ``n_pairs`` of them): True where its second frame,
-    the one coded against the first and so carrying the pair's motion, was coded at or above
-    H264_QP_LIMIT. All False unless the quantizers are judged; pairs past the quantizers
-    (a decoder that read fewer frames) are False."""
-    out = np.zeros(n_pairs, bool)
-    if q.judged:
-        later = q.qp[1:n_pairs + 1]
-        out[:later.size] = later >= H264_QP_LIMIT
-    return out
+    return Quantizers(codec, np.asarray(qp, float), fps)
 
 
 def codec_warning(q: Quantizers) -> str | None:
@@ -116,7 +121,7 @@ def codec_warning(q: Quantizers) -> str | None:
     share = q.over_share()
     if share is None or share < MIN_OVER_SHARE:
         return None
-    return (f"H.264 quantizer QP {H264_QP_LIMIT:g} or more on {share:.0%} of the frames (median QP "
-            f"{np.nanmedian(q.qp):.0f}): the codec dropped most of the camera's small motion there, so defects are "
-            "missed, the road reads smoother than it is, and steps that read smooth are reported unknown "
-            "(bench/bench_codec_qp.py); record at a higher bitrate")
+    return (f"H.264 quantizer QP {H264_QP_LIMIT:g} or more (median over {SMOOTH_S:g} s) on {share:.0%} of the "
+            f"video (median QP {np.nanmedian(q.qp):.0f}): the codec dropped most of the camera's small motion there, "
+            "so defects are missed and the road reads smoother than it is (bench/bench_codec_qp.py); record at a "
+            "higher bitrate")

@@ -139,7 +139,7 @@ def small_gray_frames(path: str | Path, size: tuple[int, int]) -> Iterator[np.nd
     first = None
     if container is not None:
         stream.thread_type = "AUTO"
-        frames = _decoded(container, stream)
+        frames = decoded(container, stream)
         first = next(frames, None)
     if first is None or getattr(first, "rotation", 0):
         if container is not None:
@@ -153,7 +153,7 @@ def small_gray_frames(path: str | Path, size: tuple[int, int]) -> Iterator[np.nd
         container.close()
 
 
-def _decoded(container, stream) -> Iterator:
+def decoded(container, stream) -> Iterator:
     """PyAV frames of ``stream``; a packet that fails to decode is skipped and a read error ends
     the stream, as in OpenCV's reader."""
     import av

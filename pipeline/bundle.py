@@ -229,9 +229,9 @@ KNOWN_LIMITS = (
     "error (answering every defect with the median): pothole depths have followed the truth barely or not at "
     "all, bump heights roughly.",
     "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",
-    "H.264 coded at QP 40 or more (very low bitrate) holds about a fifth of the camera's pitch in its decoded frames; "
-    "there the model finds about one defect in eight (`low_bitrate`), `score` warns, and steps that read smooth are "
-    "`unknown` (`bench/bench_codec_qp.py`).",
+    "H.264 coded at a QP of 42 or more (very low bitrate) holds about a fifth of the camera's pitch in its decoded "
+    "frames; there the model finds about one defect in eight (`low_bitrate`) and reads the road smoother than it "
+    "is, and `score` warns (`bench/bench_codec_qp.py`).",
     "A short pothole crossed fast (above about 8 m/s) barely moves the body, and the camera reads the body's "
     "motion: few such potholes are found, and defects on a rough stretch are found less often than on smooth "
     "road. `python bench/bench_detectability.py` gives the shares for a model file; a survey for potholes is "

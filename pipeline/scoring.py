@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from features.codec import Quantizers, frame_quantizers, pairs_over_limit
+from features.codec import frame_quantizers
 from features.extract import get_method, intrinsics_for, video_motion, working_frames, working_intrinsics
 from features.horizon import TiltEstimate, estimate_tilt
 from features.motion import Intrinsics, Mount, acceleration, scale_translation
@@ -288,8 +288,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion,
                                                        choice.given_roll))
         motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
-        quantizers = frame_quantizers(video)
-        codec = quantizers.record()
+        codec = frame_quantizers(video).record()
         if codec["warning"] is not None:
             warnings.append(f"{video}: {codec['warning']}")
         duration = (len(motion) + 1) / info.fps
@@ -308,7 +307,6 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
         # The receiver's speed, where the track reports it, stands in for the camera's in the
         # event rules: the camera's reads a standstill on many dusk and low-bitrate videos.
         steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules, rule_speed)
-        steps = smooth_unclaimed(steps, acc, quantizers)
         still = standstill_warning(steps, rules.min_speed_mps, gps=track is not None)
         if still is not None:
             warnings.append(f"{video}: {still}")
@@ -327,22 +325,6 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             "n_steps": int(len(steps)), "events": events, "wall_s": wall, "rtf": duration / wall,
             "label_share": steps.label.value_counts(normalize=True).to_dict(), "warnings": warnings,
             "model": str(model.path), "camera": choice.record(), "gps": calibration["gps"]}
-
-
-def smooth_unclaimed(steps: pd.DataFrame, acc: pd.DataFrame, quantizers: Quantizers) -> pd.DataFrame:
-    """``steps`` with ``smooth`` turned ``unknown`` where most of a step's frame pairs were
-    coded at or above the codec's limit (features.codec.pairs_over_limit): there the codec took
-    the camera's motion out, so a quiet reading does not show a smooth road. The defects and
-    rough stretches read there stay, as do the probabilities: the codec only makes a road read
-    smoother than it is."""
-    over = pairs_over_limit(quantizers, len(acc)).astype(float)
-    share = to_steps(steps.t.to_numpy(float), acc.t.to_numpy(float), over) if over.any() else np.zeros(len(steps))
-    unclaimed = (np.nan_to_num(share, nan=0.0) >= 0.5) & (steps.label.to_numpy() == "smooth")
-    if not unclaimed.any():
-        return steps
-    out = steps.copy()
-    out.loc[unclaimed, "label"] = layout.UNKNOWN
-    return out
 
 
 def rules_speed(camera: np.ndarray, receiver: np.ndarray | None) -> np.ndarray:

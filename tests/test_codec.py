@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from features.codec import H264_QP_LIMIT, codec_warning, frame_quantizers
+from features.codec import H264_QP_LIMIT, Quantizers, codec_warning, frame_quantizers
 from sim.video import VideoWriter
 
 W, H, FPS, N = 160, 120, 30, 150
@@ -31,6 +31,19 @@ def written(path, codec, crf=None):
     return path
 
 
+def at_bitrate(path, bits_per_s: int):
+    """The swaying texture in H.264 coded to an average bitrate, as dashcams and phones code."""
+    import av
+
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=FPS)
+        s.width, s.height, s.pix_fmt, s.bit_rate = W, H, "yuv420p", bits_per_s
+        for f in swaying_frames():
+            c.mux(s.encode(av.VideoFrame.from_ndarray(f, format="rgb24")))
+        c.mux(s.encode())
+    return path
+
+
 @pytest.fixture(scope="module")
 def videos(tmp_path_factory):
     root = tmp_path_factory.mktemp("codec")
@@ -40,12 +53,20 @@ def videos(tmp_path_factory):
 
 
 
-def test_the_quantizer_of_every_frame_is_read_back(videos):
-    for crf in (20, 48):
-        q = frame_quantizers(videos[crf])
-        assert q.codec == "h264" and q.judged and q.qp.size == N
-        assert np.median(q.qp) == crf  # x264's constant-quality frames are coded at the CRF
+def test_the_quantizer_of_every_frame_is_read_back(videos, tmp_path):
+    mild, harsh = frame_quantizers(videos[20]), frame_quantizers(videos[48])
+    for q in (mild, harsh):
+        assert q.codec == "h264" and q.judged and q.qp.size == N and np.isfinite(q.qp).all()
+    # x264's constant quality moves each frame's QP with its content (about CRF +-6 here).
+    assert np.all(np.abs(mild.qp - 20) <= 8) and np.all(np.abs(harsh.qp - 48) <= 8), (mild.qp, harsh.qp)
+    assert np.ptp(harsh.qp) > 0
     assert np.all(frame_quantizers(videos[0]).qp == 0)  # the simulator's lossless H.264
+    # Coded to a bitrate, the rate control sets the QP: a starved stream reads high, a generous
+    # one low, although the stream's starting QP (the same 26 for both) says nothing.
+    starved = frame_quantizers(at_bitrate(tmp_path / "8k.mp4", 8_000))
+    generous = frame_quantizers(at_bitrate(tmp_path / "2M.mp4", 2_000_000))
+    assert np.median(starved.qp) > H264_QP_LIMIT > np.median(generous.qp) + 15, (starved.qp, generous.qp)
+    assert codec_warning(starved) is not None and codec_warning(generous) is None
 
 
 def test_a_high_quantizer_takes_the_small_motion_out_of_the_frames(videos, load_bench):
@@ -64,15 +85,30 @@ def test_only_video_coded_at_or_over_the_limit_is_warned_about(videos):
     assert codec_warning(frame_quantizers(videos[0])) is None
     q = frame_quantizers(videos[48])
     line = codec_warning(q)
-    assert line.startswith(f"H.264 quantizer QP {H264_QP_LIMIT:g} or more on 100% of the frames (median QP 48)")
+    assert line.startswith(f"H.264 quantizer QP {H264_QP_LIMIT:g} or more (median over 1 s) on "), line
+    assert f"(median QP {np.median(q.qp):.0f})" in line
     record = q.record()
-    assert record["qp_median"] == 48 and record["over_limit_share"] == 1.0 and record["warning"] == line
+    assert record["qp_median"] == np.median(q.qp) and record["over_limit_share"] >= 0.9
+    assert record["warning"] == line and record["qp_limit"] == H264_QP_LIMIT
+
+
+def test_the_limit_is_judged_on_a_running_median_not_on_single_frames():
+    """B-frames coded coarser than the frames around them do not count alone; a second of
+    coarse frames does."""
+    fps = 30.0
+    spikes = np.where(np.arange(300) % 3 == 2, H264_QP_LIMIT + 6, H264_QP_LIMIT - 6)  # every third frame
+    assert Quantizers("h264", spikes, fps).over_share() == 0.0
+    stretch = np.full(300, H264_QP_LIMIT - 6)
+    stretch[100:160] = H264_QP_LIMIT + 2  # 2 s of 10 s
+    share = Quantizers("h264", stretch, fps).over_share()
+    assert abs(share - 0.2) <= 1 / 30 and codec_warning(Quantizers("h264", stretch, fps)) is not None
+    assert Quantizers("mpeg", stretch, fps).over_share() is None
 
 
 def test_other_codecs_are_reported_but_not_judged(tmp_path):
     mpeg = frame_quantizers(written(tmp_path / "v.mp4", "mp4v"))
     assert mpeg.codec == "mpeg" and not mpeg.judged and mpeg.qp.size == N
-    assert 1 <= np.median(mpeg.qp) <= 31  # MPEG-4 part 2's qscale
+    assert np.isfinite(mpeg.qp).all() and np.median(mpeg.qp) > 0  # MPEG-4 part 2's quantizer
     assert codec_warning(mpeg) is None and mpeg.record()["qp_limit"] is None
     ffv1 = frame_quantizers(written(tmp_path / "v.mkv", "ffv1"))
     assert ffv1.codec == "" and ffv1.record()["qp_median"] is None and codec_warning(ffv1) is None
@@ -88,28 +124,3 @@ def test_a_batch_rerun_keeps_the_codec_warning_of_an_earlier_score():
     assert saved_warnings(camera | {"codec": {"warning": None}}) == ["tilt: the card's"]
     assert saved_warnings(camera | {"codec": {"warning": "H.264 quantizer"}}) == ["tilt: the card's", "H.264 quantizer"]
 
-
-def test_steps_coded_over_the_limit_are_not_claimed_smooth():
-    """Pairs over the limit in the first half: its smooth steps turn unknown, the bump and the
-    rough step read there stay, the second half is untouched."""
-    import pandas as pd
-
-    from features.codec import Quantizers, pairs_over_limit
-    from features.steps import STEP_HZ
-    from pipeline.scoring import smooth_unclaimed
-
-    fps, n_frames = 30, 121  # 4 s
-    qp = np.where(np.arange(n_frames) <= 60, 46.0, 30.0)
-    q = Quantizers("h264", qp)
-    over = pairs_over_limit(q, n_frames - 1)
-    assert over[:60].all() and not over[60:].any()  # pair i is judged by frame i + 1
-    assert not pairs_over_limit(Quantizers("mpeg", qp), n_frames - 1).any()
-    acc = pd.DataFrame({"t": (np.arange(n_frames - 1) + 0.5) / fps})
-    t = (np.arange(int(4 * STEP_HZ)) + 0.5) / STEP_HZ
-    labels = np.full(len(t), "smooth", dtype=object)
-    labels[[1, 3]] = ["bump", "rough"]
-    out = smooth_unclaimed(pd.DataFrame({"t": t, "label": labels}), acc, q)
-    first = t < 1.9
-    assert (out.label[first & (labels == "smooth")] == "unknown").all()
-    assert list(out.label[[1, 3]]) == ["bump", "rough"]
-    assert (out.label[t > 2.1] == "smooth").all()
