@@ -38,7 +38,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from features.codec import H264_QP_LIMIT, codec_warning, frame_quantizers  # noqa: E402
+from features.codec import H264_QP_LIMIT, MIN_OVER_SHARE, codec_warning, frame_quantizers  # noqa: E402
 from features.fidelity import fidelity  # noqa: E402
 from features.signal import bandpass  # noqa: E402
 from features.video import gray_frames  # noqa: E402
@@ -50,7 +50,7 @@ from pipeline.io import InputError, save_png, write_records_json  # noqa: E402
 FAR_ABOVE, FAR_BELOW = 0.25, 0.03  # far-field rows around the horizon, as shares of the height
 BAND_HZ = (0.5, 8.0)
 TRIM_S = 1.0  # dropped at each end of the band-passed traces (filter edges)
-QP_BANDS = (0, 30, 36, 42, 46, 52)  # H.264 QP bands of the table, left-closed
+QP_BANDS = (0, 30, 36, int(H264_QP_LIMIT), int(H264_QP_LIMIT) + 4, 52)  # H.264 QP bands of the table, left-closed
 
 
 def far_field_rows(meta: pd.Series) -> slice:
@@ -94,7 +94,7 @@ def measure_drive(folder: str, did: str) -> dict:
     fps = float(meta["fps"])
     fit = fidelity(acc.t.to_numpy(), acc.a_z.to_numpy(), fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band=BAND_HZ)
     gain, r = frame_follow(video, far_field_rows(meta), truth.pitch.to_numpy(), float(meta["fy"]), fps)
-    q = frame_quantizers(video)
+    q = frame_quantizers(video, fps)
     return {"dataset": folder.name, "drive_id": did, "crf": int(meta.get("crf", 0)), "codec": q.codec,
             "qp": float(np.nanmedian(q.qp)) if np.isfinite(q.qp).any() else float("nan"),
             "warned": codec_warning(q) is not None,
@@ -132,7 +132,7 @@ def plot(rows: pd.DataFrame, path: Path) -> None:
                label="decoded frames' far-field shift / true pitch's (no flow)")
     ax.axhline(1.0, color="0.5", lw=0.8)
     ax.axvline(H264_QP_LIMIT - 0.5, color="tab:red", ls=":", lw=1,
-               label=f"QP {H264_QP_LIMIT:g}: score warns where 10 % of a video is at or above it")
+               label=f"QP {H264_QP_LIMIT:g}: score warns where {MIN_OVER_SHARE:.0%} of a video is at or above it")
     ax.set(title="How much of the camera's motion survives H.264 compression",
            xlabel="H.264 QP of the video (median over frames of the mean over blocks)",
            ylabel="measured / true (1: all of it)", ylim=(0, 2.0))

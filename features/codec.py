@@ -4,13 +4,14 @@ optical flow.
 At a high H.264 quantizer the encoder drops the small frame-to-frame shifts a camera's pitch
 and heave make (a fraction of a pixel): coding them costs more bits than the error they leave.
 The decoded frames then move less than the camera did, and no flow can read back what is not
-in them. ``bench/bench_codec_qp.py`` measures it on the shift suite: above ``H264_QP_LIMIT``
+in them. ``bench/bench_codec_qp.py`` measures it on the shift suite: at ``H264_QP_LIMIT`` or above
 the far field of the decoded frames itself follows the true pitch at a fraction of its size,
 and the camera's a_z loses most of its amplitude.
 
 FFmpeg's decoders export the quantizers as frame side data (``export_side_data venc_params``):
-H.264 the QP (0-51) of every macroblock; MPEG-1/2/4 part 2 (OpenCV's ``mp4v``) its blocks'
-quantizer on another scale, reported but not judged; most other codecs (FFV1, HEVC) nothing.
+H.264 the QP (0-51 at 8 bits) of every macroblock; MPEG-1/2/4 part 2 (OpenCV's ``mp4v``) its
+blocks' quantizer on another scale, reported but not judged; VP9 no block map PyAV reads (its
+codec is named, its figures NaN); most other codecs (FFV1, HEVC, AV1) nothing.
 The frame's figure is the mean over its blocks, so it follows the rate control whether the
 encoder aims at a constant quality (CRF) or a bitrate.
 """
@@ -42,8 +43,9 @@ _CODECS = {"H264": "h264", "MPEG2": "mpeg", "VP9": "vp9"}
 @dataclass(frozen=True)
 class Quantizers:
     """A video's quantizer per decoded frame: ``qp`` the mean over the frame's blocks (NaN
-    where the decoder exported none); ``codec`` the scale it is on ("h264", "mpeg", "vp9"),
-    "" when the decoder exports none; ``fps`` the stream's nominal rate (Hz)."""
+    where the decoder exported none); ``codec`` the scale it is on ("h264", "mpeg"; "vp9" with
+    NaN figures), "" when the decoder exports none; ``fps`` the rate (Hz) the running median
+    counts its frames at."""
 
     codec: str
     qp: np.ndarray
@@ -62,8 +64,8 @@ class Quantizers:
         return q.rolling(max(1, int(round(SMOOTH_S * self.fps))), center=True, min_periods=1).median().to_numpy()
 
     def over_share(self) -> float | None:
-        """Share of the frames whose smoothed quantizer is at or above H264_QP_LIMIT; None
-        unless judged."""
+        """Share of the frames with a quantizer whose smoothed one is at or above
+        H264_QP_LIMIT; None unless judged."""
         if not self.judged:
             return None
         return float(np.mean(self.smoothed() >= H264_QP_LIMIT))
@@ -77,15 +79,17 @@ class Quantizers:
                 "warning": codec_warning(self)}
 
 
-def frame_quantizers(path: str | Path) -> Quantizers:
+def frame_quantizers(path: str | Path, fps: float | None = None) -> Quantizers:
     """The quantizer of every frame of ``path``: the mean over its blocks of the QP each was
     coded with (H.264: the picture's QP with its slice and macroblock offsets). One extra
-    decode: about 0.4, 1.4 and 4 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
-    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN."""
+    decode: about 0.6, 0.7 and 2.4 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
+    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN. ``fps``
+    (Hz) is the rate the running median counts its frames at (default: the stream's).
+    H.264 of more than 8 bits is put on the 8-bit scale (FFmpeg adds 6 per extra bit)."""
     import av
     from av.sidedata.sidedata import Type
 
-    qp, codec, fps = [], "", 30.0
+    qp, codec, rate = [], "", 30.0
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError, ValueError):
@@ -94,25 +98,28 @@ def frame_quantizers(path: str | Path) -> Quantizers:
         stream = container.streams.video[0]
         if stream.codec_context is None:  # no decoder for it
             return Quantizers("", np.empty(0))
-        fps = float(stream.average_rate or stream.guessed_rate or 30.0)
+        rate = float(fps or stream.average_rate or stream.guessed_rate or 30.0)
         stream.codec_context.options = {"export_side_data": "venc_params"}
-        stream.thread_type = "AUTO"
+        # Not frame threads: with them FFmpeg hands some frames another frame's side data.
+        stream.thread_type = "SLICE"
         for frame in decoded(container, stream):
             params = frame.side_data.get(Type.VIDEO_ENC_PARAMS)
+            if params is not None and not codec:
+                codec = _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
             try:
                 # The blocks' own QPs: ``params.qp`` alone is the stream's starting QP
                 # (H.264's pic_init_qp), the same on every frame whatever the rate control did.
                 value = float(np.mean(params.qp_map())) if params is not None and params.nb_blocks else np.nan
-            except (RuntimeError, ValueError):  # a block map PyAV cannot lay out
+            except (RuntimeError, ValueError):  # a block map PyAV cannot lay out (VP9's, for one)
                 value = np.nan
-            if params is not None and not codec:
-                codec = _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
+            if codec == "h264":
+                value -= 6 * (frame.format.components[0].bits - 8)
             qp.append(value)
     except (av.FFmpegError, OSError, IndexError):
         pass  # a read error ends the stream, as in the flow's reader
     finally:
         container.close()
-    return Quantizers(codec, np.asarray(qp, float), fps)
+    return Quantizers(codec, np.asarray(qp, float), rate)
 
 
 def codec_warning(q: Quantizers) -> str | None:

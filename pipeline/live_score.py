@@ -159,7 +159,8 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
     name = Path(spec).name if source.kind == "file" else source.kind
     events = detector.events_table()
     acc, steps = _run_tables(detector, model, mount, pinhole.fy, rules, events, fps, duration, name)
-    calibration = {"schema": layout.SCORE_CALIBRATION.schema, "video": spec, "camera": choice.record(), "gps": None}
+    calibration = {"schema": layout.SCORE_CALIBRATION.schema, "video": spec, "camera": choice.record(), "gps": None,
+                   "codec": None}  # live scoring reads no quantizers (features.codec)
     write_outputs(rs, Path(name), card, acc, steps, events, fps, rules, calibration)
     atomic_write_text(rs.path(file_name(layout.LIVE_EVENTS_JSONL)), "".join(f"{line}\n" for line in lines))
     return {"schema": layout.LIVE_RECORD.schema, "source": spec, "kind": source.kind, "fps": fps,

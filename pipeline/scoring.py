@@ -288,7 +288,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion,
                                                        choice.given_roll))
         motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
-        codec = frame_quantizers(video).record()
+        codec = frame_quantizers(video, info.fps).record()
         if codec["warning"] is not None:
             warnings.append(f"{video}: {codec['warning']}")
         duration = (len(motion) + 1) / info.fps

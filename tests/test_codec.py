@@ -31,13 +31,14 @@ def written(path, codec, crf=None):
     return path
 
 
-def at_bitrate(path, bits_per_s: int):
-    """The swaying texture in H.264 coded to an average bitrate, as dashcams and phones code."""
+def encoded(path, pix_fmt: str = "yuv420p", **options: str):
+    """The swaying texture through PyAV's libx264 (preset superfast) with ``options``: "crf",
+    or "b" an average bitrate (bits/s), as dashcams and phones code."""
     import av
 
     with av.open(str(path), "w") as c:
-        s = c.add_stream("libx264", rate=FPS)
-        s.width, s.height, s.pix_fmt, s.bit_rate = W, H, "yuv420p", bits_per_s
+        s = c.add_stream("libx264", rate=FPS, options={"preset": "superfast", **options})
+        s.width, s.height, s.pix_fmt = W, H, pix_fmt
         for f in swaying_frames():
             c.mux(s.encode(av.VideoFrame.from_ndarray(f, format="rgb24")))
         c.mux(s.encode())
@@ -63,8 +64,8 @@ def test_the_quantizer_of_every_frame_is_read_back(videos, tmp_path):
     assert np.all(frame_quantizers(videos[0]).qp == 0)  # the simulator's lossless H.264
     # Coded to a bitrate, the rate control sets the QP: a starved stream reads high, a generous
     # one low, although the stream's starting QP (the same 26 for both) says nothing.
-    starved = frame_quantizers(at_bitrate(tmp_path / "8k.mp4", 8_000))
-    generous = frame_quantizers(at_bitrate(tmp_path / "2M.mp4", 2_000_000))
+    starved = frame_quantizers(encoded(tmp_path / "8k.mp4", b="8000"))
+    generous = frame_quantizers(encoded(tmp_path / "2M.mp4", b="2000000"))
     assert np.median(starved.qp) > H264_QP_LIMIT > np.median(generous.qp) + 15, (starved.qp, generous.qp)
     assert codec_warning(starved) is not None and codec_warning(generous) is None
 
@@ -103,6 +104,26 @@ def test_the_limit_is_judged_on_a_running_median_not_on_single_frames():
     share = Quantizers("h264", stretch, fps).over_share()
     assert abs(share - 0.2) <= 1 / 30 and codec_warning(Quantizers("h264", stretch, fps)) is not None
     assert Quantizers("mpeg", stretch, fps).over_share() is None
+    brief = np.full(1800, H264_QP_LIMIT - 6)
+    brief[600:690] = H264_QP_LIMIT  # 3 s of 60 s: the limit itself counts, 5 % is too little to warn
+    assert 0.03 <= Quantizers("h264", brief, fps).over_share() <= 0.05
+    assert codec_warning(Quantizers("h264", brief, fps)) is None
+    # The running median spans 1 s at the stream's rate: 12 coarse frames are 0.4 s at 30 Hz,
+    # too short to count, and 1.2 s at 10 Hz, which counts.
+    burst = np.full(300, H264_QP_LIMIT - 6)
+    burst[100:112] = H264_QP_LIMIT + 6
+    assert Quantizers("h264", burst, 30.0).over_share() == 0.0
+    assert Quantizers("h264", burst, 10.0).over_share() > 0.01
+
+
+def test_ten_bit_video_is_read_on_the_eight_bit_scale(tmp_path):
+    """FFmpeg reports 10-bit H.264's QP 12 higher; at the same CRF it must read as 8-bit does
+    and not be warned about."""
+    for crf in ("20", "30"):
+        ten = frame_quantizers(encoded(tmp_path / f"ten{crf}.mp4", "yuv420p10le", crf=crf))
+        eight = frame_quantizers(encoded(tmp_path / f"eight{crf}.mp4", crf=crf))
+        assert abs(np.median(ten.qp) - np.median(eight.qp)) <= 1.5, (crf, np.median(ten.qp), np.median(eight.qp))
+        assert codec_warning(ten) is None
 
 
 def test_other_codecs_are_reported_but_not_judged(tmp_path):
@@ -114,6 +135,16 @@ def test_other_codecs_are_reported_but_not_judged(tmp_path):
     assert ffv1.codec == "" and ffv1.record()["qp_median"] is None and codec_warning(ffv1) is None
     (tmp_path / "junk.mp4").write_bytes(b"this is no video")
     assert frame_quantizers(tmp_path / "junk.mp4").qp.size == 0
+    import av
+
+    with av.open(str(tmp_path / "sound.wav"), "w") as c:  # a file with no video stream
+        a = c.add_stream("pcm_s16le", rate=8000)
+        frame = av.AudioFrame.from_ndarray(np.zeros((1, 800), np.int16), format="s16", layout="mono")
+        frame.sample_rate = 8000
+        c.mux(a.encode(frame))
+        c.mux(a.encode())
+    sound = frame_quantizers(tmp_path / "sound.wav")
+    assert sound.codec == "" and sound.qp.size == 0 and sound.record()["warning"] is None
 
 
 def test_a_batch_rerun_keeps_the_codec_warning_of_an_earlier_score():
