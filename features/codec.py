@@ -18,6 +18,7 @@ encoder aims at a constant quality (CRF) or a bitrate.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,13 +80,15 @@ class Quantizers:
                 "warning": codec_warning(self)}
 
 
-def frame_quantizers(path: str | Path, fps: float | None = None) -> Quantizers:
+def frame_quantizers(path: str | Path, fps: float | None = None,
+                     progress: Callable[[int], object] | None = None) -> Quantizers:
     """The quantizer of every frame of ``path``: the mean over its blocks of the QP each was
     coded with (H.264: the picture's QP with its slice and macroblock offsets). One extra
     decode: about 0.6, 0.7 and 2.4 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
     cannot open or decode gives no quantizers (codec ""); a frame without them is NaN. ``fps``
-    (Hz) is the rate the running median counts its frames at (default: the stream's).
-    H.264 of more than 8 bits is put on the 8-bit scale (FFmpeg adds 6 per extra bit)."""
+    (Hz) is the rate the running median counts its frames at (default: the stream's);
+    ``progress`` is called with 1 per decoded frame. H.264 of more than 8 bits is put on the
+    8-bit scale (FFmpeg adds 6 per extra bit)."""
     import av
     from av.sidedata.sidedata import Type
 
@@ -115,6 +118,8 @@ def frame_quantizers(path: str | Path, fps: float | None = None) -> Quantizers:
             if codec == "h264":
                 value -= 6 * (frame.format.components[0].bits - 8)
             qp.append(value)
+            if progress is not None:
+                progress(1)
     except (av.FFmpegError, OSError, IndexError):
         pass  # a read error ends the stream, as in the flow's reader
     finally:

@@ -168,6 +168,21 @@ def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool, came
     return motion, info, k, warnings
 
 
+def quantizer_record(video: Path, info: VideoInfo, progress: bool) -> dict:
+    """calibration.json's ``codec`` record of the video (features.codec), read in a decode of
+    its own, with a progress bar of its own."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=info.n_frames or None, unit="frame", desc="quantizers")
+    try:
+        return frame_quantizers(video, info.fps, bar.update if bar is not None else None).record()
+    finally:
+        if bar is not None:
+            bar.close()
+
+
 def motion_acceleration(motion: pd.DataFrame, fps: float, mount: Mount, fy: float,
                         card: ModelCard) -> tuple[pd.DataFrame, str | None]:
     """(acceleration with its usable mask, a quality warning or None) of a video's motion."""
@@ -288,7 +303,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion,
                                                        choice.given_roll))
         motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
-        codec = frame_quantizers(video, info.fps).record()
+        codec = quantizer_record(video, info, progress)
         if codec["warning"] is not None:
             warnings.append(f"{video}: {codec['warning']}")
         duration = (len(motion) + 1) / info.fps
