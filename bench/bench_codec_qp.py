@@ -8,7 +8,8 @@ results in ``eval/`` (as ``bench/bench_shift.py --root`` leaves them). Per drive
 
 - ``qp``: the median over the frames of their H.264 QP, each the mean over the frame's blocks
   (``features.codec.frame_quantizers``, read from the decoder, no flow), and ``warned``:
-  whether ``pipeline score`` warns about the video (``features.codec.codec_warning``);
+  whether ``pipeline score`` warns about the video (both from ``Quantizers.record``, as score
+  records them);
 - ``r`` and ``amplitude_err_pct``: the scored a_z against the camera-mount IMU in 0.5-8 Hz
   (``features.fidelity``);
 - ``frame_gain`` and ``frame_r``: flow-free, how the decoded frames' far field follows the true
@@ -38,7 +39,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from features.codec import H264_QP_LIMIT, MIN_OVER_SHARE, codec_warning, frame_quantizers  # noqa: E402
+from features.codec import H264_QP_LIMIT, MIN_OVER_SHARE, frame_quantizers  # noqa: E402
 from features.fidelity import fidelity  # noqa: E402
 from features.signal import bandpass  # noqa: E402
 from features.video import gray_frames  # noqa: E402
@@ -94,10 +95,10 @@ def measure_drive(folder: str, did: str) -> dict:
     fps = float(meta["fps"])
     fit = fidelity(acc.t.to_numpy(), acc.a_z.to_numpy(), fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band=BAND_HZ)
     gain, r = frame_follow(video, far_field_rows(meta), truth.pitch.to_numpy(), float(meta["fy"]), fps)
-    q = frame_quantizers(video, fps)
-    return {"dataset": folder.name, "drive_id": did, "crf": int(meta.get("crf", 0)), "codec": q.codec,
-            "qp": float(np.nanmedian(q.qp)) if np.isfinite(q.qp).any() else float("nan"),
-            "warned": codec_warning(q) is not None,
+    codec = frame_quantizers(video, fps).record()  # as score records it
+    return {"dataset": folder.name, "drive_id": did, "crf": int(meta.get("crf", 0)), "codec": codec["codec"],
+            "qp": float("nan") if codec["qp_median"] is None else codec["qp_median"],
+            "warned": codec["warning"] is not None,
             "r": fit["r"], "amplitude_err_pct": fit["amplitude_err_pct"], "frame_gain": gain, "frame_r": r}
 
 

@@ -52,8 +52,6 @@ def videos(tmp_path_factory):
         0: written(root / "lossless.mp4", "h264")}
 
 
-
-
 def test_the_quantizer_of_every_frame_is_read_back(videos, tmp_path):
     mild, harsh = frame_quantizers(videos[20]), frame_quantizers(videos[48])
     for q in (mild, harsh):
