@@ -21,7 +21,18 @@ results in ``eval/`` (as ``bench/bench_shift.py --root`` leaves them). Per drive
   the scene's own motion (traffic, roadside parallax) keep r under 1 on any video.
 
 A drive whose frames follow the pitch at a fraction of its size lost the motion in the codec: no
-flow can read it back. Prints a table per QP band and writes bench/results/codec_qp.json and .png.
+flow can read it back.
+
+Per scored step (20 Hz) the camera could read (not ``unknown``), split by whether score marked
+it ``codec_limited`` (the running median QP there is at or above the limit):
+``bad_read_smooth``, the share of the steps truly rough or a defect (a defect's class within
+features.steps.FRONT_HALF_S of its front-axle time) that the model read smooth;
+``defect_recall``, the share of the true bumps and potholes whose front-axle step is marked
+so that evaluate matched (any class, as pipeline.judge matches); and ``read_smooth``, the
+share read smooth. If a smooth reading there were a measurement, the first two would match
+the unmarked steps'.
+
+Prints a table per QP band and one per marking, and writes bench/results/codec_qp.json and .png.
 """
 
 from __future__ import annotations
@@ -42,11 +53,15 @@ sys.path.insert(0, str(ROOT))
 from features.codec import H264_QP_LIMIT, MIN_OVER_SHARE, frame_quantizers  # noqa: E402
 from features.fidelity import fidelity  # noqa: E402
 from features.signal import bandpass  # noqa: E402
+from features.steps import STEP_HZ  # noqa: E402
 from features.video import gray_frames  # noqa: E402
+from models.metrics import match_events  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.dataset import Dataset  # noqa: E402
-from pipeline.evaluate import cell  # noqa: E402
+from pipeline.evaluate import cell, drive_table  # noqa: E402
 from pipeline.io import InputError, save_png, write_records_json  # noqa: E402
+from pipeline.judge import EVENT_TOLERANCE_S  # noqa: E402
+from pipeline.sequences import true_defects  # noqa: E402
 
 FAR_ABOVE, FAR_BELOW = 0.25, 0.03  # far-field rows around the horizon, as shares of the height
 BAND_HZ = (0.5, 8.0)
@@ -83,8 +98,32 @@ def frame_follow(video: Path, rows: slice, pitch: np.ndarray, fy: float, fps: fl
     return float(np.dot(y, p) / np.dot(p, p)), float(np.corrcoef(y, p)[0, 1])
 
 
-def measure_drive(folder: str, did: str) -> dict:
-    """One drive's figures (runs in a worker)."""
+def step_counts(ds: Dataset, did: str, eval_dir: Path) -> list[dict]:
+    """Per marking (codec_limited True, False) of one scored drive's steps not ``unknown``:
+    steps, steps read smooth, steps truly rough or a defect and those of them read smooth;
+    and the true defects whose front-axle step (the nearest) has the marking, and those of
+    them evaluate matched."""
+    judged, reported = drive_table(ds, did, eval_dir)
+    truth = true_defects(ds, [did]).reset_index(drop=True)
+    reported = reported[reported.label.isin(layout.DEFECTS)].reset_index(drop=True)
+    found = {j for _, j in match_events(reported, truth, EVENT_TOLERANCE_S, class_blind=True)}
+    t, marked = judged.t.to_numpy(), judged.codec_limited.to_numpy(bool)
+    nearest = np.searchsorted(t, truth.t_front.to_numpy(float) - 0.5 / STEP_HZ)
+    at_front = marked[np.clip(nearest, 0, len(t) - 1)]
+    read = judged.pred.to_numpy() != layout.UNKNOWN
+    smooth = judged.pred.to_numpy() == layout.SMOOTH
+    bad = judged.true.isin([layout.ROUGH, *layout.DEFECTS]).to_numpy() & read
+    return [{"dataset": eval_dir.parent.name, "drive_id": did, "codec_limited": m,
+             "steps": int((read & (marked == m)).sum()),
+             "read_smooth": int((smooth & (marked == m)).sum()), "bad": int((bad & (marked == m)).sum()),
+             "bad_read_smooth": int((bad & smooth & (marked == m)).sum()),
+             "defects": int((at_front == m).sum()),
+             "defects_found": int(sum(1 for j in range(len(truth)) if at_front[j] == m and j in found))}
+            for m in (True, False)]
+
+
+def measure_drive(folder: str, did: str) -> tuple[dict, list[dict]]:
+    """One drive's figures and its step_counts (runs in a worker)."""
     folder = Path(folder)
     ds = Dataset.open(folder / "data")
     meta = ds.row(did)
@@ -96,10 +135,11 @@ def measure_drive(folder: str, did: str) -> dict:
     fit = fidelity(acc.t.to_numpy(), acc.a_z.to_numpy(), fps, imu.t.to_numpy(), imu.cam_acc_z.to_numpy(), band=BAND_HZ)
     gain, r = frame_follow(video, far_field_rows(meta), truth.pitch.to_numpy(), float(meta["fy"]), fps)
     codec = frame_quantizers(video, fps).record()  # as score records it
-    return {"dataset": folder.name, "drive_id": did, "crf": int(meta.get("crf", 0)), "codec": codec["codec"],
-            "qp": float("nan") if codec["qp_median"] is None else codec["qp_median"],
-            "warned": codec["warning"] is not None,
-            "r": fit["r"], "amplitude_err_pct": fit["amplitude_err_pct"], "frame_gain": gain, "frame_r": r}
+    return ({"dataset": folder.name, "drive_id": did, "crf": int(meta.get("crf", 0)), "codec": codec["codec"],
+             "qp": float("nan") if codec["qp_median"] is None else codec["qp_median"],
+             "warned": codec["warning"] is not None,
+             "r": fit["r"], "amplitude_err_pct": fit["amplitude_err_pct"], "frame_gain": gain, "frame_r": r},
+            step_counts(ds, did, folder / "eval"))
 
 
 def summarise(rows: pd.DataFrame) -> pd.DataFrame:
@@ -111,6 +151,30 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
         "qp_band", key=lambda s: s.str.extract(r"\[(\d+)", expand=False).astype(float)).reset_index(drop=True)
 
 
+def by_marking(counts: pd.DataFrame) -> pd.DataFrame:
+    """Pooled over the drives, per marking: the steps' share, read_smooth, bad_read_smooth and
+    defect_recall (see the module docstring), with the counts they come from."""
+    g = counts.groupby("codec_limited")[["steps", "read_smooth", "bad", "bad_read_smooth", "defects",
+                                         "defects_found"]].sum()
+    held = counts[counts.steps > 0]
+    drives = (held.dataset + "/" + held.drive_id).groupby(held.codec_limited).nunique()
+    g = g.assign(drives=drives.reindex(g.index, fill_value=0),
+                 step_share=g.steps / g.steps.sum(), read_smooth_share=g.read_smooth / g.steps,
+                 bad_read_smooth_share=g.bad_read_smooth / g.bad.where(g.bad > 0),
+                 defect_recall=g.defects_found / g.defects.where(g.defects > 0))
+    return g.reset_index().sort_values("codec_limited", ascending=False).reset_index(drop=True)
+
+
+def print_marking(marking: pd.DataFrame) -> None:
+    print(f"\n{'steps':>22} {'drives':>6} {'share':>6} {'read smooth':>11} {'bad road read smooth':>20} "
+          f"{'defects':>7} {'found':>6}")
+    for m in marking.itertuples():
+        name = f"codec-limited (QP ≥ {H264_QP_LIMIT:g})" if m.codec_limited else "not codec-limited"
+        print(f"{name:>22} {int(m.drives):6d} {m.step_share:6.1%} {cell(m.read_smooth_share, '11.0%')} "
+              f"{cell(m.bad_read_smooth_share, '13.0%')} of {int(m.bad):4d} {int(m.defects):7d} "
+              f"{cell(m.defect_recall, '6.0%')}")
+
+
 def print_table(summary: pd.DataFrame) -> None:
     print(f"{'H.264 QP':>10} {'drives':>6} {'a_z r':>6} {'amplitude':>9} {'frames gain':>11} {'frames r':>8} "
           f"{'warned':>6}")
@@ -119,13 +183,13 @@ def print_table(summary: pd.DataFrame) -> None:
               f"{cell(s.frame_gain, '11.2f')} {cell(s.frame_r, '8.2f')} {cell(s.warned, '6.0%')}")
 
 
-def plot(rows: pd.DataFrame, path: Path) -> None:
+def plot(rows: pd.DataFrame, marking: pd.DataFrame, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.0, 4.6))
+    fig, (ax, ax_m) = plt.subplots(1, 2, figsize=(12.0, 4.6), gridspec_kw={"width_ratios": [1.5, 1]})
     jitter = np.random.default_rng(0).uniform(-0.25, 0.25, len(rows))
     ax.scatter(rows.qp + jitter, 1 + rows.amplitude_err_pct / 100, s=18, color="tab:blue", alpha=0.7,
                label="camera a_z amplitude / IMU's (0.5-8 Hz)")
@@ -139,9 +203,25 @@ def plot(rows: pd.DataFrame, path: Path) -> None:
            ylabel="measured / true (1: all of it)", ylim=(0, 2.0))
     ax.legend(fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)
+    plot_marking(ax_m, marking)
     fig.tight_layout()
     save_png(fig, path, dpi=110)
     plt.close(fig)
+
+
+def plot_marking(ax, marking: pd.DataFrame) -> None:
+    """Bars: per marking, the truly bad road read smooth and the defects found."""
+    figures = (("bad_read_smooth_share", "rough or defect steps read smooth"), ("defect_recall", "defects found"))
+    x = np.arange(len(figures))
+    for i, m in enumerate(marking.itertuples()):
+        name = f"codec-limited steps (QP ≥ {H264_QP_LIMIT:g})" if m.codec_limited else "other steps"
+        values = [getattr(m, f) for f, _ in figures]
+        ax.bar(x + (i - 0.5) * 0.38, values, 0.38, color="tab:red" if m.codec_limited else "tab:green",
+               label=f"{name}: {m.step_share:.0%} of the steps")
+    ax.set_xticks(x, [label for _, label in figures])
+    ax.set(title="The model's reading where score marks the codec", ylabel="share", ylim=(0, 1))
+    ax.legend(fontsize=7, loc="upper center")
+    ax.grid(alpha=0.3, axis="y")
 
 
 def main() -> None:
@@ -161,18 +241,27 @@ def main() -> None:
             if missing:
                 raise InputError(f"{folder}: {len(missing)} drives lack scored acceleration in eval/ ({missing[0]} "
                                  f"first); run `pipeline evaluate {folder}/data --split all --out {folder}/eval`")
+            for d in ids:  # steps of this schema (codec_limited): an older score lacks them
+                try:
+                    layout.SCORE_STEPS.read(folder / "eval" / layout.EVAL_DRIVE.format(drive_id=d), columns=["t"])
+                except InputError as exc:
+                    raise InputError(f"{exc}; rescore with `pipeline evaluate {folder}/data --split all "
+                                     f"--out {folder}/eval --force`") from None
             jobs += [(str(folder), d) for d in ids]
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     with ProcessPoolExecutor(args.workers) as ex:
         done = tqdm(ex.map(measure_drive, *zip(*jobs, strict=True)), total=len(jobs), unit="drive", desc="codec qp")
-        rows = pd.DataFrame(list(done))
+        results = list(done)
+    rows = pd.DataFrame([r for r, _ in results])
+    marking = by_marking(pd.DataFrame([c for _, counts in results for c in counts]))
     summary = summarise(rows)
     print_table(summary)
+    print_marking(marking)
     write_records_json(args.out, {"folders": [str(f) for f in args.folders], "qp_limit": H264_QP_LIMIT},
-                       summary=summary, drives=rows)
-    plot(rows, args.out.with_suffix(".png"))
+                       summary=summary, by_marking=marking, drives=rows)
+    plot(rows, marking, args.out.with_suffix(".png"))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
 
 

@@ -87,11 +87,11 @@ SUITE = {
 
 def scored_by_other(eval_dir: Path, model_sha256: str) -> bool:
     """True if a drive under ``eval_dir`` holds the scores of a model file other than the one
-    of ``model_sha256``, or of another roadvib version (its result record's identity names
-    both): evaluate's --force then rescores every drive."""
+    of ``model_sha256``, or of another roadvib version or steps.parquet schema (its result
+    record's identity names them): evaluate's --force then rescores every drive."""
     from pipeline.outputs import RECORD
 
-    want = {"model": model_sha256, "version": layout.package_version()}
+    want = {"model": model_sha256, "version": layout.package_version(), "steps": layout.SCORE_STEPS.schema}
     for record in (eval_dir / "drives").glob(f"*/{RECORD}"):
         try:
             identity = json.loads(json.loads(record.read_text())["identity"])

@@ -45,31 +45,53 @@ _CODECS = {"H264": "h264", "MPEG2": "mpeg", "VP9": "vp9"}
 class Quantizers:
     """A video's quantizer per decoded frame: ``qp`` the mean over the frame's blocks (NaN
     where the decoder exported none); ``codec`` the scale it is on ("h264", "mpeg"; "vp9" with
-    NaN figures), "" when the decoder exports none; ``fps`` the rate (Hz) the running median
-    counts its frames at."""
+    NaN figures), "" when the decoder exports none; ``times`` each frame's presentation time
+    (s from the first frame), or None for frames at i / ``fps`` (Hz)."""
 
     codec: str
     qp: np.ndarray
     fps: float = 30.0
+    times: np.ndarray | None = None
 
     @property
     def judged(self) -> bool:
         """True if the quantizers are on the H.264 scale H264_QP_LIMIT is measured on."""
         return self.codec == "h264" and bool(np.isfinite(self.qp).any())
 
+    def frame_times(self) -> np.ndarray:
+        """Each frame's time (s from the first frame)."""
+        return np.asarray(self.times, float) if self.times is not None else np.arange(self.qp.size) / self.fps
+
     def smoothed(self) -> np.ndarray:
-        """The finite quantizers' running median over SMOOTH_S (centred; shorter at the ends)."""
+        """Per frame, the median of the quantizers of the frames within SMOOTH_S centred on it
+        (in time, so a variable frame rate or dropped frames do not stretch it; frames without
+        one are left out of it; NaN where no frame near has one)."""
         import pandas as pd
 
-        q = pd.Series(self.qp[np.isfinite(self.qp)])
-        return q.rolling(max(1, int(round(SMOOTH_S * self.fps))), center=True, min_periods=1).median().to_numpy()
+        q = pd.Series(self.qp, index=pd.to_timedelta(self.frame_times(), unit="s"))
+        return q.rolling(pd.Timedelta(seconds=SMOOTH_S), center=True, min_periods=1).median().to_numpy()
 
     def over_share(self) -> float | None:
         """Share of the frames with a quantizer whose smoothed one is at or above
         H264_QP_LIMIT; None unless judged."""
         if not self.judged:
             return None
-        return float(np.mean(self.smoothed() >= H264_QP_LIMIT))
+        return float(np.mean(self.smoothed()[np.isfinite(self.qp)] >= H264_QP_LIMIT))
+
+    def coarse_at(self, t: np.ndarray) -> np.ndarray:
+        """Per time ``t`` (s from the first frame): True where the frame nearest in time has a
+        smoothed quantizer at or above H264_QP_LIMIT, so the codec left too little of the
+        camera's motion there to read a smooth road as measured; False at a NaN time, and
+        everywhere unless judged (quantizers not read, or not on the H.264 scale)."""
+        t = np.asarray(t, float)
+        if not self.judged:
+            return np.zeros(t.shape, bool)
+        ft, smooth, x = self.frame_times(), self.smoothed(), np.nan_to_num(t)
+        frame = np.zeros(t.shape, int)
+        if len(ft) > 1:
+            right = np.clip(np.searchsorted(ft, x), 1, len(ft) - 1)
+            frame = np.where(x - ft[right - 1] <= ft[right] - x, right - 1, right)
+        return np.isfinite(t) & (np.nan_to_num(smooth[frame], nan=0.0) >= H264_QP_LIMIT)
 
     def record(self) -> dict:
         """The figures score writes to calibration.json."""
@@ -81,18 +103,19 @@ class Quantizers:
 
 
 def frame_quantizers(path: str | Path, fps: float | None = None,
-                     progress: Callable[[int], object] | None = None) -> Quantizers:
+                     progress: Callable[[int], object] | None = None, true_times: bool = True) -> Quantizers:
     """The quantizer of every frame of ``path``: the mean over its blocks of the QP each was
     coded with (H.264: the picture's QP with its slice and macroblock offsets). One extra
     decode: about 0.6, 0.7 and 2.4 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
-    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN. ``fps``
-    (Hz) is the rate the running median counts its frames at (default: the stream's);
+    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN. With
+    ``true_times`` each frame is at its presentation time (as score's flow places it on a
+    video that drops or repeats frames), else frame i at i / ``fps`` (Hz; default the
+    stream's), as score takes frames under --fps; also without usable presentation times.
     ``progress`` is called with 1 per decoded frame. H.264 of more than 8 bits is put on the
     8-bit scale (FFmpeg adds 6 per extra bit)."""
     import av
-    from av.sidedata.sidedata import Type
 
-    qp, codec, rate = [], "", 30.0
+    qp, times, codec, rate = [], [], "", 30.0
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError, ValueError):
@@ -102,29 +125,57 @@ def frame_quantizers(path: str | Path, fps: float | None = None,
         if stream.codec_context is None:  # no decoder for it
             return Quantizers("", np.empty(0))
         rate = float(fps or stream.average_rate or stream.guessed_rate or 30.0)
-        stream.codec_context.options = {"export_side_data": "venc_params"}
-        # Not frame threads: with them FFmpeg hands some frames another frame's side data.
-        stream.thread_type = "SLICE"
+        export_quantizers(stream)
         for frame in decoded(container, stream):
-            params = frame.side_data.get(Type.VIDEO_ENC_PARAMS)
-            if params is not None and not codec:
-                codec = _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
-            try:
-                # The blocks' own QPs: ``params.qp`` alone is the stream's starting QP
-                # (H.264's pic_init_qp), the same on every frame whatever the rate control did.
-                value = float(np.mean(params.qp_map())) if params is not None and params.nb_blocks else np.nan
-            except (RuntimeError, ValueError):  # a block map PyAV cannot lay out (VP9's, for one)
-                value = np.nan
-            if codec == "h264":
-                value -= 6 * (frame.format.components[0].bits - 8)
+            name, value = frame_qp(frame)
+            codec = codec or name
             qp.append(value)
+            times.append(np.nan if frame.time is None else float(frame.time))
             if progress is not None:
                 progress(1)
     except (av.FFmpegError, OSError, IndexError):
         pass  # a read error ends the stream, as in the flow's reader
     finally:
         container.close()
-    return Quantizers(codec, np.asarray(qp, float), rate)
+    return Quantizers(codec, np.asarray(qp, float), rate, _from_first(times) if true_times else None)
+
+
+def export_quantizers(stream) -> None:
+    """Have the decoder of a PyAV video ``stream`` (not yet decoding) export each frame's block
+    quantizers (frame_qp). It decodes on slice threads: with frame threads FFmpeg hands some
+    frames another frame's side data."""
+    stream.codec_context.options = {"export_side_data": "venc_params"}
+    stream.thread_type = "SLICE"
+
+
+def frame_qp(frame) -> tuple[str, float]:
+    """(codec, quantizer) of a PyAV frame decoded after export_quantizers: the mean over its
+    blocks of the QP each was coded with (H.264: the picture's QP with its slice and macroblock
+    offsets; of more than 8 bits put on the 8-bit scale, FFmpeg adding 6 per extra bit);
+    ("", NaN) for a frame without them."""
+    from av.sidedata.sidedata import Type
+
+    params = frame.side_data.get(Type.VIDEO_ENC_PARAMS)
+    if params is None:
+        return "", np.nan
+    codec = _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
+    try:
+        # The blocks' own QPs: ``params.qp`` alone is the stream's starting QP (H.264's
+        # pic_init_qp), the same on every frame whatever the rate control did.
+        value = float(np.mean(params.qp_map())) if params.nb_blocks else np.nan
+    except (RuntimeError, ValueError):  # a block map PyAV cannot lay out (VP9's, for one)
+        value = np.nan
+    if codec == "h264":
+        value -= 6 * (frame.format.components[0].bits - 8)
+    return codec, value
+
+
+def _from_first(times: list[float]) -> np.ndarray | None:
+    """Presentation times (s) from the first frame's, or None unless all are known and in order."""
+    t = np.asarray(times, float)
+    if not t.size or not np.isfinite(t).all() or (np.diff(t) < 0).any():
+        return None
+    return t - t[0]
 
 
 def codec_warning(q: Quantizers) -> str | None:

@@ -9,8 +9,9 @@ so a slow machine loses frames, not time. A file read without ``realtime`` is re
 fast as it is consumed and loses nothing.
 
 Each frame carries its stream time (s from the first frame: the container's presentation
-time for files and streams, the arrival time for cameras) and its arrival time on the
-monotonic clock, from which latency is measured. The stream ends when the source ends,
+time for files and streams, the arrival time for cameras), its arrival time on the
+monotonic clock, from which latency is measured, and the quantizer its decoder reports
+(features.codec; files and streams through PyAV, NaN for cameras and devices). The stream ends when the source ends,
 fails, or stalls (no frame for ``stall_s``); ``end_reason`` says which.
 """
 
@@ -28,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from features.codec import export_quantizers, frame_qp
 from features.video import FPS_RANGE, MIN_SIZE, VideoError, to_gray
 
 #: URL schemes read by FFmpeg (through PyAV) as network streams.
@@ -42,11 +44,12 @@ READ_TIMEOUT_S = 5.0
 @dataclass(frozen=True)
 class LiveFrame:
     """One frame as the consumer gets it: stream time (s), arrival on time.monotonic() (s),
-    and the shrunk uint8 gray image."""
+    the shrunk uint8 gray image, and its quantizer (features.codec.frame_qp; NaN if none)."""
 
     t_s: float
     arrival_s: float
     image: np.ndarray
+    qp: float = math.nan
 
 
 def source_kind(spec: str) -> str:
@@ -67,9 +70,12 @@ class LiveSource:
 
     def __init__(self, spec: str, kind: str, reader: Iterator[tuple[float | None, object]], first,
                  fps: float, to_array: Callable[[object, tuple[int, int]], np.ndarray], close: Callable[[], None],
-                 realtime: bool, stall_s: float, depth: int):
+                 realtime: bool, stall_s: float, depth: int,
+                 quantizer: Callable[[object], tuple[str, float]] | None = None):
         self.spec, self.kind, self.fps = spec, kind, fps
         self._reader, self._first, self._to_array, self._close = reader, first, to_array, close
+        self._quantizer = quantizer
+        self.codec = ""  # the quantizers' scale (features.codec), once a frame reported one
         h, w = to_array(first[1], None).shape[:2]
         self.width, self.height = int(w), int(h)
         self.live = kind != "file" or realtime
@@ -159,7 +165,9 @@ class LiveSource:
                     image = transform(image)
                 self.frames_read += 1
                 count += 1
-                frame = LiveFrame(t - t0, arrival, image)
+                codec, qp = self._quantizer(raw) if self._quantizer is not None else ("", math.nan)
+                self.codec = self.codec or codec
+                frame = LiveFrame(t - t0, arrival, image, qp)
                 if not self._holding and self.capacity > self.depth:  # after a hold: see release
                     self._arrivals_since_release += 1
                     if self._arrivals_since_release % DRAIN_EVERY == 0:
@@ -194,15 +202,17 @@ def open_source(spec: str, fps: float | None = None, realtime: bool = False, sta
         raise VideoError(f"{spec}: no such video file, camera index, device or stream URL")
     if realtime and kind != "file":
         raise VideoError(f"{spec}: --realtime paces a file; a {kind} is live already")
+    quantizer = None
     if kind in ("camera", "device"):
         reader, first, rate, to_array, close = _open_opencv(spec, kind)
     else:
         reader, first, rate, to_array, close = _open_pyav(spec, kind)
+        quantizer = frame_qp
     rate = float(fps) if fps is not None else rate
     if not (math.isfinite(rate) and FPS_RANGE[0] <= rate <= FPS_RANGE[1]):
         close()
         raise VideoError(f"{spec}: the source states no usable frame rate ({rate:g} Hz); give --fps")
-    source = LiveSource(spec, kind, reader, first, rate, to_array, close, realtime, stall_s, depth)
+    source = LiveSource(spec, kind, reader, first, rate, to_array, close, realtime, stall_s, depth, quantizer)
     source.fixed_rate = fps is not None
     if source.width < MIN_SIZE[0] or source.height < MIN_SIZE[1]:
         close()
@@ -224,7 +234,7 @@ def _open_pyav(spec: str, kind: str):
     except IndexError:
         container.close()
         raise VideoError(f"{spec}: the {kind} has no video") from None
-    stream.thread_type = "AUTO"
+    export_quantizers(stream)
     rate = float(stream.average_rate or stream.guessed_rate or 0.0)
 
     def frames():

@@ -24,7 +24,7 @@ from pipeline.config import ConfigError
 from pipeline.geojson import merge, write_geojson
 from pipeline.io import InputError, atomic_write_text
 from pipeline.outputs import check_out_dir, folder_lock
-from pipeline.scoring import GpsInput, score_video
+from pipeline.scoring import GpsInput, codec_limited_share, score_video
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts", ".m2ts", ".ts", ".webm", ".mpg", ".mpeg",
                   ".wmv", ".flv", ".3gp")
@@ -113,11 +113,13 @@ def summary_row(item: BatchItem, out: Path, res: dict | None, error: str) -> dic
         calibration = json.loads(layout.SCORE_CALIBRATION.at(folder).read_text())
         row.update(status="already scored", duration_s=len(steps) / STEP_HZ,
                    warnings=" | ".join(saved_warnings(calibration)),
-                   unknown_share=float((steps.label == layout.UNKNOWN).mean()) if len(steps) else 0.0)
+                   unknown_share=float((steps.label == layout.UNKNOWN).mean()) if len(steps) else 0.0,
+                   codec_limited_share=codec_limited_share(steps))
     else:
         ev = res["events"]
         row.update(duration_s=res["duration_s"], rtf=res["rtf"], warnings=" | ".join(res["warnings"]),
-                   unknown_share=float(res["label_share"].get(layout.UNKNOWN, 0.0)))
+                   unknown_share=float(res["label_share"].get(layout.UNKNOWN, 0.0)),
+                   codec_limited_share=res["codec_limited_share"])
     row.update(bumps=int((ev.label == "bump").sum()), potholes=int((ev.label == "pothole").sum()),
                rough_stretches=int((ev.label == "rough").sum()))
     return _checked(row)

@@ -70,7 +70,8 @@ def drive_table(ds: Dataset, did: str, out: Path,
     steps = scored_steps(out, did) if steps is None else steps
     truth = drive_labels(ds, did, steps.t.to_numpy())
     judged = step_truth(pd.concat([steps[["t"]], truth], axis=1)).assign(
-        drive_id=did, pred=steps.label.to_numpy(), iri_m_km=steps.iri_m_km.to_numpy())
+        drive_id=did, pred=steps.label.to_numpy(), iri_m_km=steps.iri_m_km.to_numpy(),
+        codec_limited=steps.codec_limited.to_numpy(bool))
     reported = pd.read_csv(layout.SCORE_EVENTS.at(where)).assign(drive_id=did)
     return judged, reported
 
@@ -106,7 +107,8 @@ def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
             "severity_error_cm": sev["median_abs_error_cm"], "severity_mae_cm": sev.get("mean_abs_error_cm"),
             "severity_r": sev.get("r"), "severity_constant_mae_cm": sev.get("constant_mae_cm"),
             "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
-            "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"]}
+            "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"],
+            "codec_limited_share": m.get("codec_limited_share")}
 
 
 def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
@@ -219,13 +221,15 @@ def cell(v, spec: str) -> str:
 def print_slices(out: Path) -> None:
     t = pd.read_csv(layout.EVAL_SLICES.at(out))
     print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'rough':>5} {'event F1':>8} {'bump':>5} "
-          f"{'pothole':>7} {'t err p50 s':>11} {'sev MAE cm':>10} {'sev r':>5} {'false/h':>7} {'unknown':>7}")
+          f"{'pothole':>7} {'t err p50 s':>11} {'sev MAE cm':>10} {'sev r':>5} {'false/h':>7} {'unknown':>7} "
+          f"{'codec-limited':>13}")
     for r in t.itertuples():
         print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {cell(r.macro_f1, '8.3f')} "
               f"{cell(r.rough_step_f1, '5.2f')} {cell(r.event_f1, '8.3f')} "
               f"{cell(r.bump_f1, '5.2f')} {cell(r.pothole_f1, '7.2f')} {cell(r.time_error_median_s, '11.2f')} "
               f"{cell(r.severity_mae_cm, '10.1f')} {cell(r.severity_r, '5.2f')} "
-              f"{cell(r.false_per_smooth_hour, '7.1f')} {cell(r.unknown_share, '7.0%')}")
+              f"{cell(r.false_per_smooth_hour, '7.1f')} {cell(r.unknown_share, '7.0%')} "
+              f"{cell(r.codec_limited_share, '13.0%')}")
 
 
 def print_curve(out: Path) -> None:

@@ -3,7 +3,9 @@ train` judges its held-out drives the same way).
 
 - Step metrics: per-class precision, recall and F1 and macro-F1 over every step at
   features.steps.STEP_HZ (steps scored ``unknown`` are counted apart, as
-  ``unknown_share``, not as a class; steps the labels ignore are left out).
+  ``unknown_share``, not as a class; steps the labels ignore are left out). Scored steps
+  the codec left too coarse to measure (``codec_limited``) are judged as the model read
+  them, and counted as ``codec_limited_share``.
 - Event metrics (models.metrics.event_metrics): a reported bump or pothole matches a true
   one of its drive and class whose front-axle time lies within EVENT_TOLERANCE_S of the
   reported time ``t_s`` (or inside its span); per class, and class-blind (``defect``),
@@ -38,7 +40,8 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
     """Every figure of the module docstring.
 
     steps: drive_id, t, true (a class, or None where the labels ignore the step), pred (a
-    class or ``unknown``), iri_true and iri_m_km (m/km); events: drive_id and
+    class or ``unknown``), iri_true and iri_m_km (m/km), optionally codec_limited (bool;
+    without it codec_limited_share is None); events: drive_id and
     layout.EVENT_COLUMNS; truth: drive_id, label, t_front, severity_cm, and optionally
     speed_mps and road (sequences.true_defects) for found_by_speed and found_by_road."""
     events = events.reset_index(drop=True)
@@ -48,6 +51,8 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
     known = labeled[labeled.pred != layout.UNKNOWN]
     out = {"n_steps": int(len(labeled)),
            "unknown_share": float(np.mean(labeled.pred == layout.UNKNOWN)) if len(labeled) else 0.0,
+           "codec_limited_share": (float(np.mean(labeled.codec_limited.to_numpy(bool))) if len(labeled) else 0.0)
+           if "codec_limited" in labeled else None,
            "step": window_metrics(list(known.true), list(known.pred), layout.CLASSES),
            "event": event_metrics(defects, truth, layout.DEFECTS, EVENT_TOLERANCE_S),
            "n_true_events": int(len(truth)), "n_pred_events": int(len(defects)),

@@ -184,9 +184,13 @@ BUNDLED_CARD = Artifact("bundled_card", "CARD.md")
 SCORE_ACCEL = Artifact("score_accel", "acceleration.parquet", "score_accel/2", _cols(
     "t:f a_z:f a_z_px:f pitch_rate:f usable:b"))
 #: Per step (features.steps.STEP_HZ): the class probabilities, the label (a class, or unknown
-#: where the flow is unusable), the severity (cm) and IRI (m/km) heads, the camera's speed.
-SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/1", _cols(
-    "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f") + tuple((f"p_{c}", "f") for c in CLASSES))
+#: where the flow is unusable), the severity (cm) and IRI (m/km) heads, the camera's speed,
+#: and codec_limited: the video's H.264 quantizer there is at or above features.codec's limit,
+#: so a smooth label there is the model's reading of a video that hides small motion, not a
+#: measured smooth road (False where the quantizers were not read: live, other codecs).
+SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/2", _cols(
+    "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f codec_limited:b")
+    + tuple((f"p_{c}", "f") for c in CLASSES))
 #: Bumps and potholes (t_s: front-axle crossing; severity_cm: height or depth) and rough
 #: stretches (iri_m_km, length_m), one row each, by start time.
 #: The columns a GPS track adds to the detector's events (pipeline.mapping.event_positions):
@@ -218,7 +222,7 @@ LIVE_FILES = (*SCORE_FILES, LIVE_EVENTS_JSONL, LIVE_RECORD)
 # --- a batch score folder (pipeline score A B DIR --out OUT): OUT/<name>/ per video ---
 BATCH_SUMMARY = Artifact("batch_summary", "summary.csv", "", _cols(
     "video:s out:s status:s error:s warnings:s duration_s:f rtf:f bumps:i potholes:i rough_stretches:i "
-    "unknown_share:f gps:s"))
+    "unknown_share:f codec_limited_share:f gps:s"))
 BATCH_EVENTS = Artifact("batch_events", "events.geojson")
 
 # --- an evaluation folder (EVAL): each drive scored as `pipeline score` would, then judged ---
@@ -227,7 +231,7 @@ EVAL_METRICS = Artifact("eval_metrics", "metrics.json", "evaluate/2")
 EVAL_SLICES = Artifact("eval_slices", "slices.csv", "", _cols(
     "factor:s value:s n_drives:i n_steps:i macro_f1:f rough_step_f1:f event_f1:f bump_f1:f pothole_f1:f "
     "time_error_median_s:f time_error_p90_s:f severity_error_cm:f severity_mae_cm:f severity_r:f "
-    "severity_constant_mae_cm:f iri_error_m_km:f false_per_smooth_hour:f unknown_share:f"))
+    "severity_constant_mae_cm:f iri_error_m_km:f false_per_smooth_hour:f unknown_share:f codec_limited_share:f"))
 
 _DRIVE_ID = re.compile(r"^drive_\d{5,}$")
 

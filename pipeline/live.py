@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from features.codec import Quantizers
 from features.live_source import LiveFrame
 from features.motion import MOTION_COLUMNS
 from features.road_tracker import MotionStream, finish_motion
@@ -114,7 +115,7 @@ class LiveDetector:
         self.rules, self.cfg, self.positions, self.rough = rules, cfg, positions, rough
         self.rule_speed = rule_speed
         self._rows = Growing(len(MOTION_COLUMNS))  # per pair (MotionStream rows)
-        self._frames = Growing(2)  # per frame used: its tick, its arrival (time.monotonic() s)
+        self._frames = Growing(3)  # per frame used: its tick, its arrival (time.monotonic() s), its QP
         self.duplicates = 0
         self.clock_jumps = 0
         self._shift = 0  # ticks added to the stream's own times after its clock jumped
@@ -155,7 +156,7 @@ class LiveDetector:
             # A gap the next window cannot see across: what came before it is decided now, as at a stop.
             before_gap = self.finish()
         row = self.stream.push(frame.image)
-        self._frames.append((slot, frame.arrival_s))
+        self._frames.append((slot, frame.arrival_s, frame.qp))
         if row is not None:
             self._rows.append(row)
         if self.now_s < max(self._next_decision, MIN_SCORE_S):  # too little context for the network before
@@ -261,6 +262,12 @@ class LiveDetector:
         record.update(decided_at_s=self.now_s, latency_s=time.monotonic() - arrived, at_stop=final)
         self.decided.append(record)
         return record
+
+    def quantizers(self, codec: str) -> Quantizers:
+        """The quantizer of every frame used, at its time on the clock (features.codec), on
+        the scale ``codec`` names (the source's)."""
+        rows = self._frames.rows
+        return Quantizers(codec, rows[:, 2].copy(), self.fps, rows[:, 0] / self.fps)
 
     def run_motion(self) -> pd.DataFrame:
         """The motion of the whole run on its clock (as a file of it would give)."""

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from features.codec import Quantizers
 from features.extract import get_method, undistorter, working_intrinsics
 from features.horizon import TiltConfig, estimate_tilt
 from features.live_source import READ_TIMEOUT_S, LiveFrame, LiveSource, open_source
@@ -41,6 +42,7 @@ from pipeline.scoring import (
     MIN_SCORE_S,
     GpsInput,
     LoadedModel,
+    codec_limited_share,
     decode,
     detect,
     event_labels,
@@ -158,9 +160,11 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
     duration = (detector.slots[-1] + 1) / fps if detector.frames_used else 0.0
     name = Path(spec).name if source.kind == "file" else source.kind
     events = detector.events_table()
-    acc, steps = _run_tables(detector, model, mount, pinhole.fy, rules, events, fps, duration, name)
+    quantizers = detector.quantizers(source.codec)
+    acc, steps = _run_tables(detector, model, mount, pinhole.fy, rules, events, fps, duration, name, quantizers)
+    codec = quantizers.record()
     calibration = {"schema": layout.SCORE_CALIBRATION.schema, "video": spec, "camera": choice.record(), "gps": None,
-                   "codec": None}  # live scoring reads no quantizers (features.codec)
+                   "codec": codec}
     write_outputs(rs, Path(name), card, acc, steps, events, fps, rules, calibration)
     atomic_write_text(rs.path(file_name(layout.LIVE_EVENTS_JSONL)), "".join(f"{line}\n" for line in lines))
     return {"schema": layout.LIVE_RECORD.schema, "source": spec, "kind": source.kind, "fps": fps,
@@ -169,7 +173,7 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
             "frames_read": source.frames_read, "frames_used": detector.frames_used,
             "dropped_frames": source.dropped, "missing_ticks": _missing(detector.slots),
             "duplicate_frames": detector.duplicates, "clock_jumps": detector.clock_jumps, "events": len(events),
-            "ended": ended,
+            "ended": ended, "codec_warning": codec["warning"], "codec_limited_share": codec_limited_share(steps),
             "latency": latency_summary(detector.decided), "model": str(model.path),
             "lag_s": cfg.lag_s, "out": str(out)}
 
@@ -195,16 +199,18 @@ def _missing(slots) -> int:
 
 
 def _run_tables(detector: LiveDetector, model: LoadedModel, mount, fy: float, rules, events: pd.DataFrame,
-                fps: float, duration: float, name: str) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(acceleration, steps) of the whole run, the steps labelled by the events decided live;
-    empty tables for a run too short to measure."""
+                fps: float, duration: float, name: str,
+                quantizers: Quantizers | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(acceleration, steps) of the whole run, the steps labelled by the events decided live
+    and marked where ``quantizers`` are coarse (codec_limited); empty tables for a run too
+    short to measure."""
     if detector.frames_used < 4:
         return _empty(layout.SCORE_ACCEL), _empty(layout.SCORE_STEPS)
     motion = detector.run_motion()
     acc, _ = motion_acceleration(motion, fps, mount, fy, model.card)
     if duration < MIN_SCORE_S:
         return acc, _empty(layout.SCORE_STEPS)
-    steps, _ = detect(model, acc, motion, fps, duration, name, rules)
+    steps, _ = detect(model, acc, motion, fps, duration, name, rules, quantizers=quantizers)
     t = steps.t.to_numpy()
     steps["label"] = event_labels(t, steps.usable.to_numpy(), events)
     return acc, steps
@@ -260,5 +266,7 @@ def run_live(args, opts: CameraOptions, threshold: float | None, offset: float, 
         print(f"{record['ended']}: {record['duration_s']:.1f} s of {record['kind']} at {record['fps']:g} fps, "
               f"{record['events']} event(s){late}; {record['dropped_frames']} frame(s) dropped; "
               f"wrote {', '.join(LIVE_OUTPUTS)} in {args.out}", file=sys.stderr)
+    if record["codec_warning"] is not None:
+        print(f"warning: {args.live}: {record['codec_warning']}", file=sys.stderr)
     return 0
 

@@ -2,7 +2,7 @@
 
 The events get the position the track gives their time (a defect: its front-axle time; a
 rough stretch: its start). The track is cut into pieces of one road condition (smooth,
-rough, unknown) of at most PIECE_M metres, each carrying its IRI and defect counts, for
+rough, unknown, codec_limited) of at most PIECE_M metres, each carrying its IRI and defect counts, for
 ``track.geojson``; ``map.png`` draws them in local metres about the first position, without
 map tiles.
 """
@@ -14,14 +14,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from features.codec import H264_QP_LIMIT
 from pipeline import geojson, layout
 from pipeline.geodesy import path_length_m, to_local
 
 #: m: the longest piece of track.geojson (a road-maintenance segment is typically 100 m).
 PIECE_M = 100.0
+#: Not rough, on video coded too coarsely to tell smooth road from a codec that hid its
+#: motion (steps' codec_limited, features.codec): the road there is not measured.
+CODEC_LIMITED = "codec_limited"
 #: The conditions a track piece can have; bumps and potholes are points on a piece.
-CONDITIONS = ("smooth", "rough", layout.UNKNOWN)
-CONDITION_COLOURS = {"smooth": "tab:green", "rough": "tab:red", layout.UNKNOWN: "0.6"}
+CONDITIONS = ("smooth", "rough", layout.UNKNOWN, CODEC_LIMITED)
+CONDITION_COLOURS = {"smooth": "tab:green", "rough": "tab:red", layout.UNKNOWN: "0.6", CODEC_LIMITED: "darkkhaki"}
+CONDITION_STYLES = {layout.UNKNOWN: "dashed", CODEC_LIMITED: "dotted"}
 #: A track piece: its span (s), condition, length (m), IRI (m/km, rough only), defect counts
 #: and its first and last step (inclusive).
 PIECE_COLUMNS = ("start_s", "end_s", "condition", "length_m", "iri_m_km", "bumps", "potholes", "i0", "i1")
@@ -44,9 +49,12 @@ def event_positions(events: pd.DataFrame, lat: np.ndarray, lon: np.ndarray, t: n
 
 
 def condition(steps: pd.DataFrame) -> np.ndarray:
-    """Per step: rough, smooth or unknown (a defect step reads as the road around it: smooth)."""
+    """Per step: rough, smooth, unknown or codec_limited (a defect step reads as the road
+    around it; a step read smooth where the codec hid small motion is codec_limited: a rough
+    reading there stands, as the codec takes motion away and adds none)."""
     label = steps.label.to_numpy(dtype=object)
-    return np.where(label == "rough", "rough", np.where(label == layout.UNKNOWN, layout.UNKNOWN, "smooth"))
+    smooth = np.where(steps.codec_limited.to_numpy(bool), CODEC_LIMITED, "smooth")
+    return np.where(label == "rough", "rough", np.where(label == layout.UNKNOWN, layout.UNKNOWN, smooth))
 
 
 def track_pieces(steps: pd.DataFrame, events: pd.DataFrame, lat: np.ndarray, lon: np.ndarray,
@@ -135,7 +143,7 @@ def draw_map(path: Path, title: str, lat: np.ndarray, lon: np.ndarray, track_lat
         else:
             colours = CONDITION_COLOURS[c]
         ax.add_collection(LineCollection(segs, colors=colours, linewidths=4 if c == "rough" else 3,
-                                         linestyles="dashed" if c == layout.UNKNOWN else "solid", zorder=2))
+                                         linestyles=CONDITION_STYLES.get(c, "solid"), zorder=2))
     marks = {"bump": ("^", layout.CLASS_COLOURS["bump"]), "pothole": ("v", layout.CLASS_COLOURS["pothole"])}
     placed = events[np.isfinite(events.lat) & np.isfinite(events.lon)]
     for label, (marker, colour) in marks.items():
@@ -169,6 +177,8 @@ def _legend(cmap, marks: dict) -> list:
     handles = [Line2D([], [], color=CONDITION_COLOURS["smooth"], lw=3, label="smooth"),
                Line2D([], [], color=cmap(0.7), lw=4, label="rough (colour: IRI)"),
                Line2D([], [], color=CONDITION_COLOURS[layout.UNKNOWN], lw=3, ls="--", label="unknown (flow unusable)"),
+               Line2D([], [], color=CONDITION_COLOURS[CODEC_LIMITED], lw=3, ls=":",
+                      label=f"not measured: video compressed too hard (H.264 QP ≥ {H264_QP_LIMIT:g})"),
                Line2D([], [], color="0.8", lw=1, label="GPS track outside the video")]
     return handles + [Line2D([], [], marker=m, color=c, ls="", markeredgecolor="black", label=f"{k} (size: severity)")
                       for k, (m, c) in marks.items()]

@@ -11,12 +11,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from features.codec import H264_QP_LIMIT  # noqa: E402
 from features.extract import Method  # noqa: E402
 from features.fidelity import hann_spectrum, peak_frequency  # noqa: E402
 from features.signal import bridged_bandpass, dynamic_acc, nyquist_cap  # noqa: E402
 from models.events import unknown_spans  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.io import save_png  # noqa: E402
+from pipeline.mapping import CODEC_LIMITED, CONDITION_COLOURS  # noqa: E402
 
 
 def _dense_line(ax, x: np.ndarray, y: np.ndarray, bins: int = 1500, **style) -> None:
@@ -89,6 +91,8 @@ def fidelity_figures(out_dir: Path, method: Method, accel: pd.DataFrame, imu: pd
 
 
 MAX_EVENT_NOTES = 40
+#: The hatch colour of codec-limited stretches (steps' codec_limited), the map's.
+CODEC_HATCH = CONDITION_COLOURS[CODEC_LIMITED]
 
 
 def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, steps: pd.DataFrame,
@@ -108,11 +112,17 @@ def score_report(path: Path, name: str, acc: pd.DataFrame, fps: float, steps: pd
     unknown = unknown_spans(ts, steps.label.to_numpy() != layout.UNKNOWN)
     ax.broken_barh(list(zip(unknown.start_s, unknown.end_s - unknown.start_s, strict=True)), (0, 1), transform=spans,
                    color=layout.CLASS_COLOURS["unknown"], alpha=0.35, lw=0)
+    coarse = unknown_spans(ts, ~steps.codec_limited.to_numpy(bool))
+    ax.broken_barh(list(zip(coarse.start_s, coarse.end_s - coarse.start_s, strict=True)), (0, 1), transform=spans,
+                   facecolor="none", edgecolor=CODEC_HATCH, hatch="//", lw=0)
     rough = events[events.label == "rough"]
     ax.broken_barh(list(zip(rough.start_s, rough.end_s - rough.start_s, strict=True)), (0, 1), transform=spans,
                    color=layout.CLASS_COLOURS["rough"], alpha=0.15, lw=0)
     legend = [Patch(color=layout.CLASS_COLOURS["unknown"], alpha=0.35, label="unknown: no usable optical flow"),
               Patch(color=layout.CLASS_COLOURS["rough"], alpha=0.15, label="rough stretch (IRI, m/km)")]
+    if len(coarse):
+        legend.append(Patch(facecolor="none", edgecolor=CODEC_HATCH, hatch="//",
+                            label=f"codec-limited (H.264 QP ≥ {H264_QP_LIMIT:g}): smooth here is not measured"))
     defects = events[events.label.isin(layout.DEFECTS)]
     for label in layout.DEFECTS:
         group = defects[defects.label == label]

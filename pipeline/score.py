@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from features.codec import H264_QP_LIMIT
 from features.video import FPS_RANGE
 from pipeline.camera_setup import LENS_PRESETS, CameraOptions
 from pipeline.config import check_float
@@ -128,6 +129,9 @@ def print_result(res: dict, out: Path, gps: bool) -> None:
     print(f"{res['video']}: {res['duration_s']:.1f} s at {res['fps']:g} fps, scored at {res['rtf']:.1f}x real time "
           f"with {res['model']}")
     print("road, share of time: " + ", ".join(f"{k} {v:.0%}" for k, v in sorted(res["label_share"].items())))
+    if res["codec_limited_share"] > 0:
+        print(f"codec-limited (H.264 QP {H264_QP_LIMIT:g} or more; smooth there is not measured): "
+              f"{res['codec_limited_share']:.0%} of the time")
     h = res["camera"]["camera_height_m"]
     print(f"camera: {res['camera']['fov_h_deg']['value']:.0f} deg wide ({res['camera']['fov_h_deg']['source']}), "
           f"{h['value']:.2f} m high ({h['source']}), tilt {res['camera']['tilt_deg']['value']:.1f} deg "

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from features.codec import frame_quantizers
+from features.codec import Quantizers, frame_quantizers
 from features.extract import get_method, intrinsics_for, video_motion, working_frames, working_intrinsics
 from features.horizon import TiltEstimate, estimate_tilt
 from features.motion import Intrinsics, Mount, acceleration, scale_translation
@@ -168,16 +168,16 @@ def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool, came
     return motion, info, k, warnings
 
 
-def quantizer_record(video: Path, info: VideoInfo, progress: bool) -> dict:
-    """calibration.json's ``codec`` record of the video (features.codec), read in a decode of
-    its own, with a progress bar of its own."""
+def read_quantizers(video: Path, info: VideoInfo, progress: bool, true_times: bool = True) -> Quantizers:
+    """The video's quantizer per frame (features.codec), read in a decode of its own, with a
+    progress bar of its own; its frames timed as ``estimate`` times them (``true_times``)."""
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=info.n_frames or None, unit="frame", desc="quantizers")
     try:
-        return frame_quantizers(video, info.fps, bar.update if bar is not None else None).record()
+        return frame_quantizers(video, info.fps, bar.update if bar is not None else None, true_times)
     finally:
         if bar is not None:
             bar.close()
@@ -192,15 +192,17 @@ def motion_acceleration(motion: pd.DataFrame, fps: float, mount: Mount, fy: floa
 
 
 def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: float, duration_s: float,
-           name: str, rules: EventRules | None = None,
-           rule_speed: np.ndarray | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+           name: str, rules: EventRules | None = None, rule_speed: np.ndarray | None = None,
+           quantizers: Quantizers | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(steps, events): the bumps and potholes at their front-axle times and the rough
     stretches with their IRI, by the card's event rules (or ``rules``); per step the class
     probabilities, severity and IRI, and the label the events give it (``unknown`` where
     the flow is unusable). ``rule_speed`` (m/s per step, e.g. a GPS receiver's) replaces the
     camera's speed in the event rules (rear-axle gap, IRI segments per 100 m) where it is
     finite; the network reads the camera's, as it was trained, and so does the steps'
-    ``speed``."""
+    ``speed``. ``quantizers`` (the video's, features.codec) mark the steps the codec left
+    too coarse to measure (``codec_limited``; none without them); labels and events are the
+    model's reading there all the same."""
     card = model.card
     rules = rules or card.rules
     steps = camera_steps(acc, motion, duration_s, fps)
@@ -216,7 +218,9 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     out = pd.DataFrame({"t": t, "label": labels,
                         "confidence": np.where(usable, pred.probs.max(axis=1), np.nan), "usable": usable,
                         "severity_cm": np.where(usable, pred.severity_cm, np.nan),
-                        "iri_m_km": np.where(usable, pred.iri_m_km, np.nan), "speed": speed})
+                        "iri_m_km": np.where(usable, pred.iri_m_km, np.nan), "speed": speed,
+                        "codec_limited": (quantizers.coarse_at(t) if quantizers is not None
+                                          else np.zeros(len(t), bool))})
     for i, c in enumerate(card.classes):
         out[f"p_{c}"] = probs[:, i]
     return out, events
@@ -290,7 +294,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
                            "camera": dataclasses.asdict(choice), "rules": dataclasses.asdict(rules),
                            "gps": None if gps is None else {"sha256": file_sha256(gps.path), "offset_s": gps.offset_s,
                                                             "rule_speed": "receiver"},
-                           "version": layout.package_version(),
+                           "version": layout.package_version(), "steps": layout.SCORE_STEPS.schema,
                            **({} if runtime == "torch" else  # "model" is then the .onnx file's sha256
                               {"runtime": runtime, "onnx_card": file_sha256(layout.onnx_card_path(model.path))})},
                           sort_keys=True, default=str)
@@ -303,7 +307,8 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             choice = with_tilt(choice, tilt_from_video(video, choice.intrinsics, info.fps, model.card.motion,
                                                        choice.given_roll))
         motion, info, k, warnings = estimate(video, info, model.card, progress, choice, true_times=fps is None)
-        codec = quantizer_record(video, info, progress)
+        quantizers = read_quantizers(video, info, progress, true_times=fps is None)
+        codec = quantizers.record()
         if codec["warning"] is not None:
             warnings.append(f"{video}: {codec['warning']}")
         duration = (len(motion) + 1) / info.fps
@@ -321,7 +326,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
             warnings.append(f"{video}: {line}")
         # The receiver's speed, where the track reports it, stands in for the camera's in the
         # event rules: the camera's reads a standstill on many dusk and low-bitrate videos.
-        steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules, rule_speed)
+        steps, events = detect(model, acc, motion, info.fps, duration, video.stem, rules, rule_speed, quantizers)
         still = standstill_warning(steps, rules.min_speed_mps, gps=track is not None)
         if still is not None:
             warnings.append(f"{video}: {still}")
@@ -338,8 +343,14 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
     warnings = [*warnings, *(f"{video}: {w}" for w in choice.warnings)]
     return {"video": str(video), "complete": False, "fps": info.fps, "duration_s": duration,
             "n_steps": int(len(steps)), "events": events, "wall_s": wall, "rtf": duration / wall,
-            "label_share": steps.label.value_counts(normalize=True).to_dict(), "warnings": warnings,
+            "label_share": steps.label.value_counts(normalize=True).to_dict(),
+            "codec_limited_share": codec_limited_share(steps), "warnings": warnings,
             "model": str(model.path), "camera": choice.record(), "gps": calibration["gps"]}
+
+
+def codec_limited_share(steps: pd.DataFrame) -> float:
+    """Share of the steps the codec left too coarse to measure (steps' ``codec_limited``)."""
+    return float(steps.codec_limited.to_numpy(bool).mean()) if len(steps) else 0.0
 
 
 def rules_speed(camera: np.ndarray, receiver: np.ndarray | None) -> np.ndarray:

@@ -114,6 +114,53 @@ def test_the_limit_is_judged_on_a_running_median_not_on_single_frames():
     assert Quantizers("h264", burst, 10.0).over_share() > 0.01
 
 
+def test_the_steps_under_coarse_frames_are_marked():
+    """coarse_at marks the times whose frames' running median is at or above the limit:
+    2 s coded at QP 48 inside 10 s at QP 30, read at score's 20 Hz steps."""
+    fps = 30.0
+    qp = np.full(300, 30.0)
+    qp[90:150] = 48.0  # 3-5 s
+    t = np.arange(200) / 20.0
+    marked = Quantizers("h264", qp, fps).coarse_at(t)
+    assert marked[(t > 3.0) & (t < 4.95)].all()  # the median's edge may fall a frame either side
+    assert not marked[(t < 2.95) | (t > 5.0)].any()
+    assert not Quantizers("mpeg", qp, fps).coarse_at(t).any()  # not on the H.264 scale
+    assert not Quantizers("", np.empty(0), fps).coarse_at(t).any()
+    # Times past the last frame take the last frame's.
+    assert Quantizers("h264", np.full(30, 48.0), fps).coarse_at(np.array([0.0, 5.0])).all()
+
+
+def test_the_marking_follows_the_frames_true_times(tmp_path):
+    """A video that drops every third tick of its first 6 s, its frames at ticks 6-7 s coded at
+    QP 48 (x264 zones) and the rest at CRF 20: the steps marked are those at 6-7 s, where the
+    flow places those frames too (features.timing), not where their index would put them."""
+    from fractions import Fraction
+
+    import av
+
+    rng = np.random.default_rng(2)
+    ticks = [k for k in range(8 * FPS) if k >= 6 * FPS or k % 3]
+    coarse = [i for i, k in enumerate(ticks) if 6 * FPS <= k < 7 * FPS]
+    path = tmp_path / "dropped.mp4"
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=FPS, options={"preset": "superfast", "crf": "20",
+                                                      "x264-params": f"zones={coarse[0]},{coarse[-1]},q=48"})
+        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        s.time_base = Fraction(1, 90000)
+        for k in ticks:
+            img = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+            frame = av.VideoFrame.from_ndarray(cv2.GaussianBlur(img, (0, 0), 2), format="rgb24")
+            frame.pts, frame.time_base = int(round(k * 90000 / FPS)), Fraction(1, 90000)
+            c.mux(s.encode(frame))
+        c.mux(s.encode())
+    t = np.arange(160) / 20.0
+    marked = frame_quantizers(path).coarse_at(t)
+    assert marked[(t > 6.1) & (t < 6.9)].all() and not marked[(t < 5.9) | (t > 7.1)].any(), t[marked]
+    # Taken as evenly spaced (score under --fps) the same frames sit 2 s early.
+    naive = frame_quantizers(path, FPS, true_times=False).coarse_at(t)
+    assert naive[(t > 4.1) & (t < 4.9)].all() and not naive[t > 5.1].any(), t[naive]
+
+
 def test_ten_bit_video_is_read_on_the_eight_bit_scale(tmp_path):
     """FFmpeg reports 10-bit H.264's QP 12 higher; at the same CRF it must read as 8-bit does
     and not be warned about."""

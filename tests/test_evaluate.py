@@ -59,6 +59,12 @@ def test_judge_by_hand():
     # The pothole at 7.5 s lies on smooth road: one false event in the 154 smooth steps the
     # camera read (the 20 unknown ones could raise none) at 20 steps/s.
     assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (154 / STEP_HZ / 3600))
+    # Steps without quantizers (train's, from cached features) have no codec-limited share;
+    # marked steps are counted, and judged as the model read them.
+    assert m["codec_limited_share"] is None
+    marked = judge(s.assign(codec_limited=np.arange(200) >= 150), events, truth)
+    assert marked["codec_limited_share"] == pytest.approx(0.25)
+    assert marked["step"] == m["step"] and marked["false_events_per_smooth_hour"] == m["false_events_per_smooth_hour"]
 
 
 def test_the_threshold_curve_decodes_the_scored_steps_again_at_each_threshold():

@@ -54,12 +54,12 @@ def drive(tmp_path_factory):
             "truth": pd.read_parquet(layout.drive_dir(data, "drive_00000") / "events.parquet"), "root": root}
 
 
-def transcode(src: Path, dst: Path, seconds: float | None = None) -> None:
+def transcode(src: Path, dst: Path, seconds: float | None = None, **options: str) -> None:
     with av.open(str(src)) as inp, av.open(str(dst), "w", format="mpegts") as out:
         s_in = inp.streams.video[0]
         s_out = out.add_stream("libx264", rate=s_in.average_rate)
         s_out.width, s_out.height, s_out.pix_fmt = s_in.width, s_in.height, "yuv420p"
-        s_out.options = {"preset": "ultrafast", "tune": "zerolatency"}
+        s_out.options = {"preset": "ultrafast", "tune": "zerolatency", **options}
         for i, frame in enumerate(inp.decode(s_in)):
             if seconds is not None and i >= seconds * float(s_in.average_rate):
                 break
@@ -97,6 +97,8 @@ def test_a_file_scored_live_finds_the_bumps_the_offline_score_finds(drive, tmp_p
     assert all(p["decided_at_s"] >= p["t_s"] + LiveConfig().lag_s - 1e-6 for p in printed
                if p["t_s"] is not None and not p["at_stop"])
     assert rec["ended"] == "the source ended" and rec["frames_used"] == 360 and rec["dropped_frames"] == 0
+    assert rec["codec_warning"] is None and rec["codec_limited_share"] == 0  # the simulator's lossless H.264
+    assert json.loads((tmp_path / "live" / "calibration.json").read_text())["codec"]["qp_median"] == 0
     acc = pd.read_parquet(tmp_path / "live" / "acceleration.parquet")
     assert len(acc) == 359 and acc.usable.mean() > 0.95
     assert sorted(os.listdir(tmp_path / "live")) == sorted([*LIVE_OUTPUTS, ".roadvib-set.json"])
@@ -186,6 +188,26 @@ def test_a_stream_that_stalls_mid_window_ends_with_what_was_seen(drive, tmp_path
     acc = pd.read_parquet(tmp_path / "stall" / "acceleration.parquet")
     assert len(acc) == rec["frames_used"] - 1
     assert (tmp_path / "stall" / "report.png").is_file()
+
+
+def test_a_stream_coded_coarsely_in_part_is_marked_where_the_file_is(drive, tmp_path, capsys):
+    """The drive's 4-8 s coded at QP 48 (x264 zones), the rest at CRF 20: live scoring reads
+    the decoder's quantizers as it goes, marks those steps codec_limited as the file's score
+    does, records them and warns (features.codec)."""
+    from features.codec import H264_QP_LIMIT
+
+    coarse = tmp_path / "coarse.ts"
+    transcode(drive["video"], coarse, crf="20", **{"x264-params": "zones=120,239,q=48"})
+    assert main(["-q", "score", "--live", str(coarse), "--out", str(tmp_path / "live")]) == 0
+    assert f"warning: {coarse}: H.264 quantizer QP {H264_QP_LIMIT:g} or more" in capsys.readouterr().err
+    codec = json.loads((tmp_path / "live" / "calibration.json").read_text())["codec"]
+    assert codec["codec"] == "h264" and codec["frames"] == 360 and 0.25 <= codec["over_limit_share"] <= 0.4
+    assert main(["-q", "score", str(coarse), "--out", str(tmp_path / "file")]) == 0
+    live, file = layout.SCORE_STEPS.read(tmp_path / "live"), layout.SCORE_STEPS.read(tmp_path / "file")
+    t = live.t.to_numpy()
+    assert live.codec_limited[(t > 4.1) & (t < 7.9)].all() and not live.codec_limited[(t < 3.9) | (t > 8.1)].any()
+    n = min(len(live), len(file))
+    np.testing.assert_array_equal(live.codec_limited[:n], file.codec_limited[:n])
 
 
 def test_a_source_that_ends_before_a_decision_still_writes_its_outputs(drive, tmp_path):

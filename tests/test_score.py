@@ -93,6 +93,7 @@ def test_scoring_a_generated_drive_finds_its_bump(trained, tmp_path, capsys):
     assert (out / "report.png").stat().st_size > 10_000
     codec = json.loads((out / "calibration.json").read_text())["codec"]
     assert codec["codec"] == "h264" and codec["qp_median"] == 0 and codec["warning"] is None  # lossless
+    assert not steps.codec_limited.any()
 
 
 def test_a_heavily_compressed_video_is_warned_about(trained, tmp_path, capsys):
@@ -100,6 +101,7 @@ def test_a_heavily_compressed_video_is_warned_about(trained, tmp_path, capsys):
     and score says so on stderr and in calibration.json (features.codec)."""
     from features.codec import H264_QP_LIMIT
     from features.video import gray_frames
+    from pipeline.scoring import event_labels
     from sim.video import VideoWriter
 
     data, model = trained
@@ -111,10 +113,21 @@ def test_a_heavily_compressed_video_is_warned_about(trained, tmp_path, capsys):
         w.write(np.repeat(f[..., None], 3, axis=2))
     w.close()
     assert main(["score", str(lossy), "--model", str(model), "--out", str(tmp_path / "scored")]) == 0
-    err = capsys.readouterr().err
+    printed = capsys.readouterr()
+    err = printed.err
     assert f"warning: {lossy}: H.264 quantizer QP {H264_QP_LIMIT:g} or more (median over 1 s) on " in err, err
     codec = json.loads((tmp_path / "scored" / "calibration.json").read_text())["codec"]
     assert codec["qp_median"] > H264_QP_LIMIT and codec["over_limit_share"] >= 0.9 and codec["warning"] in err
+    # Per step: the steps under the coarse frames are marked, and score prints their share;
+    # their labels stay the model's reading.
+    steps = layout.SCORE_STEPS.read(tmp_path / "scored")
+    share = steps.codec_limited.mean()
+    assert share == pytest.approx(codec["over_limit_share"], abs=0.05)
+    line = f"codec-limited (H.264 QP {H264_QP_LIMIT:g} or more; smooth there is not measured): {share:.0%} of the time"
+    assert line in printed.out, printed.out
+    events = pd.read_csv(tmp_path / "scored" / "events.csv")
+    np.testing.assert_array_equal(steps.label, event_labels(steps.t.to_numpy(), steps.usable.to_numpy(), events))
+    assert (steps.label[steps.codec_limited] == "smooth").any()  # not turned unknown
 
 
 def write_video(path, n_frames, size=(160, 120), fps=30.0):

@@ -15,7 +15,7 @@ from pipeline import layout
 from pipeline.camera_setup import CameraOptions, choose_camera, height_factor
 from pipeline.cli import main
 from pipeline.geodesy import to_latlon, to_local
-from pipeline.mapping import event_positions, track_pieces
+from pipeline.mapping import CODEC_LIMITED, event_positions, track_pieces
 
 CARD_K = Intrinsics.from_fov(320, 240, 60.0)
 CARD_MOUNT = Mount(height_m=1.5, tilt_deg=8.0, lever_m=2.4)
@@ -91,7 +91,10 @@ def test_track_pieces_follow_the_condition_and_the_100_m_rule():
     label = np.full(n, "smooth", dtype=object)
     label[(t >= 10) & (t < 15)] = "rough"
     label[(t >= 20) & (t < 21)] = layout.UNKNOWN
-    steps = pd.DataFrame({"t": t, "label": label, "iri_m_km": np.where(label == "rough", 6.0, 1.0)})
+    # The codec hid the motion over 24-28 s, and over 13-14 s inside the rough stretch.
+    coarse = ((t >= 24) & (t < 28)) | ((t >= 13) & (t < 14))
+    steps = pd.DataFrame({"t": t, "label": label, "iri_m_km": np.where(label == "rough", 6.0, 1.0),
+                          "codec_limited": coarse})
     events = pd.DataFrame({"t_s": [5.0, 12.0, np.nan], "start_s": [4.9, 11.9, 10.0], "end_s": [5.1, 12.1, 15.0],
                            "label": ["bump", "pothole", "rough"]})
     pieces = track_pieces(steps, events, lat, lon)
@@ -100,6 +103,10 @@ def test_track_pieces_follow_the_condition_and_the_100_m_rule():
     assert len(rough) == 1 and rough.length_m.iloc[0] == pytest.approx(50, abs=1) and rough.iri_m_km.iloc[0] == 6
     assert rough.potholes.iloc[0] == 1 and pieces.bumps.sum() == 1 and pieces.potholes.sum() == 1
     assert (pieces.condition == layout.UNKNOWN).sum() == 1
+    # Read smooth there is not measured; read rough there stands (the codec adds no motion).
+    hidden = pieces[pieces.condition == CODEC_LIMITED]
+    assert len(hidden) == 1 and hidden.length_m.iloc[0] == pytest.approx(40, abs=1)
+    assert hidden.start_s.iloc[0] == pytest.approx(24, abs=0.06)
     assert pieces.length_m.sum() == pytest.approx(300 - 0.5, abs=1)
     placed = event_positions(events, lat, lon, t)
     east, north = to_local(placed.lat.to_numpy(), placed.lon.to_numpy(), 52.0, 5.0)
