@@ -10,8 +10,9 @@ and the camera's a_z loses most of its amplitude.
 
 FFmpeg's decoders export the quantizers as frame side data (``export_side_data venc_params``):
 H.264 the QP (0-51 at 8 bits) of every macroblock; MPEG-1/2/4 part 2 (OpenCV's ``mp4v``) its
-blocks' quantizer on another scale, reported but not judged; VP9 no block map PyAV reads (its
-codec is named, its figures NaN); most other codecs (FFV1, HEVC, AV1) nothing.
+blocks' quantizer on another scale, reported but not judged; VP9 its blocks on a scale of its
+own, not read (its codec is named, its figures NaN); most other codecs (FFV1, HEVC, AV1)
+nothing.
 The frame's figure is the mean over its blocks, so it follows the rate control whether the
 encoder aims at a constant quality (CRF) or a bitrate.
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from features.timing import FrameClock
 from features.video import decoded
 
 #: H.264 QP, a frame's mean over its blocks and then the median over SMOOTH_S: at this or
@@ -37,6 +39,9 @@ SMOOTH_S = 1.0
 #: Warn when at least this share of a video's frames is coded at or above the limit.
 MIN_OVER_SHARE = 0.1
 
+#: Bytes into FFmpeg's AVVideoBlockParams (int src_x, src_y, w, h; int32 delta_qp) of the
+#: block's QP offset from the frame's.
+_DELTA_QP_AT = 16
 #: FFmpeg's AVVideoEncParamsType names, as PyAV reports them, to the names used here.
 _CODECS = {"H264": "h264", "MPEG2": "mpeg", "VP9": "vp9"}
 
@@ -45,8 +50,8 @@ _CODECS = {"H264": "h264", "MPEG2": "mpeg", "VP9": "vp9"}
 class Quantizers:
     """A video's quantizer per decoded frame: ``qp`` the mean over the frame's blocks (NaN
     where the decoder exported none); ``codec`` the scale it is on ("h264", "mpeg"; "vp9" with
-    NaN figures), "" when the decoder exports none; ``times`` each frame's presentation time
-    (s from the first frame), or None for frames at i / ``fps`` (Hz)."""
+    NaN figures), "" when the decoder exports none; ``times`` each frame's time (s from the
+    first frame) on the clock the flow reads it at, or None for frames at i / ``fps`` (Hz)."""
 
     codec: str
     qp: np.ndarray
@@ -103,19 +108,17 @@ class Quantizers:
 
 
 def frame_quantizers(path: str | Path, fps: float | None = None,
-                     progress: Callable[[int], object] | None = None, true_times: bool = True) -> Quantizers:
+                     progress: Callable[[int], object] | None = None, clock: FrameClock | None = None) -> Quantizers:
     """The quantizer of every frame of ``path``: the mean over its blocks of the QP each was
     coded with (H.264: the picture's QP with its slice and macroblock offsets). One extra
-    decode: about 0.6, 0.7 and 2.4 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
-    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN. With
-    ``true_times`` each frame is at its presentation time (as score's flow places it on a
-    video that drops or repeats frames), else frame i at i / ``fps`` (Hz; default the
-    stream's), as score takes frames under --fps; also without usable presentation times.
-    ``progress`` is called with 1 per decoded frame. H.264 of more than 8 bits is put on the
-    8-bit scale (FFmpeg adds 6 per extra bit)."""
+    decode: about 0.17, 0.38 and 1.1 ms per 320x240, 640x480 and 1280x720 frame. A video PyAV
+    cannot open or decode gives no quantizers (codec ""); a frame without them is NaN.
+    Decoded frame k is at its tick of ``clock`` (features.extract.uneven_clock: where score's
+    flow puts the frames of a video that drops or repeats frames), else at k / ``fps`` (Hz;
+    default the stream's rate). ``progress`` is called with 1 per decoded frame."""
     import av
 
-    qp, times, codec, rate = [], [], "", 30.0
+    qp, codec, rate = [], "", 30.0
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError, ValueError):
@@ -130,14 +133,17 @@ def frame_quantizers(path: str | Path, fps: float | None = None,
             name, value = frame_qp(frame)
             codec = codec or name
             qp.append(value)
-            times.append(np.nan if frame.time is None else float(frame.time))
             if progress is not None:
                 progress(1)
     except (av.FFmpegError, OSError, IndexError):
         pass  # a read error ends the stream, as in the flow's reader
     finally:
         container.close()
-    return Quantizers(codec, np.asarray(qp, float), rate, _from_first(times) if true_times else None)
+    qp = np.asarray(qp, float)
+    if clock is None:
+        return Quantizers(codec, qp, rate)
+    qp[:len(clock.keep)][~clock.keep[:len(qp)]] = np.nan  # a second frame on a tick: the flow leaves it out
+    return Quantizers(codec, qp, rate, clock_times(clock, len(qp)))
 
 
 def export_quantizers(stream) -> None:
@@ -159,23 +165,29 @@ def frame_qp(frame) -> tuple[str, float]:
     if params is None:
         return "", np.nan
     codec = _CODECS.get(params.codec_type.name, params.codec_type.name.lower())
-    try:
-        # The blocks' own QPs: ``params.qp`` alone is the stream's starting QP (H.264's
-        # pic_init_qp), the same on every frame whatever the rate control did.
-        value = float(np.mean(params.qp_map())) if params.nb_blocks else np.nan
-    except (RuntimeError, ValueError):  # a block map PyAV cannot lay out (VP9's, for one)
-        value = np.nan
+    if codec not in ("h264", "mpeg") or not params.nb_blocks:  # VP9's blocks are on another scale
+        return codec, np.nan
+    # The blocks' own QPs, read straight from FFmpeg's array of AVVideoBlockParams (PyAV's
+    # qp_map builds an object per block: 1 ms a 1280x720 frame against 0.02 ms): ``params.qp``
+    # alone is the stream's starting QP (H.264's pic_init_qp), the same on every frame
+    # whatever the rate control did.
+    raw = np.frombuffer(params, np.uint8)
+    start, size, n = params.blocks_offset, params.block_size, params.nb_blocks
+    if size < _DELTA_QP_AT + 4 or len(raw) < start + n * size:  # not the layout this reads
+        return codec, np.nan
+    delta = raw[start:start + n * size].reshape(n, size)[:, _DELTA_QP_AT:_DELTA_QP_AT + 4]
+    value = params.qp + float(np.mean(np.ascontiguousarray(delta).view(np.int32)))
     if codec == "h264":
         value -= 6 * (frame.format.components[0].bits - 8)
     return codec, value
 
 
-def _from_first(times: list[float]) -> np.ndarray | None:
-    """Presentation times (s) from the first frame's, or None unless all are known and in order."""
-    t = np.asarray(times, float)
-    if not t.size or not np.isfinite(t).all() or (np.diff(t) < 0).any():
-        return None
-    return t - t[0]
+def clock_times(clock: FrameClock, n: int) -> np.ndarray:
+    """Times (s) of the first ``n`` decoded frames on ``clock``: each frame's tick, and past the
+    ticks the clock lists (a container that times fewer frames than decode) one tick each."""
+    ticks = np.asarray(clock.slots[:n], float)
+    extra = ticks[-1] + 1 + np.arange(n - len(ticks)) if len(ticks) else np.arange(n, dtype=float)
+    return np.concatenate([ticks, extra]) * clock.period_s
 
 
 def codec_warning(q: Quantizers) -> str | None:

@@ -187,7 +187,8 @@ SCORE_ACCEL = Artifact("score_accel", "acceleration.parquet", "score_accel/2", _
 #: where the flow is unusable), the severity (cm) and IRI (m/km) heads, the camera's speed,
 #: and codec_limited: the video's H.264 quantizer there is at or above features.codec's limit,
 #: so a smooth label there is the model's reading of a video that hides small motion, not a
-#: measured smooth road (False where the quantizers were not read: live, other codecs).
+#: measured smooth road (False where no quantizers were read: cameras and devices read live
+#: through OpenCV, codecs other than H.264).
 SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/2", _cols(
     "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f codec_limited:b")
     + tuple((f"p_{c}", "f") for c in CLASSES))

@@ -19,7 +19,14 @@ import numpy as np
 import pandas as pd
 
 from features.codec import Quantizers, frame_quantizers
-from features.extract import get_method, intrinsics_for, video_motion, working_frames, working_intrinsics
+from features.extract import (
+    get_method,
+    intrinsics_for,
+    uneven_clock,
+    video_motion,
+    working_frames,
+    working_intrinsics,
+)
 from features.horizon import TiltEstimate, estimate_tilt
 from features.motion import Intrinsics, Mount, acceleration, scale_translation
 from features.quality import mask_unusable, quality_summary
@@ -170,14 +177,17 @@ def estimate(video: Path, info: VideoInfo, card: ModelCard, progress: bool, came
 
 def read_quantizers(video: Path, info: VideoInfo, progress: bool, true_times: bool = True) -> Quantizers:
     """The video's quantizer per frame (features.codec), read in a decode of its own, with a
-    progress bar of its own; its frames timed as ``estimate`` times them (``true_times``)."""
+    progress bar of its own; its frames timed as ``estimate`` times them (with ``true_times``
+    on the clock of their presentation times where they drop or repeat frames, else at
+    info.fps)."""
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=info.n_frames or None, unit="frame", desc="quantizers")
     try:
-        return frame_quantizers(video, info.fps, bar.update if bar is not None else None, true_times)
+        clock = uneven_clock(video) if true_times else None
+        return frame_quantizers(video, info.fps, bar.update if bar is not None else None, clock)
     finally:
         if bar is not None:
             bar.close()

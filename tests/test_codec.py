@@ -52,6 +52,22 @@ def videos(tmp_path_factory):
         0: written(root / "lossless.mp4", "h264")}
 
 
+def test_the_blocks_quantizers_are_read_as_pyav_lays_them_out(videos):
+    """frame_qp reads FFmpeg's block array directly: the mean of PyAV's own per-macroblock map
+    (qp_map), frame by frame."""
+    import av
+    from av.sidedata.sidedata import Type
+
+    from features.codec import export_quantizers, frame_qp
+
+    with av.open(str(videos[48])) as c:
+        stream = c.streams.video[0]
+        export_quantizers(stream)
+        for frame in c.decode(stream):
+            codec, qp = frame_qp(frame)
+            assert codec == "h264" and qp == np.mean(frame.side_data.get(Type.VIDEO_ENC_PARAMS).qp_map())
+
+
 def test_the_quantizer_of_every_frame_is_read_back(videos, tmp_path):
     mild, harsh = frame_quantizers(videos[20]), frame_quantizers(videos[48])
     for q in (mild, harsh):
@@ -132,11 +148,14 @@ def test_the_steps_under_coarse_frames_are_marked():
 
 def test_the_marking_follows_the_frames_true_times(tmp_path):
     """A video that drops every third tick of its first 6 s, its frames at ticks 6-7 s coded at
-    QP 48 (x264 zones) and the rest at CRF 20: the steps marked are those at 6-7 s, where the
-    flow places those frames too (features.timing), not where their index would put them."""
+    QP 48 (x264 zones) and the rest at CRF 20: on the clock of its presentation times (the one
+    score's flow reads it on, features.extract.uneven_clock) the steps marked are those at
+    6-7 s, not where the frames' index would put them."""
     from fractions import Fraction
 
     import av
+
+    from features.extract import uneven_clock
 
     rng = np.random.default_rng(2)
     ticks = [k for k in range(8 * FPS) if k >= 6 * FPS or k % 3]
@@ -154,11 +173,25 @@ def test_the_marking_follows_the_frames_true_times(tmp_path):
             c.mux(s.encode(frame))
         c.mux(s.encode())
     t = np.arange(160) / 20.0
-    marked = frame_quantizers(path).coarse_at(t)
+    clock = uneven_clock(path)
+    assert clock is not None and clock.dropped == 59  # 60 ticks dropped, the first before the clock starts
+    marked = frame_quantizers(path, clock=clock).coarse_at(t)
     assert marked[(t > 6.1) & (t < 6.9)].all() and not marked[(t < 5.9) | (t > 7.1)].any(), t[marked]
     # Taken as evenly spaced (score under --fps) the same frames sit 2 s early.
-    naive = frame_quantizers(path, FPS, true_times=False).coarse_at(t)
+    naive = frame_quantizers(path, FPS).coarse_at(t)
     assert naive[(t > 4.1) & (t < 4.9)].all() and not naive[t > 5.1].any(), t[naive]
+
+
+def test_on_a_clock_each_frame_sits_at_its_tick_and_a_duplicate_counts_for_nothing(videos):
+    """On a FrameClock (features.timing) frame k is at its tick; a second frame on one tick,
+    which the flow leaves out, gives no quantizer."""
+    from features.timing import FrameClock
+
+    slots = np.concatenate([np.arange(10), [9], np.arange(10, N - 1) + 2])  # frame 10 repeats tick 9
+    clock = FrameClock(1 / FPS, slots, slots != np.concatenate([[-1], slots[:-1]]))
+    q = frame_quantizers(videos[48], clock=clock)
+    assert np.isnan(q.qp[10]) and np.isfinite(np.delete(q.qp, 10)).all()
+    np.testing.assert_allclose(q.frame_times(), slots / FPS)
 
 
 def test_ten_bit_video_is_read_on_the_eight_bit_scale(tmp_path):

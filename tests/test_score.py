@@ -130,6 +130,57 @@ def test_a_heavily_compressed_video_is_warned_about(trained, tmp_path, capsys):
     assert (steps.label[steps.codec_limited] == "smooth").any()  # not turned unknown
 
 
+#: Two timings that the flow reads differently (features.extract.uneven_clock): 10 s at 30 fps
+#: then 12.5 s at 24 fps, as a phone slows its rate in the dark (no interval spans two ticks,
+#: so frame k is read at k / fps, away from its presentation time); and 30 fps with every
+#: third tick of the first 15 s dropped (the frames are read on their ticks).
+TIMINGS = {
+    "variable rate": np.concatenate([np.arange(300) / 30.0, 10.0 + np.arange(300) / 24.0]),
+    "dropped ticks": np.array([k / 30.0 for k in range(675) if k >= 450 or k % 3]),
+}
+
+
+@pytest.mark.parametrize("timing", TIMINGS)
+def test_the_marks_lie_where_the_flow_reads_the_frames(tmp_path, timing):
+    """Frames from 450 on for about 2 s coded at QP 48 (x264 zones, which x264 widens by a few
+    frames), the rest at CRF 20: the steps marked codec_limited are where the flow reads those
+    frames, whichever way it times them."""
+    from fractions import Fraction
+
+    import av
+
+    from features.codec import H264_QP_LIMIT, frame_quantizers
+    from pipeline.scoring import score_video
+
+    times = TIMINGS[timing]
+    path = tmp_path / "timed.mkv"  # Matroska keeps 1 ms times: 24 fps frames stay 42 ms apart
+    rng = np.random.default_rng(3)
+    road = cv2.GaussianBlur(rng.random((len(times) + 240, 320)).astype(np.float32), (0, 0), 2.0)
+    road = (255 * (road - road.min()) / np.ptp(road)).astype(np.uint8)
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=30, options={"preset": "superfast", "crf": "20",
+                                                     "x264-params": "zones=450,509,q=48"})
+        s.width, s.height, s.pix_fmt = 320, 240, "yuv420p"
+        s.codec_context.time_base = s.time_base = Fraction(1, 120)  # holds both 1/30 and 1/24 s
+        for k, t in enumerate(times):
+            img = cv2.cvtColor(road[k:k + 240], cv2.COLOR_GRAY2RGB)  # the road slides by 1 px a frame
+            frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+            frame.pts, frame.time_base = int(round(t * 120)), Fraction(1, 120)
+            c.mux(s.encode(frame))
+        c.mux(s.encode())
+    res = score_video(path, None, tmp_path / "out", progress=False)
+    by_index = np.arange(len(times)) / res["fps"]
+    read_at, other = (by_index, times) if timing == "variable rate" else (times, by_index)  # the flow's, the other
+    assert abs(read_at[450] - other[450]) > 1.0  # the two part by more than a second there
+    steps = layout.SCORE_STEPS.read(tmp_path / "out")
+    t, marked = steps.t.to_numpy(), steps.codec_limited.to_numpy()
+    coarse = np.flatnonzero(frame_quantizers(path).qp >= H264_QP_LIMIT)
+    assert 440 <= coarse[0] <= 460 and coarse[-1] - coarse[0] < 90
+    a, b = read_at[coarse[0]], read_at[coarse[-1]]
+    assert marked[(t > a + 0.15) & (t < b - 0.15)].all(), (a, b, t[marked])
+    assert not marked[(t < a - 0.3) | (t > b + 0.3)].any(), (a, b, t[marked])
+
+
 def write_video(path, n_frames, size=(160, 120), fps=30.0):
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
     rng = np.random.default_rng(0)
