@@ -31,7 +31,9 @@ from features.video import decoded
 #: H.264 QP, a frame's mean over its blocks and then the median over SMOOTH_S: at this or
 #: above the codec keeps too little of the camera's small motion to measure
 #: (bench/bench_codec_qp.py: on the shift suite's drives of median QP 42-51 the decoded frames
-#: follow a fifth of the true pitch, at 41 or less nearly all of it).
+#: follow a fifth of the true pitch, at 41 or less nearly all of it). Found on the simulator's
+#: encoder (x264 superfast, B-frames); others keep the motion to QP 45 and lose it from 46
+#: (bench/bench_codec_settings.py), so for them the limit is cautious.
 H264_QP_LIMIT = 42.0
 #: s: the running median's span, so that B-frames (coded coarser than the P-frames they sit
 #: between) and keyframes (finer) do not count alone.

@@ -232,7 +232,10 @@ KNOWN_LIMITS = (
     "H.264 coded at a QP of 42 or more (very low bitrate) holds about a fifth of the camera's pitch in its decoded "
     "frames; there the model finds about one defect in eight (`low_bitrate`) and reads the road smoother than it "
     "is, and `score` warns and marks those steps `codec_limited` (its map draws them as not measured): there "
-    "six in ten truly rough or defect steps read smooth (`bench/bench_codec_qp.py`).",
+    "six in ten truly rough or defect steps read smooth (`bench/bench_codec_qp.py`). The limit is the simulator's "
+    "encoder's (x264 superfast with B-frames); x264 at its default preset, and at a constant bitrate at "
+    "ultrafast, keep most of the motion to QP 45, so on their video the mark is cautious at 42-45 "
+    "(`bench/bench_codec_settings.py`).",
     "A short pothole crossed fast (above about 8 m/s) barely moves the body, and the camera reads the body's "
     "motion: few such potholes are found, and defects on a rough stretch are found less often than on smooth "
     "road. `python bench/bench_detectability.py` gives the shares for a model file; a survey for potholes is "
