@@ -106,7 +106,8 @@ def step_counts(ds: Dataset, did: str, eval_dir: Path) -> list[dict]:
     judged, reported = drive_table(ds, did, eval_dir)
     truth = true_defects(ds, [did]).reset_index(drop=True)
     reported = reported[reported.label.isin(layout.DEFECTS)].reset_index(drop=True)
-    found = {j for _, j in match_events(reported, truth, EVENT_TOLERANCE_S, class_blind=True)}
+    found = np.isin(np.arange(len(truth)), [j for _, j in match_events(reported, truth, EVENT_TOLERANCE_S,
+                                                                         class_blind=True)])
     t, marked = judged.t.to_numpy(), judged.codec_limited.to_numpy(bool)
     nearest = np.searchsorted(t, truth.t_front.to_numpy(float) - 0.5 / STEP_HZ)
     at_front = marked[np.clip(nearest, 0, len(t) - 1)]
@@ -118,7 +119,7 @@ def step_counts(ds: Dataset, did: str, eval_dir: Path) -> list[dict]:
              "read_smooth": int((smooth & (marked == m)).sum()), "bad": int((bad & (marked == m)).sum()),
              "bad_read_smooth": int((bad & smooth & (marked == m)).sum()),
              "defects": int((at_front == m).sum()),
-             "defects_found": int(sum(1 for j in range(len(truth)) if at_front[j] == m and j in found))}
+             "defects_found": int((found & (at_front == m)).sum())}
             for m in (True, False)]
 
 
