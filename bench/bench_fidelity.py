@@ -2,7 +2,7 @@
 held-out and distribution-shifted drives, for several estimator variants in one run.
 
     python bench/bench_fidelity.py [--train runs/demo/data] [--held-out DIR ...]
-        [--variants NAME ...] [--drives N] [--workers 2]
+        [--still DIR ...] [--variants NAME ...] [--drives N] [--workers 2]
 
 Each variant (VARIANTS: MotionConfig overrides, and ``wheelbase_m``, the calibration's
 wheelbase term: FeaturesConfig's) gets the DIS motion of every drive (cached under
@@ -25,6 +25,14 @@ dataset under runs/shift/, from bench/bench_shift.py, named by its folder). Per 
   height use), the truth's odometry at the pair times (pairs under 1 m/s true left out);
 - unusable_share: the share of frame pairs features.quality calls unusable;
   usable_drive = unusable_share < 0.2.
+
+``--still`` datasets are flat roads (``pipeline generate --config bench/still_scenario.toml``:
+no rough segments, no defects, ``smooth_scale = 0``), where the camera-mount IMU reads
+nearly nothing (about 0.001 m/s^2) and every m/s^2 of the camera's 0.5-8 Hz a_z is the
+estimator's own: the issue's noise floor on a still stretch, free of the road's motion that
+the class-A figure above includes. They are summarised apart ("still", per dataset and variant:
+the median camera std over its drives and the share of drives at 0.15 m/s^2 or less, sliced
+by surface, traffic and fps) and kept out of the r summary (r means nothing there).
 
 Stage real-time factor: simulated s per wall s of one drive's decode + flow + fit in one
 worker (cached drives keep the time of the run that computed them).
@@ -99,6 +107,8 @@ MIN_TRUE_SPEED_MPS = 1.0  # pairs slower than this (true) are left out of the sp
 FACTORS = ["split", "vehicle", "fps", "width", "height", "surface", "traffic", "crf", "codec", "overlay", "dusk",
            "lens", "noise_sigma", "speed_mps", "duration_s"]
 SLICES = ["dataset", "surface", "traffic", "overlay", "crf_bin", "fps", "size", "dusk", "lens"]
+STILL_SLICES = ["surface", "traffic", "fps"]
+STILL_TARGET = 0.15  # m/s^2: the estimator issue's noise floor target on a still stretch
 
 
 def slug(name: str) -> str:
@@ -272,6 +282,40 @@ def summary(df: pd.DataFrame) -> dict:
             "unusable_share_median": df.unusable_share.median()}
 
 
+def check_still(path: Path, ds: Dataset) -> None:
+    """An InputError unless ``ds`` was generated as a flat road without defects."""
+    road = ds.info.config.get("road", {})
+    flat = (road.get("smooth_scale") == 0 and road.get("rough_fraction") == 0
+            and not any(road.get("defect_mix", {"?": 1}).values()))
+    if not flat:
+        raise InputError(f"--still {path}: not a flat road (its [road] needs smooth_scale = 0, rough_fraction = 0 "
+                         "and no defects); make one with `pipeline generate --config bench/still_scenario.toml`")
+
+
+def still_summary(df: pd.DataFrame) -> dict:
+    """Per still dataset and variant, over its drives: the camera's noise floor (m/s^2) and
+    the IMU's, overall and per slice."""
+    out = {}
+    for (name, v), sub in df.groupby(["dataset", "variant"], sort=False):
+        out.setdefault(name, {})[v] = {
+            "n": len(sub), "nf_cam_median": sub.nf_cam.median(), "nf_cam_mean": sub.nf_cam.mean(),
+            "nf_cam_p90": sub.nf_cam.quantile(0.9), f"share_le_{STILL_TARGET}": (sub.nf_cam <= STILL_TARGET).mean(),
+            "nf_imu_median": sub.nf_imu.median(),
+            "by": {by: {str(k): {"n": len(g), "nf_cam_median": g.nf_cam.median()} for k, g in sub.groupby(by)}
+                   for by in STILL_SLICES}}
+    return out
+
+
+def print_still(still: dict) -> None:
+    for name, variants in still.items():
+        for v, s in variants.items():
+            print(f"\n[{v}] still road {name}, {s['n']} drives: camera a_z std median {s['nf_cam_median']:.3f} m/s^2 "
+                  f"(mean {s['nf_cam_mean']:.3f}, p90 {s['nf_cam_p90']:.3f}; {s[f'share_le_{STILL_TARGET}']:.0%} of "
+                  f"drives at {STILL_TARGET} or less) against the IMU's {s['nf_imu_median']:.4f}")
+            for by, rows in s["by"].items():
+                print(f"  {by:>8}: " + ", ".join(f"{k} {r['nf_cam_median']:.3f} ({r['n']})" for k, r in rows.items()))
+
+
 def print_report(summaries: dict, extra: dict, slices: list[dict], variants: list[str]) -> None:
     for v, s in summaries.items():
         rtf = extra[v]["rtf"]
@@ -295,14 +339,20 @@ def print_report(summaries: dict, extra: dict, slices: list[dict], variants: lis
             print(f"{row['value'][:16]:>16} {row['n']:3d}{cells} | {row['nf_imu']:.4f}")
 
 
-def plot(png: Path, df: pd.DataFrame, variants: list[str], datasets: list[str]) -> None:
+def plot(png: Path, everything: pd.DataFrame, variants: list[str], datasets: list[str],
+         still_names: set[str] = frozenset()) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib import ticker
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(15, 5.5), gridspec_kw={"width_ratios": [2, 1]})
+    still = everything[everything.dataset.isin(still_names)]
+    df = everything[~everything.dataset.isin(still_names)]
+    panels = 3 if len(still) else 2
+    fig, axes = plt.subplots(1, panels, figsize=(15 + 5 * (panels - 2), 5.5),
+                             gridspec_kw={"width_ratios": [2, 1, 1][:panels]})
+    ax1, ax2 = axes[:2]
     width = 0.8 / len(variants)
     rng = np.random.default_rng(0)
     for j, v in enumerate(variants):
@@ -331,6 +381,24 @@ def plot(png: Path, df: pd.DataFrame, variants: list[str], datasets: list[str]) 
         axis.set_major_formatter(ticker.FormatStrFormatter("%g"))
         axis.set_minor_formatter(ticker.NullFormatter())
     ax2.legend(fontsize=8)
+    if len(still):
+        ax3 = axes[2]
+        surfaces = sorted(still.surface.unique())
+        groups = [(v, name) for v in variants for name in sorted(still_names)]
+        step = 0.8 / len(groups)
+        for j, (v, name) in enumerate(groups):
+            for i, surface in enumerate(surfaces):
+                nf = still[(still.variant == v) & (still.dataset == name) & (still.surface == surface)].nf_cam
+                x = i - 0.4 + step * (j + 0.5)
+                ax3.scatter(x + rng.uniform(-1, 1, nf.size) * step / 4, nf, s=14, color=f"C{variants.index(v)}",
+                            marker="os^Dv"[sorted(still_names).index(name) % 5],
+                            label=(f"{v}: {name}" if len(variants) > 1 else name) if i == 0 else None)
+        ax3.axhline(STILL_TARGET, color="grey", ls=":", lw=1, label=f"target {STILL_TARGET} m/s²")
+        ax3.set_xticks(range(len(surfaces)), surfaces, rotation=30, ha="right", fontsize=8)
+        ax3.set(yscale="log", ylabel="camera a_z std, 0.5-8 Hz (m/s²)",
+                title="Still road (true a_z 0): noise floor per drive")
+        ax3.yaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
+        ax3.legend(fontsize=8)
     fig.tight_layout()
     save_png(fig, png)
     plt.close(fig)
@@ -351,6 +419,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--train", type=Path, default=ROOT / "runs/demo/data", help="dataset whose train drives calibrate")
     p.add_argument("--held-out", type=Path, nargs="*",
                    help="datasets evaluated in full (default: runs/shift/*; none if given without a folder)")
+    p.add_argument("--still", type=Path, nargs="*", default=[],
+                   help="flat-road datasets (bench/still_scenario.toml): the noise floor where the truth is zero")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), help=f"subset of: {', '.join(VARIANTS)}")
     p.add_argument("--drives", type=int, help="first N drives of each dataset (default all)")
     p.add_argument("--workers", type=int, default=2, help="motion processes (default 2)")
@@ -370,7 +440,12 @@ def main(argv: list[str] | None = None) -> None:
     train = (dataset_name(args.train), tds, pick_drives(tds.drives, args.drives, MIN_TRAIN))
     if not (train[2].split == "train").any() or (train[2].split == "train").all():
         raise InputError(f"--train {args.train}: needs train and val/test drives")
+    stills = [(h, Dataset.open(h)) for h in args.still]
+    for h, ds in stills:
+        check_still(h, ds)
+    held_paths = [*held_paths, *args.still]
     held = [(dataset_name(h), ds, pick_drives(ds.drives, args.drives)) for h in held_paths for ds in [Dataset.open(h)]]
+    still_names = {dataset_name(h) for h in args.still}
     names = [train[0]] + [h[0] for h in held]
     if len(set(names)) != len(names):
         raise InputError(f"--held-out: dataset names {names} repeat; each needs its own folder name")
@@ -380,21 +455,27 @@ def main(argv: list[str] | None = None) -> None:
     for v, cfg in cfgs.items():
         r, extra[v] = run_variant(v, cfg, train, held, executor)
         rows += r
-    df = with_slices(pd.DataFrame(rows))
+    everything = with_slices(pd.DataFrame(rows))
+    is_still = everything.dataset.isin(still_names)
+    df = everything[~is_still]
     summaries = {v: summary(df[df.variant == v]) for v in cfgs}
     slices = [row for by in SLICES for row in slice_table(df, by)]
     print_report(summaries, extra, slices, list(cfgs))
+    still = still_summary(everything[is_still]) if is_still.any() else {}
+    print_still(still)
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "cpu_count": os.cpu_count(),
             "command": shlex.join(["python", "bench/bench_fidelity.py", *sys.argv[1:]]),
             "method": dataclasses.asdict(METHOD),
             "train": {"name": train[0], "path": str(args.train), "drives": len(train[2])},
             "held_out": {h[0]: {"path": str(p), "drives": len(h[2])} for h, p in zip(held, held_paths, strict=True)},
+            "still": sorted(still_names),
             "variants": {v: {"overrides": VARIANTS[v], "motion": dataclasses.asdict(c)} for v, c in cfgs.items()},
             "band_hz": list(FIDELITY_BAND), "wall_s": time.perf_counter() - t0}
-    result = {"meta": meta, "summary": summaries, "variants": extra, "slices": slices,
-              "drives": df.to_dict(orient="records")}
+    result = {"meta": meta, "summary": summaries, "still": still, "variants": extra, "slices": slices,
+              "drives": everything.to_dict(orient="records")}
     atomic_write_text(args.out, json.dumps(json_safe(result), indent=1))
-    plot(args.out.with_suffix(".png"), df, list(cfgs), names)
+    plot(args.out.with_suffix(".png"), everything, list(cfgs), [n for n in names if n not in still_names],
+         still_names)
     print(f"\nwrote {args.out} and {args.out.with_suffix('.png')} ({meta['wall_s']:.0f} s)")
 
 

@@ -185,9 +185,24 @@ def to_dict(cfg: Any) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+def _hashed(cfg: Any) -> Any:
+    """``cfg`` as plain data, without the ``hash_if_set`` fields left at their default."""
+    if not dataclasses.is_dataclass(cfg):
+        return cfg
+    out = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if f.metadata.get("hash_if_set") and value == f.default:
+            continue
+        out[f.name] = _hashed(value)
+    return out
+
+
 def config_hash(cfg: Any) -> str:
-    """Stable short hash of a config's canonical JSON."""
-    text = json.dumps(to_dict(cfg), sort_keys=True, separators=(",", ":"))
+    """Stable short hash of a config's canonical JSON. A field marked ``hash_if_set`` (one
+    added after datasets were made with the config) enters it only away from its default,
+    so those datasets keep their identity and resume."""
+    text = json.dumps(_hashed(cfg), sort_keys=True, separators=(",", ":"), default=list)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

@@ -48,6 +48,9 @@ class RoadConfig:
     pothole_length_m: tuple[float, float] = field(default=(0.3, 1.2), metadata={"range": (0.3, 1.2)})
     pothole_both_tracks: float = field(default=0.25, metadata={"range": (0.0, 1.0)})
     blend_m: float = field(default=2.0, metadata={"range": (0.0, 20.0)})
+    # Scale on the heights of smooth road (ISO 8608 class A); 0 draws a flat road, where a
+    # still camera's true vertical acceleration is zero. Hashed only when set (see config_hash).
+    smooth_scale: float = field(default=1.0, metadata={"range": (0.0, 1.0), "hash_if_set": True})
 
 
 @dataclass
@@ -256,9 +259,12 @@ def generate_road(
     n_gen = max(n, int(np.ceil(2.2 / ISO8608_N_RANGE[0] / dx)))
     unit = np.stack([iso8608_profile(n_gen, dx, 1.0, rng)[:n] for _ in TRACKS])
     # The grid may run a fraction of dx past length_m: it keeps the last segment's class.
-    scale = np.full(n, np.sqrt(ISO8608_GD_N0[segs[-1][3]]))
-    for x0, x1, _, cls in segs:
-        scale[(x >= x0) & (x <= x1)] = np.sqrt(ISO8608_GD_N0[cls])
+    def height_scale(label: str, cls: str) -> float:
+        return float(np.sqrt(ISO8608_GD_N0[cls])) * (cfg.smooth_scale if label == "smooth" else 1.0)
+
+    scale = np.full(n, height_scale(*segs[-1][2:]))
+    for x0, x1, label, cls in segs:
+        scale[(x >= x0) & (x <= x1)] = height_scale(label, cls)
     width = int(round(cfg.blend_m / dx))
     if width > 1:
         scale = np.convolve(np.pad(scale, width // 2, mode="edge"), np.ones(width) / width,

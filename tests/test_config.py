@@ -167,3 +167,18 @@ def test_cross_field_feature_settings_are_checked():
         features_config({"windows": {"band_hz": [4.0, 4.0]}})
     with pytest.raises(ConfigError, match="motion: expected a table"):
         features_config({"motion": 3})
+
+
+def test_a_field_hashed_only_when_set_leaves_older_datasets_their_identity():
+    """road.smooth_scale came after datasets were made: at its default the config hashes as
+    it did without the field (so those datasets resume), and set it changes the hash."""
+    import hashlib
+
+    from pipeline.config import config_hash, to_dict
+
+    plain = to_dict(GenerateConfig())
+    del plain["road"]["smooth_scale"]
+    before = hashlib.sha256(json.dumps(plain, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+    assert config_hash(GenerateConfig()) == before
+    flat = from_dict(GenerateConfig, {"road": {"smooth_scale": 0.0}})
+    assert config_hash(flat) != before

@@ -115,3 +115,13 @@ def test_pothole_under_one_track_rolls_the_car_and_hits_at_its_far_edge():
     assert abs(first_peak_time(r) - (tf + 0.08)) <= 1 / 30
     w = (r.imu.t > tf - 0.1) & (r.imu.t < tf + 0.5)
     assert np.abs(r.imu.gyro_x[w]).max() > 5 * np.abs(r.imu.gyro_x[r.imu.t < tf - 0.5]).max()
+
+
+def test_a_flat_road_leaves_the_camera_mount_still():
+    """bench_fidelity's still road: on a flat road at constant speed nothing excites the
+    body, so the camera-mount IMU's vertical acceleration stays at the physics' own hum,
+    far under the class-A ride of the same car."""
+    still = RoadConfig(rough_fraction=0.0, defect_mix={"bump": 0.0, "hump": 0.0, "pothole": 0.0}, smooth_scale=0.0)
+    flat, class_a = (drive(seed=2, speed=15.0, duration=6.0, road_cfg=cfg).imu.cam_acc_z.to_numpy()[200:]
+                     for cfg in (still, CLASS_A_ONLY))
+    assert np.std(flat) < 0.01 < 0.05 < np.std(class_a)

@@ -133,3 +133,29 @@ def test_every_road_sample_is_defined_and_bounded():
         assert np.abs(road.z).max() < 0.5  # class E plus a 10 cm defect stays within decimetres
         again = generate_road(RoadConfig(), length, np.random.default_rng(seed), lead_in_m=20)
         np.testing.assert_array_equal(road.z, again.z)
+
+
+def test_smooth_scale_scales_only_the_smooth_road_and_zero_draws_it_flat():
+    """The same draws at smooth_scale 1, 0.5 and 0: the smooth road's heights scale with it
+    (clear of the blends), the rough segments' do not, and at 0 with no rough segments the
+    road is flat and its IRI is zero."""
+    no_defects = {"bump": 0.0, "hump": 0.0, "pothole": 0.0}
+    roads = {s: generate_road(RoadConfig(rough_fraction=0.5, defect_mix=no_defects, smooth_scale=s), 900,
+                              np.random.default_rng(8)) for s in (1.0, 0.5, 0.0)}
+    x, seg = roads[1.0].x, roads[1.0].segments
+    blend = RoadConfig().blend_m
+
+    def inside(label):
+        keep = np.zeros(x.size, bool)
+        for s in seg[seg.label == label].itertuples():
+            keep |= (x > s.x_start + blend) & (x < s.x_end - blend)
+        return keep
+
+    smooth, rough = inside("smooth"), inside("rough")
+    assert smooth.sum() > 5000 and rough.sum() > 5000
+    np.testing.assert_allclose(roads[0.5].z[:, smooth], 0.5 * roads[1.0].z[:, smooth], atol=1e-15)
+    assert np.abs(roads[0.0].z[:, smooth]).max() == 0.0 < np.abs(roads[1.0].z[:, smooth]).max()
+    np.testing.assert_array_equal(roads[0.0].z[:, rough], roads[1.0].z[:, rough])
+    flat = generate_road(RoadConfig(rough_fraction=0.0, defect_mix=no_defects, smooth_scale=0.0), 300,
+                         np.random.default_rng(8))
+    assert np.abs(flat.z).max() == 0.0 and (flat.segments.iri == 0).all() and flat.events.empty
