@@ -15,6 +15,9 @@ the car's axle position, the road's roughness: ``sim.drive.road_for``) the road'
 drawn anew; the imaging shifts and the traffic keep them too. A row's difference from
 ``in_distribution`` is then the factor's and, on the shifts that keep the defects, free of
 the luck of other roads.
+``flat_road`` holds no defect at all (a flat road, ``[road] smooth_scale = 0``): every event
+there is false, so it gives the false events per smooth hour on a road with nothing to find
+and stays out of the worst shift, the pooled F1 and --against (NO_DEFECTS).
 Prints a table, worst shift last, and writes bench/results/shift.json. A model counts by its
 worst shift, not its best.
 """
@@ -82,7 +85,14 @@ SUITE = {
     "dense_traffic": ("traffic 30-40 ahead, 40-55 oncoming per km", "0-12, 0-15",
                       "[scene]\ntraffic_ahead_per_km = [30.0, 40.0]\ntraffic_oncoming_per_km = [40.0, 55.0]\n"
                       "parked_per_km = [40.0, 60.0]\n"),
+    "flat_road": ("a flat road: no roughness, no rough stretches, no defects", "class A to E, defects",
+                  "[road]\nrough_fraction = 0.0\ndefect_mix = { bump = 0.0, hump = 0.0, pothole = 0.0 }\n"
+                  "smooth_scale = 0.0\n"),
 }
+#: Suite datasets without a single defect: every event there is false. They give the false
+#: events per smooth hour and the step figures; their event F1 is undefined, so they stay out
+#: of the worst shift and the pooled F1.
+NO_DEFECTS = {"flat_road"}
 
 
 def scored_by_other(eval_dir: Path, model_sha256: str) -> bool:
@@ -140,13 +150,19 @@ def run_suite(model: Path, root: Path, drives: int, duration: float, seed: int, 
                       "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"],
                       "n_true_events": m["n_true_events"], "n_pred_events": m["n_pred_events"],
                       "generate_s": t1 - t0, "evaluate_s": time.perf_counter() - t1}
+        if name in NO_DEFECTS:  # nothing to find: an F1 of 0 would read as a detector that missed everything
+            rows[name] |= dict.fromkeys(["event_f1", "bump_f1", "pothole_f1", "defect_precision", "defect_recall"])
         if layout.IMU_MODEL.at(model).is_file():
             ref = imu_reference(model, folder / "data")
             rows[name] |= {"imu_macro_f1": ref["step"]["macro_f1"], "imu_event_f1": ref["event"]["defect"]["f1"],
                            "imu_severity_error_cm": ref["event"]["severity"]["median_abs_error_cm"],
                            "imu_severity_mae_cm": ref["event"]["severity"]["mean_abs_error_cm"],
-                           "imu_severity_r": ref["event"]["severity"]["r"]}
-        print(f"{name}: event F1 {rows[name]['event_f1']:.2f}", flush=True)
+                           "imu_severity_r": ref["event"]["severity"]["r"],
+                           "imu_false_per_smooth_hour": ref["false_events_per_smooth_hour"]}
+            if name in NO_DEFECTS:
+                rows[name]["imu_event_f1"] = None
+        print(f"{name}: event F1 {cell(rows[name]['event_f1'], '1.2f')}, "
+              f"false events per smooth hour {cell(rows[name]['false_per_smooth_hour'], '1.1f')}", flush=True)
     return rows
 
 
@@ -185,11 +201,13 @@ def with_uncertainty(rows: dict, counts: dict[str, tuple[np.ndarray, int, list[s
     shifted datasets (every one but in_distribution): found, false, missed, F1 and its
     standard error (``pooled_units``)."""
     for name, r in rows.items():
+        if name in NO_DEFECTS:
+            continue
         r["event_f1_se"] = f1_standard_error(counts[name][0])
         if name != "in_distribution" and "in_distribution" in counts and paired(counts, ["in_distribution", name]):
             r["paired_delta"], r["paired_delta_se"] = paired_f1_difference(counts[name][0],
                                                                            counts["in_distribution"][0])
-    shifted = [n for n in rows if n != "in_distribution"]
+    shifted = [n for n in rows if n != "in_distribution" and n not in NO_DEFECTS]
     if not shifted:
         return {}
     units = pooled_units(counts, shifted)
@@ -204,9 +222,11 @@ def check_against(root: Path, other: Path, names: list[str]) -> None:
     datasets: each name's data there must be the same dataset (identity and drives)."""
     from pipeline.dataset import Dataset
 
-    if not [n for n in names if n != "in_distribution"]:
-        raise InputError("--against: the pooled difference is over shifted datasets; --only holds none")
+    if not [n for n in names if n != "in_distribution" and n not in NO_DEFECTS]:
+        raise InputError("--against: the pooled difference is over shifted datasets with defects; --only holds none")
     for n in names:
+        if n in NO_DEFECTS:
+            continue
         if not layout.EVAL_METRICS.at(other / n / "eval").is_file():
             raise InputError(f"--against {other}: no evaluation of {n} there; run this bench with that model "
                              "and --root first")
@@ -221,7 +241,7 @@ def against_other_model(counts: dict, theirs: dict, names: list[str]) -> dict:
     """This run's pooled any-defect F1 over the shifted datasets of ``names`` less that of
     another model's run on the same datasets (``theirs``: its ``drive_counts``), with the
     standard error of the difference over the pooled units (``pooled_units``) drawn in pairs."""
-    shifted = [n for n in names if n != "in_distribution"]
+    shifted = [n for n in names if n != "in_distribution" and n not in NO_DEFECTS]
     diff, se = paired_f1_difference(pooled_units(counts, shifted), pooled_units(theirs, shifted))
     return {"datasets": shifted, "delta_event_f1": diff, "delta_se": se}
 
@@ -232,14 +252,17 @@ def print_table(rows: dict, pooled: dict) -> None:
           "  moved")
     for name, r in rows.items():
         delta = (f"{r['paired_delta']:+7.3f} +- {r['paired_delta_se']:.3f}" if "paired_delta" in r else "-").rjust(16)
-        print(f"{name:>16} {r['macro_f1']:8.3f} {r['event_f1']:6.3f} +- {r['event_f1_se']:.3f} {delta} "
-              f"{r['bump_f1']:5.2f} {r['pothole_f1']:7.2f} "
+        f1 = f"{r['event_f1']:6.3f} +- {r['event_f1_se']:.3f}" if "event_f1_se" in r else f"{'-':>14}"
+        print(f"{name:>16} {cell(r['macro_f1'], '8.3f')} {f1} {delta} "
+              f"{cell(r['bump_f1'], '5.2f')} {cell(r['pothole_f1'], '7.2f')} "
               f"{cell(r['time_error_median_s'], '9.2f')} {cell(r['severity_mae_cm'], '7.1f')} "
               f"{cell(r['severity_r'], '5.2f')} "
               f"{cell(r['false_per_smooth_hour'], '7.0f')} {r['unknown_share']:7.0%} "
               f"{cell(r.get('imu_event_f1'), '9.3f')}  {r['moved']}")
-    worst = min(rows, key=lambda n: rows[n]["event_f1"])
-    print(f"worst shift: {worst} (event F1 {rows[worst]['event_f1']:.3f})")
+    judged = [n for n in rows if n not in NO_DEFECTS]
+    if judged:
+        worst = min(judged, key=lambda n: rows[n]["event_f1"])
+        print(f"worst shift: {worst} (event F1 {rows[worst]['event_f1']:.3f})")
     if pooled:
         print(f"pooled over the {len(pooled['datasets'])} shifted datasets: found {pooled['found']}, false "
               f"{pooled['false']}, missed {pooled['missed']}: event F1 {pooled['event_f1']:.3f} +- "
@@ -300,7 +323,7 @@ def main() -> None:
         except InputError as exc:
             print(f"error: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
-        theirs = {name: drive_counts(args.against / name) for name in names}
+        theirs = {name: drive_counts(args.against / name) for name in names if name not in NO_DEFECTS}
         result["against"] = {"other_root": str(args.against.resolve()), **against_other_model(counts, theirs, names)}
         print(f"against {args.against}: pooled any-defect F1 {result['against']['delta_event_f1']:+.3f} +- "
               f"{result['against']['delta_se']:.3f} (drive i of the {len(result['against']['datasets'])} "

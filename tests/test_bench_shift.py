@@ -19,6 +19,7 @@ MOVES = {
     "heavy_noise": {"imaging.noise_sigma"},
     "hood_overlay": {"imaging.hood", "imaging.hood_share", "imaging.stamp", "imaging.stamp_box"},
     "dense_traffic": set(),  # likewise the scene
+    "flat_road": set(),  # the road, again
 }
 
 
@@ -76,3 +77,28 @@ def test_paired_datasets_pool_drive_by_drive(load_bench):
     other_seed = {**counts, "slower": (one, 1001, ids)}
     rows = {n: {} for n in other_seed}
     assert not bench.with_uncertainty(rows, other_seed)["paired"] and "paired_delta" not in rows["slower"]
+
+
+def test_a_dataset_without_defects_gives_false_alarms_but_no_f1(load_bench, capsys):
+    """flat_road has nothing to find: it stays out of the pooled F1 and the worst shift, and
+    its row prints without an F1 (its false events per hour are its figure)."""
+    import numpy as np
+
+    bench = load_bench("bench_shift")
+    ids = [f"drive_{i:05d}" for i in range(4)]
+    hits = np.array([[2, 0, 1]] * 4)
+    counts = {"in_distribution": (hits, 1000, ids), "faster": (hits, 1000, ids),
+              "flat_road": (np.array([[0, 3, 0]] * 4), 1000, ids)}
+    row = {"moved": "m", "macro_f1": 0.5, "event_f1": 0.8, "bump_f1": 0.8, "pothole_f1": 0.8,
+           "time_error_median_s": 0.1, "severity_mae_cm": 1.0, "severity_r": 0.5, "false_per_smooth_hour": 4.0,
+           "unknown_share": 0.0}
+    rows = {"in_distribution": dict(row), "faster": dict(row),
+            "flat_road": {**row, "event_f1": None, "bump_f1": None, "pothole_f1": None, "false_per_smooth_hour": 90.0}}
+    pooled = bench.with_uncertainty(rows, counts)
+    assert pooled["datasets"] == ["faster"] and pooled["false"] == 0 and pooled["found"] == 8
+    assert "event_f1_se" not in rows["flat_road"] and "paired_delta" not in rows["flat_road"]
+    bench.print_table(rows, pooled)
+    out = capsys.readouterr().out
+    assert "worst shift: in_distribution" in out or "worst shift: faster" in out
+    flat = next(line for line in out.splitlines() if line.strip().startswith("flat_road"))
+    assert " 90 " in flat and "0.80" not in flat
