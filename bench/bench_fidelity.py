@@ -28,11 +28,13 @@ dataset under runs/shift/, from bench/bench_shift.py, named by its folder). Per 
 
 ``--still`` datasets are flat roads (``pipeline generate --config bench/still_scenario.toml``:
 no rough segments, no defects, ``smooth_scale = 0``), where the camera-mount IMU reads
-nearly nothing (about 0.001 m/s^2) and every m/s^2 of the camera's 0.5-8 Hz a_z is the
+nearly nothing (0.0003 m/s^2, median over drives) and every m/s^2 of the camera's 0.5-8 Hz a_z is the
 estimator's own: the issue's noise floor on a still stretch, free of the road's motion that
 the class-A figure above includes. They are summarised apart ("still", per dataset and variant:
 the median camera std over its drives and the share of drives at 0.15 m/s^2 or less, sliced
-by surface, traffic and fps) and kept out of the r summary (r means nothing there).
+by surface, traffic and fps), kept out of the r summary (r means nothing there) and out of
+the stage real-time factor, and plotted in a third panel: each drive's floor by surface, one
+marker per still dataset, against the 0.15 m/s^2 target.
 
 Stage real-time factor: simulated s per wall s of one drive's decode + flow + fit in one
 worker (cached drives keep the time of the run that computed them).
@@ -223,15 +225,19 @@ def motion_overrides(name: str) -> dict:
 
 
 def run_variant(name: str, cfg: MotionConfig, train: tuple[str, Dataset, pd.DataFrame],
-                held_out: list[tuple[str, Dataset, pd.DataFrame]], executor: Executor) -> tuple[list[dict], dict]:
-    """Per-drive rows of one variant, and its calibration and stage real-time factors."""
+                held_out: list[tuple[str, Dataset, pd.DataFrame]], executor: Executor,
+                still_names: frozenset[str] = frozenset()) -> tuple[list[dict], dict]:
+    """Per-drive rows of one variant, and its calibration and stage real-time factors (those
+    over the train and held-out drives, the still datasets' ``still_names`` left out)."""
     motions, timing, computed = {}, [], 0
     cache = next(n for n in VARIANTS if motion_overrides(n) == motion_overrides(name))
     for dname, ds, drives in [train, *held_out]:
         print(f"{name}: motion of {len(drives)} drives of {dname}", flush=True)
         motions[dname], n = cached_motion(ds, drives, cfg, CACHE / slug(cache) / dname, executor)
         computed += n
-        timing += [(d.duration_s, motions[dname][d.drive_id][1], f"{d.width}x{d.height}") for d in drives.itertuples()]
+        if dname not in still_names:
+            timing += [(d.duration_s, motions[dname][d.drive_id][1], f"{d.width}x{d.height}")
+                       for d in drives.itertuples()]
     tname, tds, tdrives = train
     fit_on = tdrives[tdrives.split == "train"]
     cal = calibrate({d.drive_id: (motions[tname][d.drive_id][0], read_imu(tds.root, d.drive_id), float(d.fps),
@@ -293,12 +299,15 @@ def check_still(path: Path, ds: Dataset) -> None:
 
 
 def still_summary(df: pd.DataFrame) -> dict:
-    """Per still dataset and variant, over its drives: the camera's noise floor (m/s^2) and
-    the IMU's, overall and per slice."""
+    """Per still dataset and variant, over its drives with a noise floor (``n``; ``n_without``
+    those without one: under MIN_QUIET_S of finite camera a_z): the camera's noise floor
+    (m/s^2) and the IMU's, overall and per slice."""
     out = {}
-    for (name, v), sub in df.groupby(["dataset", "variant"], sort=False):
+    for (name, v), every in df.groupby(["dataset", "variant"], sort=False):
+        sub = every[np.isfinite(every.nf_cam.to_numpy(float))]
         out.setdefault(name, {})[v] = {
-            "n": len(sub), "nf_cam_median": sub.nf_cam.median(), "nf_cam_mean": sub.nf_cam.mean(),
+            "n": len(sub), "n_without": len(every) - len(sub),
+            "nf_cam_median": sub.nf_cam.median(), "nf_cam_mean": sub.nf_cam.mean(),
             "nf_cam_p90": sub.nf_cam.quantile(0.9), f"share_le_{STILL_TARGET}": (sub.nf_cam <= STILL_TARGET).mean(),
             "nf_imu_median": sub.nf_imu.median(),
             "by": {by: {str(k): {"n": len(g), "nf_cam_median": g.nf_cam.median()} for k, g in sub.groupby(by)}
@@ -309,7 +318,9 @@ def still_summary(df: pd.DataFrame) -> dict:
 def print_still(still: dict) -> None:
     for name, variants in still.items():
         for v, s in variants.items():
-            print(f"\n[{v}] still road {name}, {s['n']} drives: camera a_z std median {s['nf_cam_median']:.3f} m/s^2 "
+            without = f" ({s['n_without']} more without one)" if s["n_without"] else ""
+            print(f"\n[{v}] still road {name}, {s['n']} drives{without}: camera a_z std median "
+                  f"{s['nf_cam_median']:.3f} m/s^2 "
                   f"(mean {s['nf_cam_mean']:.3f}, p90 {s['nf_cam_p90']:.3f}; {s[f'share_le_{STILL_TARGET}']:.0%} of "
                   f"drives at {STILL_TARGET} or less) against the IMU's {s['nf_imu_median']:.4f}")
             for by, rows in s["by"].items():
@@ -453,7 +464,7 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     rows, extra = [], {}
     for v, cfg in cfgs.items():
-        r, extra[v] = run_variant(v, cfg, train, held, executor)
+        r, extra[v] = run_variant(v, cfg, train, held, executor, frozenset(still_names))
         rows += r
     everything = with_slices(pd.DataFrame(rows))
     is_still = everything.dataset.isin(still_names)

@@ -336,8 +336,13 @@ def shift_table(shift: dict) -> str:
                         "the difference's own; the pooled SE draws drive i of every dataset together"
                         if pooled and pooled.get("paired") else "")
                      + ".")
+    empty = [name for name, r in shift["rows"].items() if r.get("event_f1") is None]
+    if empty:
+        notes.append(f"{', '.join(empty)} holds no defect: its F1 is undefined (-), every event there is false, and "
+                     "its figure is the false events per smooth hour.")
     if pooled:
-        notes.append(f"Pooled over the {len(pooled['datasets'])} shifted datasets: {pooled['found']} defects found, "
+        notes.append(f"Pooled over the {len(pooled['datasets'])} shifted datasets with defects: {pooled['found']} "
+                     f"defects found, "
                      f"{pooled['false']} false, {pooled['missed']} missed; any-defect F1 {pooled['event_f1']:.2f} ± "
                      f"{pooled['event_f1_se']:.2f} (precision {pooled['precision']:.2f}, recall "
                      f"{pooled['recall']:.2f}).")

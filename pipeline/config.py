@@ -185,24 +185,27 @@ def to_dict(cfg: Any) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+def _default(f: dataclasses.Field) -> Any:
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default
+
+
 def _hashed(cfg: Any) -> Any:
-    """``cfg`` as plain data, without the ``hash_if_set`` fields left at their default."""
-    if not dataclasses.is_dataclass(cfg):
-        return cfg
-    out = {}
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        if f.metadata.get("hash_if_set") and value == f.default:
-            continue
-        out[f.name] = _hashed(value)
-    return out
+    """``cfg`` as plain JSON-able data, without the ``hash_if_set`` fields left at their default."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: _hashed(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
+                if not (f.metadata.get("hash_if_set") and getattr(cfg, f.name) == _default(f))}
+    if isinstance(cfg, dict):
+        return {k: _hashed(v) for k, v in cfg.items()}
+    if isinstance(cfg, list | tuple):
+        return [_hashed(v) for v in cfg]
+    return cfg
 
 
 def config_hash(cfg: Any) -> str:
     """Stable short hash of a config's canonical JSON. A field marked ``hash_if_set`` (one
     added after datasets were made with the config) enters it only away from its default,
     so those datasets keep their identity and resume."""
-    text = json.dumps(_hashed(cfg), sort_keys=True, separators=(",", ":"), default=list)
+    text = json.dumps(_hashed(cfg), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

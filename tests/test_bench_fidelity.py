@@ -37,3 +37,6 @@ def test_still_summary_is_the_camera_floor_per_variant_and_slice(load_bench):
     assert s["a"]["nf_cam_median"] == pytest.approx(0.25) and s["b"]["nf_cam_median"] == pytest.approx(0.1)
     assert s["a"][f"share_le_{bench.STILL_TARGET}"] == 0.25 and s["b"][f"share_le_{bench.STILL_TARGET}"] == 0.75
     assert s["a"]["by"]["surface"]["wet"] == {"n": 2, "nf_cam_median": pytest.approx(0.65)}
+    lost = bench.still_summary(df.assign(nf_cam=df.nf_cam.where(df.index != 0)))["still"]["a"]
+    assert (lost["n"], lost["n_without"]) == (3, 1), "a drive without a floor is counted apart"
+    assert lost[f"share_le_{bench.STILL_TARGET}"] == 0.0 and lost["nf_cam_median"] == pytest.approx(0.3)

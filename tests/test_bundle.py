@@ -121,7 +121,14 @@ def test_the_card_takes_shift_figures_of_this_model_only(bundled):
     text = write_card(target, {**this, "rows": {"faster": paired}, "pooled": pooled}).read_text()
     assert "| faster | speed 31-35 m/s | 0.50 | 0.75 ± 0.05 | -0.10 ± 0.04 | 0.80 |" in text
     assert "20 drives of 20 s, all drawn from seed 1000: drive i of a shift has the plan" in text
-    assert "Pooled over the 1 shifted datasets: 30 defects found, 2 false, 10 missed; any-defect F1 0.83 ± 0.04" in text
+    assert ("Pooled over the 1 shifted datasets with defects: 30 defects found, 2 false, 10 missed; any-defect F1 "
+            "0.83 ± 0.04") in text
+    assert "holds no defect" not in text
+    flat = {**row, "moved": "a flat road", "event_f1": None, "bump_f1": None, "pothole_f1": None,
+            "false_per_smooth_hour": 18.1}
+    text = write_card(target, {**this, "rows": {"faster": paired, "flat_road": flat}, "pooled": pooled}).read_text()
+    assert "| flat_road | a flat road | 0.50 | - | - | - | - |" in text and "| 18.1 |" in text
+    assert "flat_road holds no defect: its F1 is undefined (-)" in text
 
 
 def test_detectability_judges_as_training_does_and_its_table_joins_the_card(bundled, load_bench):
