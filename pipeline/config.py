@@ -2,8 +2,9 @@
 
 Every config is a frozen dataclass. Field metadata declares what is allowed:
 ``range=(lo, hi)`` for numbers (each element, for tuples), ``choices=(...)`` for strings
-and ``keys=(...)`` for dict keys. ``from_dict`` rejects unknown fields, wrong types and
-out-of-range values with a ``ConfigError`` such as
+and ``keys=(...)`` for dict keys; ``hash_if_set=True`` keeps a field added after datasets
+were made out of ``config_hash`` while it is at its default. ``from_dict`` rejects unknown
+fields, wrong types and out-of-range values with a ``ConfigError`` such as
 ``drive.speed_mps: 30 is outside the allowed range [5, 25]``.
 """
 
