@@ -300,7 +300,7 @@ def check_still(path: Path, ds: Dataset) -> None:
 
 def still_summary(df: pd.DataFrame) -> dict:
     """Per still dataset and variant, over its drives with a noise floor (``n``; ``n_without``
-    those without one: under MIN_QUIET_S of finite camera a_z): the camera's noise floor
+    those without one: under MIN_QUIET_S of quiet samples, or no finite camera a_z): the camera's noise floor
     (m/s^2) and the IMU's, overall and per slice."""
     out = {}
     for (name, v), every in df.groupby(["dataset", "variant"], sort=False):
