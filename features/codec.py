@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -69,10 +70,12 @@ class Quantizers:
         """Each frame's time (s from the first frame)."""
         return np.asarray(self.times, float) if self.times is not None else np.arange(self.qp.size) / self.fps
 
+    @cached_property
     def smoothed(self) -> np.ndarray:
         """Per frame, the median of the quantizers of the frames within SMOOTH_S centred on it
         (in time, so a variable frame rate or dropped frames do not stretch it; frames without
-        one are left out of it; NaN where no frame near has one)."""
+        one are left out of it; NaN where no frame near has one). Computed once: the warning,
+        the record and the steps' marks all read it."""
         import pandas as pd
 
         q = pd.Series(self.qp, index=pd.to_timedelta(self.frame_times(), unit="s"))
@@ -83,7 +86,7 @@ class Quantizers:
         H264_QP_LIMIT; None unless judged."""
         if not self.judged:
             return None
-        return float(np.mean(self.smoothed()[np.isfinite(self.qp)] >= H264_QP_LIMIT))
+        return float(np.mean(self.smoothed[np.isfinite(self.qp)] >= H264_QP_LIMIT))
 
     def coarse_at(self, t: np.ndarray) -> np.ndarray:
         """Per time ``t`` (s from the first frame): True where the frame nearest in time has a
@@ -93,7 +96,7 @@ class Quantizers:
         t = np.asarray(t, float)
         if not self.judged:
             return np.zeros(t.shape, bool)
-        ft, smooth, x = self.frame_times(), self.smoothed(), np.nan_to_num(t)
+        ft, smooth, x = self.frame_times(), self.smoothed, np.nan_to_num(t)
         frame = np.zeros(t.shape, int)
         if len(ft) > 1:
             right = np.clip(np.searchsorted(ft, x), 1, len(ft) - 1)

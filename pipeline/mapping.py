@@ -176,8 +176,9 @@ def _legend(cmap, marks: dict) -> list:
 
     handles = [Line2D([], [], color=CONDITION_COLOURS["smooth"], lw=3, label="smooth"),
                Line2D([], [], color=cmap(0.7), lw=4, label="rough (colour: IRI)"),
-               Line2D([], [], color=CONDITION_COLOURS[layout.UNKNOWN], lw=3, ls="--", label="unknown (flow unusable)"),
-               Line2D([], [], color=CONDITION_COLOURS[CODEC_LIMITED], lw=3, ls=":",
+               Line2D([], [], color=CONDITION_COLOURS[layout.UNKNOWN], lw=3, ls=CONDITION_STYLES[layout.UNKNOWN],
+                      label="unknown (flow unusable)"),
+               Line2D([], [], color=CONDITION_COLOURS[CODEC_LIMITED], lw=3, ls=CONDITION_STYLES[CODEC_LIMITED],
                       label=f"not measured: video compressed too hard (H.264 QP ≥ {H264_QP_LIMIT:g})"),
                Line2D([], [], color="0.8", lw=1, label="GPS track outside the video")]
     return handles + [Line2D([], [], marker=m, color=c, ls="", markeredgecolor="black", label=f"{k} (size: severity)")
