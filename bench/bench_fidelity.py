@@ -95,6 +95,7 @@ VARIANTS = {
     "no photometric check (13)": {"photo_check_s": 0.0, "warp_zoom": 0.0},
     "no warp (14)": {"warp_zoom": 0.0},
     "warp above 3% zoom": {"warp_zoom": 0.03},
+    "no far field (15)": {"far_field": False},
     "current": {},
     "wheelbase term 2.75 m": {"wheelbase_m": NOMINAL_WHEELBASE_M},
 }

@@ -15,7 +15,8 @@ Two motion models:
     forward dX (m):         translation flow that grows towards the bottom of the image,
 
   solved by robust (Huber) Gauss-Newton on the exact projection of the plane (a
-  linearised model misreads a 0.4 m forward step at 4 m as 3 mm of heave). The
+  linearised model misreads a 0.4 m forward step at 4 m as 3 mm of heave), with rows from
+  the scene above the horizon that fix the rotation alone (``features.far_field``). The
   streaming, prediction and smoothing around the fit are in ``features.road_tracker``.
   Pitch rate and heave velocity are then differentiated in the frequency domain within a band, giving the camera mount's
   vertical acceleration in m/s^2 and the pitch rate in rad/s.
@@ -29,12 +30,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from features.signal import band_derivative, nyquist_cap
 from features.wheelbase import front_heave
+
+if TYPE_CHECKING:
+    from features.far_field import FarRows
 
 #: Bump when the motion model changes, so cached motion from an older model is redone.
 MOTION_MODEL_VERSION = "15"
@@ -117,6 +122,11 @@ class MotionConfig:
     # Rauch-Tung-Striebel smoothing of the pitch and heave rates, each pair weighted by its
     # fit's own uncertainty (see features.smoother).
     smoother: bool = True
+    # The scene above the horizon (buildings, trees, the far road) joins each pair's fit: the
+    # component of its flow perpendicular to the line from the focus of expansion is the
+    # rotation's alone, whatever the depth, so it pins the pitch that the road band confuses
+    # with the heave (features.far_field; bench_fidelity measures it against "no far field").
+    far_field: bool = True
     # A Gaussian prior (sd, m/s; 0 = none) in each pair's fit on the body's heave rate at the
     # pitch centre: the camera's heave plus lever x pitch rate. Over the road band, heave flow
     # (~ s) and pitch flow (uniform) are nearly collinear, so flow noise trades between them:
@@ -158,11 +168,12 @@ class MotionConfig:
 #: MotionConfig fields added after model cards and features files were first written, each with
 #: the value that computes what the estimator did before it existed: a card or a features file's
 #: metadata without the field was made at it.
-MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0}
+MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0,
+                       "far_field": False}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).
-MOTION_FIELDS_UNHASHED: tuple[str, ...] = ()
+MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field",)
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:
@@ -210,15 +221,28 @@ PARAMS = ("pitch", "yaw", "roll", "heave", "forward", "lateral")
 _STEPS = np.array([1e-5, 1e-5, 1e-5, 1e-4, 1e-3, 1e-4])
 
 
+def camera_from_world(mount: Mount) -> np.ndarray:
+    """(3, 3) rotation from the car's axes (x forward, y left, z up) to the mounted camera's
+    (x right, y down, z forward): tilted down by tilt_deg, then rolled about its optical axis."""
+    r_cw = _rot(0, -math.radians(mount.tilt_deg)).T @ _WORLD_TO_LEVEL_CAMERA
+    if mount.roll_deg != 0:  # then about the tilted optical axis: the camera's x turns towards its y
+        r_cw = _rot(2, -math.radians(mount.roll_deg)) @ r_cw
+    return r_cw
+
+
+def body_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
+    """(3, 3) rotation of the car by pitch (nose down > 0), yaw (left > 0), roll (right side
+    down > 0), rad."""
+    return _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+
+
 class RoadPlane:
     """Grid points on the road band, back-projected onto the road plane, and the exact
     image motion a finite rigid motion of the camera gives them."""
 
     def __init__(self, points: np.ndarray, k: Intrinsics, mount: Mount):
         self.points, self.k, self.mount = np.asarray(points, dtype=float), k, mount
-        self.r_cw = _rot(0, -math.radians(mount.tilt_deg)).T @ _WORLD_TO_LEVEL_CAMERA
-        if mount.roll_deg != 0:  # then about the tilted optical axis: the camera's x turns towards its y
-            self.r_cw = _rot(2, -math.radians(mount.roll_deg)) @ self.r_cw
+        self.r_cw = camera_from_world(mount)
         rays_c = np.column_stack([(self.points[:, 0] - k.cx) / k.fx, (self.points[:, 1] - k.cy) / k.fy,
                                   np.ones(len(self.points))])
         rays_w = rays_c @ self.r_cw  # rows: R_cw^T r
@@ -233,7 +257,7 @@ class RoadPlane:
         (nose down > 0), yaws (left > 0) and rolls (right side down > 0) by p[0:3] rad and the
         camera moves up, forward and left by p[3:6] m."""
         pitch, yaw, roll, heave, forward, lateral = p
-        body = _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+        body = body_rotation(pitch, yaw, roll)
         r = self.r_cw @ body.T
         centre = np.array([forward, lateral, self.mount.height_m + heave])
         pc = (self.ground - centre) @ r.T
@@ -272,7 +296,7 @@ class RoadPlane:
             return k @ r @ np.column_stack([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], -centre])
 
         before = plane_to_image(self.r_cw, np.array([0.0, 0.0, self.mount.height_m]))
-        body = _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+        body = body_rotation(pitch, yaw, roll)
         after = plane_to_image(self.r_cw @ body.T, np.array([forward, lateral, self.mount.height_m + heave]))
         return after @ np.linalg.inv(before)
 
@@ -306,13 +330,27 @@ def prior_precision(cfg: MotionConfig, fps: float, lever_m: float) -> np.ndarray
     return np.outer(a, a)
 
 
-def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.ndarray | None = None) -> Fit:
+def robust_weights(r: np.ndarray, scale: float, it: int) -> np.ndarray:
+    """IRLS weights of residuals ``r`` at ``scale`` after pass ``it`` (from 0): Huber's for the
+    first two passes from the least-squares start, then Tukey's biweight, which gives a far
+    outlier no weight at all."""
+    if it < 2:
+        return np.minimum(1.0, scale / np.maximum(np.abs(r), 1e-9))
+    return np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
+
+
+def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.ndarray | None = None,
+               extra: FarRows | None = None) -> Fit:
     """Robust fit of PARAMS to the measured flow (N, 2; px) at the plane's points:
     Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
     NaN flow (lost tracks, masked points) is ignored. ``prior`` is the (6, 6) precision of a
     zero-mean Gaussian prior on the parameters (``prior_precision``): it is weighed against
     the flow at the fit's own residual scale (px), as a maximum a posteriori estimate would,
-    and enters the standard errors too."""
+    and enters the standard errors too. ``extra``: linear rows a p = z (px) with prior
+    weights (``features.far_field.FarRows``), reweighted the same way at their own residual
+    scale; the returned residual scale is the road's."""
+    if extra is not None and not len(extra.z):
+        extra = None
     b = np.concatenate([flow[:, 0], flow[:, 1]])
     ok = np.isfinite(b)
     n_used = int(ok.reshape(2, -1).all(axis=0).sum())
@@ -326,6 +364,10 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
     r = b - plane.flow(p)[ok]
     precision = np.zeros((len(PARAMS), len(PARAMS))) if prior is None else np.asarray(prior, dtype=float)
     scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
+    if extra is not None:
+        r_x = extra.z - extra.a @ p
+        scale_x = max(cfg.huber_px, 1.4826 * np.median(np.abs(r_x)))
+        w_x = extra.weight.copy()
     for it in range(cfg.irls_passes):
         j = plane.jacobian_near(p)[ok]
         # Weighted normal equations, columns scaled to unit norm (rotations are ~f px/rad,
@@ -336,20 +378,30 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
         jw = jn * w[:, None]
         lam = precision * scale**2 / np.outer(scale_cols, scale_cols)
         normal = jw.T @ jn + lam + 1e-9 * np.eye(len(PARAMS))
-        p = p + np.linalg.solve(normal, jw.T @ r - lam @ (p * scale_cols)) / scale_cols
+        rhs = jw.T @ r - lam @ (p * scale_cols)
+        if extra is not None:  # the extra rows at their own residual scale, in the road's px^2
+            xn = extra.a / scale_cols
+            xw = xn * (w_x * (scale / scale_x) ** 2)[:, None]
+            normal, rhs = normal + xw.T @ xn, rhs + xw.T @ r_x
+        p = p + np.linalg.solve(normal, rhs) / scale_cols
         r = b - plane.flow(p)[ok]
         scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
-        if it < 2:  # Huber first, from the least-squares start...
-            w = np.minimum(1.0, scale / np.maximum(np.abs(r), 1e-9))
-        else:  # ...then Tukey's biweight, which gives a far outlier no weight at all
-            w = np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
+        w = robust_weights(r, scale, it)
+        if extra is not None:
+            r_x = extra.z - extra.a @ p
+            scale_x = max(cfg.huber_px, 1.4826 * np.median(np.abs(r_x)))
+            w_x = extra.weight * robust_weights(r_x, scale_x, it)
     plane.last_forward = float(p[4])
     resid = 1.4826 * float(np.median(np.abs(r)))
     # Standard errors: residual scale over the effective (weighted) information, the prior's
-    # included.
+    # and the extra rows' included.
     jw = jn * w[:, None]
     noise = max(resid, 1e-3)
     info = jw.T @ jn + precision * noise**2 / np.outer(scale_cols, scale_cols) + 1e-12 * np.eye(len(PARAMS))
+    if extra is not None:
+        noise_x = max(1.4826 * float(np.median(np.abs(r_x))), 1e-3)
+        xn = extra.a / scale_cols
+        info = info + (xn * (w_x * (noise / noise_x) ** 2)[:, None]).T @ xn
     sd = noise * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols
     return Fit(p, sd, resid, n_used)
 

@@ -30,6 +30,9 @@ Per pair (``MotionConfig`` switches each step):
 4. **The robust fit** (``features.motion.fit_motion``) with standard errors, and a prior on
    the body's heave (``MotionConfig.heave_prior_mps``, ``features.motion.prior_precision``).
    A fit far faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
+   With ``far_field``, the flow also runs on the scene above the horizon (its own flow
+   instance, no first guess) and the winning fit is solved again with its rows
+   (``features.far_field``): they pin the rotation, and with it the heave.
 
 5. **The forward step against the frames** (``PhotoCheck``; ``MotionConfig.photo_check_s``):
    on the first pair and then every ``photo_check_s``, a scan of forward steps, the fit's
@@ -50,6 +53,7 @@ with each pair weighted by its fit's standard error.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -59,6 +63,7 @@ import numpy as np
 import pandas as pd
 
 from features import quality
+from features.far_field import FAR_MIN_POINTS, FarField
 from features.motion import (
     MOTION_COLUMNS,
     PARAMS,
@@ -391,6 +396,11 @@ class PairMeasurer:
         self.in_fit = np.ones(len(self.road_pts), bool)  # this pair's points the fit uses (steps 2-3)
         self.masked = np.zeros(len(self.road_pts), bool)  # this pair's persistent outliers (step 2)
         self.photo = PhotoCheck(self.plane, self.top) if cfg.photo_check_s > 0 else None
+        far = FarField(k, mount, cfg) if cfg.far_field else None
+        self.far = far if far is not None and len(far.points) >= FAR_MIN_POINTS else None
+        # The far band's flow runs on an instance of its own: one OpenCV DIS object fed crops of
+        # two sizes, one of them with a first guess, crashed (segmentation fault).
+        self.far_flow = dataclasses.replace(flow) if dataclasses.is_dataclass(flow) else flow
         self.since_photo = math.inf  # pairs since the last PhotoCheck (the first pair has one)
         self.photo_forward: float | None = None  # m: the forward step PhotoCheck holds, if any
         self.warped = False  # the last pair tried both ways found the warped frame's flow better
@@ -447,6 +457,8 @@ class PairMeasurer:
             texture = point_texture(band, self.crop_pts)
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
         fit, vec, score, self.pair_warped = max(self._trials(prev, frame, starts), key=lambda trial: trial[2])
+        if self.far is not None and np.isfinite(fit.p).all():
+            fit = self._with_far_field(prev, frame, fit, vec)
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
             where = self.in_fit | masked
             if self.pair_warped:  # a point the warp dropped has no flow this pair, not a miss
@@ -456,6 +468,19 @@ class PairMeasurer:
         self.score = score
         self._check_forward(fit, prev, frame, prev_smooth, frame_smooth)
         return fit, vec
+
+    def _with_far_field(self, prev: np.ndarray, frame: np.ndarray, fit: Fit, vec: np.ndarray) -> Fit:
+        """The pair's fit again with the far field's rows (``features.far_field``; the FOE from
+        ``fit``), or ``fit`` where they are too few or the joint fit fails."""
+        t, b, pts = self.far.top, self.far.bottom, self.far.crop_points
+        far_vec = self.far_flow(prev[t:b], frame[t:b], pts)
+        rows = self.far.rows(far_vec, point_texture(quality.smooth(prev[t:b]), pts), fit.p)
+        if rows is None:
+            return fit
+        self.plane.last_forward = float(fit.p[_FORWARD])
+        joint = plausible(fit_motion(self.plane, np.where(~self.in_fit[:, None], np.nan, vec), self.cfg, self.prior,
+                                     extra=rows), self.fps)
+        return joint if np.isfinite(joint.p).all() else fit
 
     def _trials(self, prev: np.ndarray, frame: np.ndarray, starts: list[np.ndarray]) -> list[tuple]:
         """(fit, flow, score, warped) from each first guess: plain, and, where its step zooms the near

@@ -98,12 +98,14 @@ def test_card_round_trip_and_refusals(trained, monkeypatch):
     # Every setting added later reads as the value the card was trained at, not as today's default.
     from pipeline import card as card_module
 
-    old_values = {name: 0.7 for name in card_module.MOTION_FIELDS_ADDED}  # as if each had been on before
+    # as if each had been set otherwise before: a switch the opposite of today's default, a number 0.7
+    old_values = {name: (not getattr(card_module.MotionConfig(), name)) if isinstance(value, bool) else 0.7
+                  for name, value in card_module.MOTION_FIELDS_ADDED.items()}
     monkeypatch.setattr(card_module, "MOTION_FIELDS_ADDED", old_values)
     for name in old_values:
         older["motion"].pop(name, None)
     read = ModelCard.from_dict(older, "m").motion
-    assert all(getattr(read, name) == 0.7 for name in old_values)
+    assert all(getattr(read, name) == value for name, value in old_values.items())
     monkeypatch.undo()
     # An event rule added later (the plateau time) reads as the older cards' peak step.
     older["rules"].pop("peak_level")

@@ -161,7 +161,10 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    assert MOTION_FIELDS_UNHASHED == ()  # motion model 15 counts every setting
+    # motion model 15 counts every setting but the far field, which it leaves out while off
+    assert MOTION_FIELDS_UNHASHED == ("far_field",)
+    far_off = MotionConfig(far_field=MOTION_FIELDS_ADDED["far_field"])
+    assert motion_identity(method, far_off, "abc") == formula(far_off, ("far_field",)) != formula(far_off)
     assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture",))
     monkeypatch.setattr(features_stage, "MOTION_FIELDS_UNHASHED", ("min_point_texture",))
     # The identity before the setting existed, for the default and for a prior switched off.

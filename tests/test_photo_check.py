@@ -103,7 +103,8 @@ def test_the_check_runs_every_photo_check_s_and_its_step_never_shortens_a_pair(m
     frames = [road_texture(7).astype(np.uint8)] * 31  # content is not read: the flow and the scan are stubs
     for flow, want in ((still_flow, short), (true_flow_of(plane, STEP_M), STEP_M)):
         calls.clear()
-        m = estimate_motion(frames, FPS, K, MOUNT, MotionConfig(), flow=flow)
+        # the stub flows answer for the road points only
+        m = estimate_motion(frames, FPS, K, MOUNT, MotionConfig(far_field=False), flow=flow)
         assert len(calls) == 2  # pairs 1 and 16 of 30 (15 pairs = 0.5 s at 30 fps)
         assert np.allclose(m.forward, want, rtol=1e-3)
 

@@ -136,14 +136,14 @@ def test_a_diverged_solve_is_not_the_next_pairs_first_guess(monkeypatch):
 
 
 def test_each_pair_is_fitted_with_the_heave_prior_of_its_rate_and_lever(monkeypatch):
-    """The tracker hands fit_motion the prior of its clock and the mount's lever, and none
-    when heave_prior_mps is 0."""
+    """The tracker hands fit_motion the prior of its clock and the mount's lever (the joint
+    fit with the far field's rows too), and none when heave_prior_mps is 0."""
     from features import road_tracker
     from features.motion import Fit, prior_precision
 
     seen = []
 
-    def fake_fit(plane, flow, cfg, prior=None):
+    def fake_fit(plane, flow, cfg, prior=None, extra=None):
         seen.append(prior)
         return Fit(np.zeros(6), np.full(6, 1e-3), 0.2, 200)
 
@@ -227,7 +227,9 @@ def test_flat_road_pulls_the_pitch_towards_zero_unless_textureless_points_are_le
               for o in offsets]
     gains, used = {}, {}
     for thr in (0.0, 0.3):
-        m = estimate_motion(frames, 30.0, K, MOUNT, MotionConfig(min_point_texture=thr), flow=make_flow("dis"))
+        # the road band's gate alone: the far field would read the frame's uniform shift anyway
+        m = estimate_motion(frames, 30.0, K, MOUNT, MotionConfig(min_point_texture=thr, far_field=False),
+                            flow=make_flow("dis"))
         est = -m.pitch_fit.to_numpy() * K.fy
         gains[thr], used[thr] = np.polyfit(shifts, est, 1)[0], np.median(m.n_used)
         if thr:
@@ -321,7 +323,8 @@ def test_a_step_that_zooms_the_near_road_is_measured_through_the_warped_frame(st
     p[PARAMS.index("forward")], p[PARAMS.index("pitch")] = step_m, 0.004
     fits = {}
     for zoom in (0.0, 0.1):
-        m = PairMeasurer(k, mount, MotionConfig(warp_zoom=zoom, heave_prior_mps=0.0), make_flow("dis"), 10.0)
+        m = PairMeasurer(k, mount, MotionConfig(warp_zoom=zoom, heave_prior_mps=0.0, far_field=False),
+                         make_flow("dis"), 10.0)
         second = cv2.warpPerspective(first, m.plane.homography(p), (320, 240), flags=cv2.INTER_LINEAR)
         m.last, m.started, m.score = p.copy(), True, 1.0  # tracking: the last pair's motion is the guess
         fit, vec = m.measure(first, second)
@@ -348,7 +351,7 @@ def zooming_tracker(warp_zoom: float, calls: list):
         calls.append(kwargs.get("init") is not None)
         return dis(*args, **kwargs)
 
-    m = PairMeasurer(k, mount, MotionConfig(warp_zoom=warp_zoom, heave_prior_mps=0.0), counted, 10.0)
+    m = PairMeasurer(k, mount, MotionConfig(warp_zoom=warp_zoom, heave_prior_mps=0.0, far_field=False), counted, 10.0)
     p = np.zeros(len(PARAMS))
     p[PARAMS.index("forward")] = 1.5
     second = cv2.warpPerspective(first, m.plane.homography(p), (320, 240), flags=cv2.INTER_LINEAR)
