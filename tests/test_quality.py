@@ -44,8 +44,8 @@ def shifted(n=N, seed=0):
     return frames
 
 
-def motion_of(frames):
-    return estimate_motion(frames, FPS, K, Mount(), MotionConfig(), flow=make_flow("dis", preset="medium"))
+def motion_of(frames, cfg: MotionConfig = MotionConfig()):
+    return estimate_motion(frames, FPS, K, Mount(), cfg, flow=make_flow("dis", preset="medium"))
 
 
 def test_texture_is_the_gradient_in_gray_levels_per_px():
@@ -65,7 +65,8 @@ def test_match_corr_is_high_for_the_true_flow_and_low_for_none():
 
 
 def test_textured_road_in_known_motion_is_usable():
-    mo = motion_of(shifted())
+    # a flat picture shifted is no 3-D scene above the horizon: the road band's own fit alone
+    mo = motion_of(shifted(), MotionConfig(far_field=False))
     assert mo.match_corr.min() > 0.95
     assert mo.texture.min() > 1.0
     assert usable_pairs(mo).all()
