@@ -64,8 +64,8 @@ class FarRows:
 
 
 class FarField:
-    """Grid points above the horizon (``points``; px, frame coordinates; ``crop_points`` in
-    the crop of rows ``top``..``bottom`` the flow runs on) and their rotation flow per radian
+    """Grid points above the horizon (``points``; px, frame and crop coordinates alike: the
+    flow runs on rows 0..``bottom``) and their rotation flow per radian
     (``jacobian``: (2N, 3) for pitch, yaw, roll, u stacked over v: RoadPlane's conventions,
     for points at infinity)."""
 
@@ -78,11 +78,9 @@ class FarField:
         top = max(0.0, bottom - FAR_SPAN_FY * k.fy)
         self.points = grid(k.width, k.height, cfg.grid_step_px, top, bottom) \
             if bottom + cfg.margin_px >= MIN_CROP_ROWS else np.zeros((0, 2), np.float32)
-        # the rows the flow runs on: from the frame's top (as bench_fidelity measured it) to a
-        # margin below the band
-        self.top = 0
+        # the flow runs on rows 0..bottom: from the frame's top (as bench_fidelity measured it) to
+        # a margin below the band, so the points need no crop coordinates
         self.bottom = int(min(k.height, math.ceil(bottom) + cfg.margin_px)) if len(self.points) else 0
-        self.crop_points = self.points - np.array([0, self.top], dtype=np.float32)
         self.jacobian = self._rotation_jacobian()
 
     def _rotation_flow(self, rot: np.ndarray) -> np.ndarray:

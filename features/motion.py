@@ -330,6 +330,12 @@ def prior_precision(cfg: MotionConfig, fps: float, lever_m: float) -> np.ndarray
     return np.outer(a, a)
 
 
+def residual_scale(r: np.ndarray, floor: float = 0.0) -> float:
+    """The robust scale of residuals ``r`` (1.4826 x their median absolute value, a normal
+    sd's estimate), at least ``floor``."""
+    return max(floor, 1.4826 * float(np.median(np.abs(r))))
+
+
 def robust_weights(r: np.ndarray, scale: float, it: int) -> np.ndarray:
     """IRLS weights of residuals ``r`` at ``scale`` after pass ``it`` (from 0): Huber's for the
     first two passes from the least-squares start, then Tukey's biweight, which gives a far
@@ -363,10 +369,10 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
     w = np.ones_like(b)
     r = b - plane.flow(p)[ok]
     precision = np.zeros((len(PARAMS), len(PARAMS))) if prior is None else np.asarray(prior, dtype=float)
-    scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
+    scale = residual_scale(r, cfg.huber_px)
     if extra is not None:
         r_x = extra.z - extra.a @ p
-        scale_x = max(cfg.huber_px, 1.4826 * np.median(np.abs(r_x)))
+        scale_x = residual_scale(r_x, cfg.huber_px)
         w_x = extra.weight.copy()
     for it in range(cfg.irls_passes):
         j = plane.jacobian_near(p)[ok]
@@ -385,21 +391,21 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
             normal, rhs = normal + xw.T @ xn, rhs + xw.T @ r_x
         p = p + np.linalg.solve(normal, rhs) / scale_cols
         r = b - plane.flow(p)[ok]
-        scale = max(cfg.huber_px, 1.4826 * np.median(np.abs(r)))
+        scale = residual_scale(r, cfg.huber_px)
         w = robust_weights(r, scale, it)
         if extra is not None:
             r_x = extra.z - extra.a @ p
-            scale_x = max(cfg.huber_px, 1.4826 * np.median(np.abs(r_x)))
+            scale_x = residual_scale(r_x, cfg.huber_px)
             w_x = extra.weight * robust_weights(r_x, scale_x, it)
     plane.last_forward = float(p[4])
-    resid = 1.4826 * float(np.median(np.abs(r)))
+    resid = residual_scale(r)
     # Standard errors: residual scale over the effective (weighted) information, the prior's
     # and the extra rows' included.
     jw = jn * w[:, None]
     noise = max(resid, 1e-3)
     info = jw.T @ jn + precision * noise**2 / np.outer(scale_cols, scale_cols) + 1e-12 * np.eye(len(PARAMS))
     if extra is not None:
-        noise_x = max(1.4826 * float(np.median(np.abs(r_x))), 1e-3)
+        noise_x = max(residual_scale(r_x), 1e-3)
         xn = extra.a / scale_cols
         info = info + (xn * (w_x * (noise / noise_x) ** 2)[:, None]).T @ xn
     sd = noise * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols

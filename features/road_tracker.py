@@ -472,9 +472,9 @@ class PairMeasurer:
     def _with_far_field(self, prev: np.ndarray, frame: np.ndarray, fit: Fit, vec: np.ndarray) -> Fit:
         """The pair's fit again with the far field's rows (``features.far_field``; the FOE from
         ``fit``), or ``fit`` where they are too few or the joint fit fails."""
-        t, b, pts = self.far.top, self.far.bottom, self.far.crop_points
-        far_vec = self.far_flow(prev[t:b], frame[t:b], pts)
-        rows = self.far.rows(far_vec, point_texture(quality.smooth(prev[t:b]), pts), fit.p)
+        b, pts = self.far.bottom, self.far.points
+        far_vec = self.far_flow(prev[:b], frame[:b], pts)
+        rows = self.far.rows(far_vec, point_texture(quality.smooth(prev[:b]), pts), fit.p)
         if rows is None:
             return fit
         self.plane.last_forward = float(fit.p[_FORWARD])
