@@ -97,6 +97,7 @@ VARIANTS = {
     "warp above 3% zoom": {"warp_zoom": 0.03},
     "no far field (15)": {"far_field": False},
     "current": {},
+    "far field by Lucas-Kanade": {"far_flow": "lk"},
     "wheelbase term 2.75 m": {"wheelbase_m": NOMINAL_WHEELBASE_M},
 }
 #: The VARIANTS key that is the calibration's, not MotionConfig's.

@@ -18,8 +18,10 @@ The sky has no texture and is left out by the texture gate; traffic, overlays an
 scenery are outliers the robust fit weighs down.
 
 ``FarField`` holds the grid points of the band and their rotation Jacobian;
-``FarField.rows`` turns one pair's flow there into the rows ``features.motion.fit_motion``
-adds to the road's (``MotionConfig.far_field``).
+``FarField.measure`` runs the flow at its textured points (``far_flow``: the road band's
+method, or pyramidal Lucas-Kanade; ``MotionConfig.far_flow``), and ``FarField.rows`` turns one pair's
+flow there into the rows ``features.motion.fit_motion`` adds to the road's
+(``MotionConfig.far_field``).
 """
 
 from __future__ import annotations
@@ -30,7 +32,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from features.motion import PARAMS, Intrinsics, MotionConfig, Mount, body_rotation, camera_from_world, grid, road_rows
+from features.flow import LucasKanade
+from features.motion import (
+    FAR_FLOW_METHODS,
+    PARAMS,
+    Intrinsics,
+    MotionConfig,
+    Mount,
+    body_rotation,
+    camera_from_world,
+    grid,
+    road_rows,
+)
 
 #: The far band: from this many fy (px per rad) above the horizon down to FAR_GAP_FY above it
 #: (0.45 fy is 24 degrees; 0.25 read the same pitch on 8 drives).
@@ -49,7 +62,27 @@ MIN_CROP_ROWS = 32
 FAR_MIN_TEXTURE = 0.5
 #: Least far points with texture for the rows to be used at all.
 FAR_MIN_POINTS = 20
+#: ``MotionConfig.far_flow`` (FAR_FLOW_METHODS): "lk" tracks the textured points alone
+#: (pyramidal Lucas-Kanade, a FAR_LK_WINDOW_PX window, FAR_LK_LEVELS levels above the frame);
+#: "road" runs the road band's own method (an instance of its own) over the whole band. The
+#: far points move almost as a pure rotation moves them, which a patch tracker follows well: on
+#: bench_fidelity's 102 held-out drives "lk" read a_z and the pitch rate as well as DIS did
+#: (r 0.792 and 0.976 against 0.788 and 0.974) with a lower noise floor (still road, lossy
+#: video: 0.127 against 0.173 m/s^2), the whole estimator in about 0.8x DIS's time.
+FAR_LK_WINDOW_PX = 15
+FAR_LK_LEVELS = 3
 _ROT = [PARAMS.index(n) for n in ("pitch", "yaw", "roll")]
+
+
+def far_flow(cfg: MotionConfig, road_flow):
+    """The far band's flow method by ``cfg.far_flow`` (FAR_FLOW_METHODS). "road" gives the road
+    band's method an instance of its own: one OpenCV DIS object fed crops of two sizes, one of
+    them with a first guess, crashed (segmentation fault)."""
+    if cfg.far_flow == "lk":
+        return LucasKanade(winsize=FAR_LK_WINDOW_PX, levels=FAR_LK_LEVELS)
+    if cfg.far_flow != "road":
+        raise ValueError(f"far_flow: {cfg.far_flow!r} is none of {', '.join(FAR_FLOW_METHODS)}")
+    return dataclasses.replace(road_flow) if dataclasses.is_dataclass(road_flow) else road_flow
 
 
 @dataclass(frozen=True)
@@ -110,6 +143,18 @@ class FarField:
         if abs(c[2]) < 1e-9:
             return None
         return np.array([self.k.fx * c[0] / c[2] + self.k.cx, self.k.fy * c[1] / c[2] + self.k.cy])
+
+    def measure(self, flow, prev: np.ndarray, frame: np.ndarray, texture: np.ndarray) -> np.ndarray:
+        """(N, 2) flow (px) by ``flow`` (``far_flow``) from ``prev`` to ``frame`` (whole gray
+        frames) at the points whose ``texture`` (``point_texture`` on the smoothed band) is at
+        least FAR_MIN_TEXTURE; NaN at the others, and everywhere where fewer than
+        FAR_MIN_POINTS have it."""
+        out = np.full((len(self.points), 2), np.nan)
+        sel = np.asarray(texture) >= FAR_MIN_TEXTURE
+        if sel.sum() >= FAR_MIN_POINTS:
+            b = self.bottom
+            out[sel] = flow(prev[:b], frame[:b], self.points[sel])
+        return out
 
     def rows(self, flow: np.ndarray, texture: np.ndarray, p: np.ndarray) -> FarRows | None:
         """The rows of one pair: ``flow`` (N, 2; px) at ``points``, their ``texture``, and the

@@ -98,6 +98,10 @@ class Mount:
     roll_deg: float = 0.0
 
 
+#: ``MotionConfig.far_flow``'s choices (features.far_field.far_flow).
+FAR_FLOW_METHODS = ("lk", "road")
+
+
 @dataclass(frozen=True)
 class MotionConfig:
     """Grid spacing (px); the road band used by the fit, as the range of s = h / depth
@@ -127,6 +131,11 @@ class MotionConfig:
     # rotation's alone, whatever the depth, so it pins the pitch that the road band confuses
     # with the heave (features.far_field; bench_fidelity measures it against "no far field").
     far_field: bool = True
+    # The far field's flow (features.far_field.FAR_FLOW_METHODS): "road" runs the road band's
+    # method over the whole band (the bundled model's); "lk" tracks its textured points
+    # (pyramidal Lucas-Kanade): a lower noise floor at less cost (bench_fidelity), to become
+    # the default with the next bundled model trained on it.
+    far_flow: str = field(default="road", metadata={"choices": FAR_FLOW_METHODS})
     # A Gaussian prior (sd, m/s; 0 = none) in each pair's fit on the body's heave rate at the
     # pitch centre: the camera's heave plus lever x pitch rate. Over the road band, heave flow
     # (~ s) and pitch flow (uniform) are nearly collinear, so flow noise trades between them:
@@ -169,11 +178,14 @@ class MotionConfig:
 #: the value that computes what the estimator did before it existed: a card or a features file's
 #: metadata without the field was made at it.
 MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0,
-                       "far_field": False}
+                       "far_field": False, "far_flow": "road"}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).
-MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field",)
+MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow")
+#: Settings read only while a switch is on (setting -> that switch): a motion identity leaves
+#: each out while its switch is off, since the motion is the same whatever its value.
+MOTION_FIELDS_NEEDS = {"far_flow": "far_field"}
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:

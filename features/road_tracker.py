@@ -53,7 +53,6 @@ with each pair weighted by its fit's standard error.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -63,7 +62,7 @@ import numpy as np
 import pandas as pd
 
 from features import quality
-from features.far_field import FAR_MIN_POINTS, FarField
+from features.far_field import FAR_MIN_POINTS, FarField, far_flow
 from features.motion import (
     MOTION_COLUMNS,
     PARAMS,
@@ -398,9 +397,7 @@ class PairMeasurer:
         self.photo = PhotoCheck(self.plane, self.top) if cfg.photo_check_s > 0 else None
         far = FarField(k, mount, cfg) if cfg.far_field else None
         self.far = far if far is not None and len(far.points) >= FAR_MIN_POINTS else None
-        # The far band's flow runs on an instance of its own: one OpenCV DIS object fed crops of
-        # two sizes, one of them with a first guess, crashed (segmentation fault).
-        self.far_flow = dataclasses.replace(flow) if dataclasses.is_dataclass(flow) else flow
+        self.far_flow = far_flow(cfg, flow) if self.far is not None else None
         self.since_photo = math.inf  # pairs since the last PhotoCheck (the first pair has one)
         self.photo_forward: float | None = None  # m: the forward step PhotoCheck holds, if any
         self.warped = False  # the last pair tried both ways found the warped frame's flow better
@@ -472,9 +469,8 @@ class PairMeasurer:
     def _with_far_field(self, prev: np.ndarray, frame: np.ndarray, fit: Fit, vec: np.ndarray) -> Fit:
         """The pair's fit again with the far field's rows (``features.far_field``; the FOE from
         ``fit``), or ``fit`` where they are too few or the joint fit fails."""
-        b, pts = self.far.bottom, self.far.points
-        far_vec = self.far_flow(prev[:b], frame[:b], pts)
-        rows = self.far.rows(far_vec, point_texture(quality.smooth(prev[:b]), pts), fit.p)
+        texture = point_texture(quality.smooth(prev[:self.far.bottom]), self.far.points)
+        rows = self.far.rows(self.far.measure(self.far_flow, prev, frame, texture), texture, fit.p)
         if rows is None:
             return fit
         self.plane.last_forward = float(fit.p[_FORWARD])

@@ -230,7 +230,7 @@ KNOWN_LIMITS = (
     "all, bump heights roughly.",
     "Steps whose flow is unusable are `unknown`; a video of mostly unusable flow yields no events, not a clean road.",
     "H.264 coded at a QP of 42 or more (very low bitrate) holds about a fifth of the camera's pitch in its decoded "
-    "frames; there the model finds about one defect in eight (`low_bitrate`) and reads the road smoother than it "
+    "frames; there the model finds about one defect in four (`low_bitrate`) and reads the road smoother than it "
     "is, and `score` warns and marks those steps `codec_limited` (its map draws them as not measured): there "
     "six in ten truly rough or defect steps read smooth (`bench/bench_codec_qp.py`). The limit is the simulator's "
     "encoder's (x264 superfast with B-frames); x264 at its default preset, and at a constant bitrate at "

@@ -27,6 +27,7 @@ from features.extract import DEFAULT_METHOD, METHODS, Method, get_method, video_
 from features.fidelity import fidelity
 from features.motion import (
     MOTION_FIELDS_ADDED,
+    MOTION_FIELDS_NEEDS,
     MOTION_FIELDS_UNHASHED,
     MOTION_MODEL_VERSION,
     Calibration,
@@ -69,9 +70,11 @@ class FeaturesConfig:
 def motion_identity(method: Method, cfg: MotionConfig, video_sha256: str) -> str:
     """What a cached motion file was computed from: method, settings, model version and video.
     A setting added since the model version last changed (MOTION_FIELDS_UNHASHED) is left
-    out while it holds its old value."""
+    out while it holds its old value, and one read only under a switch (MOTION_FIELDS_NEEDS)
+    while that switch is off."""
     motion = {k: v for k, v in dataclasses.asdict(cfg).items()
-              if not (k in MOTION_FIELDS_UNHASHED and v == MOTION_FIELDS_ADDED[k])}
+              if not (k in MOTION_FIELDS_UNHASHED and v == MOTION_FIELDS_ADDED[k])
+              and not (k in MOTION_FIELDS_NEEDS and not getattr(cfg, MOTION_FIELDS_NEEDS[k]))}
     text = json.dumps({"method": dataclasses.asdict(method), "motion": motion,
                        "model": MOTION_MODEL_VERSION, "schema": layout.MOTION.schema, "video": video_sha256},
                       sort_keys=True)

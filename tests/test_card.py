@@ -1,5 +1,6 @@
 """The model card: score rebuilds the estimator exactly as training had it."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -98,9 +99,18 @@ def test_card_round_trip_and_refusals(trained, monkeypatch):
     # Every setting added later reads as the value the card was trained at, not as today's default.
     from pipeline import card as card_module
 
-    # as if each had been set otherwise before: a switch the opposite of today's default, a number 0.7
-    old_values = {name: (not getattr(card_module.MotionConfig(), name)) if isinstance(value, bool) else 0.7
-                  for name, value in card_module.MOTION_FIELDS_ADDED.items()}
+    # as if each had been set otherwise before: a switch the opposite of today's default, a number
+    # 0.7, a choice another than today's
+    def other(name, value):
+        now = getattr(card_module.MotionConfig(), name)
+        if isinstance(value, bool):
+            return not now
+        if isinstance(value, str):
+            field = next(f for f in dataclasses.fields(card_module.MotionConfig) if f.name == name)
+            return next(c for c in field.metadata["choices"] if c != now)
+        return 0.7
+
+    old_values = {name: other(name, value) for name, value in card_module.MOTION_FIELDS_ADDED.items()}
     monkeypatch.setattr(card_module, "MOTION_FIELDS_ADDED", old_values)
     for name in old_values:
         older["motion"].pop(name, None)

@@ -3,11 +3,15 @@ projective geometry, and what its rows add to the road fit."""
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
-from features.far_field import FAR_MIN_TEXTURE, FarField
-from features.motion import MotionConfig, RoadPlane, fit_motion, prior_precision
+from features import quality
+from features.far_field import FAR_MIN_TEXTURE, FarField, far_flow
+from features.flow import DIS
+from features.motion import FAR_FLOW_METHODS, MotionConfig, RoadPlane, body_rotation, fit_motion, prior_precision
+from features.road_tracker import TEXTURE_BLOCK_PX, point_texture
 from tests.test_motion import MOUNT, K, camera_rotation, project, road_points_in_view
 
 TILT = math.radians(MOUNT.tilt_deg)
@@ -127,3 +131,36 @@ def test_a_camera_that_sees_no_sky_has_no_far_field():
     low = type(MOUNT)(height_m=1.5, tilt_deg=tilt, lever_m=2.4)
     assert len(FarField(K, low, MotionConfig(margin_px=0)).points) == 0
     assert len(FarField(K, low, MotionConfig()).points) > 0
+
+
+def rotated_pair(rot: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A textured frame whose top rows are blank sky, and the same frame as the camera sees it
+    after the rotation ``rot`` (pitch, yaw, roll; rad): a pure rotation moves every pixel by
+    one homography, whatever its depth, here fitted to the far field's own rotation flow."""
+    noise = cv2.GaussianBlur(rng.uniform(0, 255, (K.height, K.width)).astype(np.float32), (0, 0), 2.0)
+    prev = np.clip(128 + 4.0 * (noise - noise.mean()), 0, 255).astype(np.uint8)
+    prev[:20] = 200  # sky: nothing to match
+    dense = FarField(K, MOUNT, MotionConfig(grid_step_px=8))
+    moved = dense.points + np.column_stack(np.split(dense._rotation_flow(body_rotation(*rot)), 2))
+    h, _ = cv2.findHomography(dense.points.astype(np.float64), moved)
+    return prev, cv2.warpPerspective(prev, h, (K.width, K.height), flags=cv2.INTER_CUBIC,
+                                     borderMode=cv2.BORDER_REFLECT)
+
+
+@pytest.mark.parametrize("method", FAR_FLOW_METHODS)
+def test_the_far_flow_recovers_a_known_rotation_from_frames(method):
+    """Frames warped by a known rotation (a pitch of 0.3 degrees with some yaw and roll): the far
+    band's flow, by either method, at its textured points, gives rows whose least-squares
+    rotation is the true one; the blank sky is not measured."""
+    cfg = MotionConfig(far_flow=method)
+    far = FarField(K, MOUNT, cfg)
+    rot = np.array([5e-3, -2e-3, 1e-3])
+    prev, frame = rotated_pair(rot, np.random.default_rng(3))
+    texture = point_texture(quality.smooth(prev[:far.bottom]), far.points)
+    flow = far.measure(far_flow(cfg, DIS()), prev, frame, texture)
+    sky = far.points[:, 1] < 20 - TEXTURE_BLOCK_PX
+    assert sky.any() and np.isnan(flow[sky]).all() and np.isfinite(flow[~sky]).mean() > 0.9
+    rows = far.rows(flow, texture, np.zeros(6))
+    got = np.linalg.lstsq(rows.a[:, :3] * np.sqrt(rows.weight)[:, None], rows.z * np.sqrt(rows.weight), rcond=None)[0]
+    # rad: 0.05 px at fy 208; both methods read about 0.04 px of sub-pixel bias on this texture
+    np.testing.assert_allclose(got, rot, atol=2.5e-4)

@@ -161,11 +161,17 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    # motion model 15 counts every setting but the far field, which it leaves out while off
-    assert MOTION_FIELDS_UNHASHED == ("far_field",)
+    # motion model 15 counts every setting but the far field's, each left out at its old value;
+    # its flow method (far_flow, MOTION_FIELDS_NEEDS) also whenever the far field is off
+    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow")
     far_off = MotionConfig(far_field=MOTION_FIELDS_ADDED["far_field"])
-    assert motion_identity(method, far_off, "abc") == formula(far_off, ("far_field",)) != formula(far_off)
-    assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture",))
+    fields = ("far_field", "far_flow")
+    assert motion_identity(method, far_off, "abc") == formula(far_off, fields) != formula(far_off, ("far_field",))
+    assert motion_identity(method, dataclasses.replace(far_off, far_flow="lk"), "abc") == formula(far_off, fields)
+    dense, lk = MotionConfig(far_flow=MOTION_FIELDS_ADDED["far_flow"]), MotionConfig(far_flow="lk")
+    assert motion_identity(method, dense, "abc") == formula(dense, ("far_flow",))
+    assert motion_identity(method, lk, "abc") == formula(lk) != motion_identity(method, dense, "abc")
+    assert motion_identity(method, off, "abc") == formula(off, ("far_flow",)) != formula(off, ("min_point_texture",))
     monkeypatch.setattr(features_stage, "MOTION_FIELDS_UNHASHED", ("min_point_texture",))
     # The identity before the setting existed, for the default and for a prior switched off.
     for c in (off, dataclasses.replace(off, heave_prior_mps=0.0)):
