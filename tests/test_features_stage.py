@@ -179,3 +179,16 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
     assert motion_identity(method, on, "abc") == formula(on)
     assert len({motion_identity(method, c, "abc") for c in (off, on, dataclasses.replace(off, grid_step_px=6))}) == 3
     assert motion_identity(method, off, "abd") != motion_identity(method, off, "abc")
+
+
+def test_the_demo_runs_its_features_with_the_far_field_by_lucas_kanade():
+    # the demo writes DEMO_FEATURES as its features.toml: a valid config that changes far_flow alone
+    import tomllib
+
+    from features.motion import MotionConfig
+    from pipeline.demo import DEMO_FEATURES
+    from pipeline.features import features_config
+
+    cfg = features_config(tomllib.loads(DEMO_FEATURES))
+    assert cfg.motion.far_flow == "lk" and cfg.motion.far_field
+    assert {k for k, v in vars(cfg.motion).items() if v != getattr(MotionConfig(), k)} == {"far_flow"}

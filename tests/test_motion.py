@@ -15,6 +15,7 @@ from features.motion import (
     Mount,
     RoadPlane,
     acceleration,
+    finite_median,
     fit_calibration,
     fit_motion,
     grid,
@@ -254,3 +255,14 @@ def test_calibration_keeps_the_targets_amplitude_where_the_estimate_is_noisy():
     guess = unrelated @ fit_calibration([unrelated], [target], ["d0"]).coefficients()
     ls_guess = unrelated @ np.linalg.lstsq(unrelated, target, rcond=None)[0]
     assert np.std(guess) == pytest.approx(2.0 * np.std(ls_guess), rel=0.02) and np.std(guess) < 0.5 * np.std(target)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 7, 10, 331, 400])
+def test_the_fits_median_is_numpys(n):
+    # the robust scale's one-partition median gives np.median's value, odd and even counts alike
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        x = np.abs(rng.standard_normal(n)) * rng.uniform(0.01, 100)
+        assert finite_median(x) == float(np.median(x))
+    assert finite_median(np.array([3.0, 1.0])) == 2.0
+    assert math.isnan(finite_median(np.array([])))
