@@ -6,7 +6,10 @@ estimator variant, in one process on an otherwise idle machine, interleaved: eve
 repetition runs each variant once per drive, in an order that rotates, so a slow spell of
 a shared machine falls on all of them. It reports, per frame size, each variant's median
 real-time factor (simulated s per wall s) and its time relative to the default estimator's
-in the same repetitions (a ratio: what holds from one machine to another).
+in the same repetitions (a ratio: what holds from one machine to another). A yardstick of
+the machine's speed on the day runs in the same rotation: the road band's DIS flow alone on
+frames decoded beforehand (``FLOW_ONLY``; the machine facts list about 234 fps at 320x240).
+One untimed run of the default comes first, so no variant pays the start-up.
 
     pipeline generate --out runs/speed/data --drives 6 --duration 20 --seed 11 \
         --config bench/speed_scenario.toml
@@ -32,8 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
-from features.extract import DEFAULT_METHOD, video_motion  # noqa: E402
+from features.extract import DEFAULT_METHOD, intrinsics_for, video_motion, working_frames, working_intrinsics  # noqa: E402
+from features.flow import make_flow  # noqa: E402
 from features.motion import MotionConfig  # noqa: E402
+from features.road_tracker import RoadBand  # noqa: E402
+from features.video import probe  # noqa: E402
+from pipeline.config import check_int  # noqa: E402
 from pipeline.dataset import Dataset, mount_of  # noqa: E402
 from pipeline.io import InputError, atomic_write_text  # noqa: E402
 
@@ -45,6 +52,8 @@ VARIANTS = {
     "far field by Lucas-Kanade": MotionConfig(far_flow="lk"),
 }
 BASELINE = "far field by DIS (default)"
+#: The yardstick: the default flow (DIS medium) on the road band's crop alone, frames decoded first.
+FLOW_ONLY = "DIS flow alone, road band (yardstick)"
 
 
 def time_drive(ds: Dataset, drive, cfg: MotionConfig) -> float:
@@ -55,15 +64,32 @@ def time_drive(ds: Dataset, drive, cfg: MotionConfig) -> float:
     return time.perf_counter() - t0
 
 
+def time_flow_only(ds: Dataset, drive) -> float:
+    """Wall seconds of the default flow alone over the road band's crop of every frame pair
+    (the frames decoded beforehand, untimed)."""
+    k = intrinsics_for(probe(ds.video_path(drive.drive_id)), ds.intrinsics(drive.drive_id))
+    cfg = MotionConfig()
+    pinhole = working_intrinsics(k, cfg)
+    band = RoadBand.of(pinhole, mount_of(drive), cfg)
+    frames = [f[band.top:band.bottom] for f in working_frames(ds.video_path(drive.drive_id), k, pinhole)]
+    flow = make_flow(DEFAULT_METHOD)
+    t0 = time.perf_counter()
+    for a, b in zip(frames[:-1], frames[1:], strict=True):
+        flow(a, b, band.crop_points)
+    return time.perf_counter() - t0
+
+
 def run(ds: Dataset, reps: int) -> list[dict]:
     """One row per (repetition, drive, variant): wall s and the drive's simulated s."""
-    names = list(VARIANTS)
+    names = [*VARIANTS, FLOW_ONLY]
+    first = next(ds.drives.itertuples())
+    time_drive(ds, first, VARIANTS[BASELINE])  # warm-up, untimed
     rows = []
     for rep in range(reps):
         for n, d in enumerate(ds.drives.itertuples()):
             shift = (rep + n) % len(names)
             for name in names[shift:] + names[:shift]:
-                wall = time_drive(ds, d, VARIANTS[name])
+                wall = time_flow_only(ds, d) if name == FLOW_ONLY else time_drive(ds, d, VARIANTS[name])
                 rows.append({"rep": rep, "drive_id": d.drive_id, "size": f"{d.width}x{d.height}", "fps": d.fps,
                              "variant": name, "wall_s": wall, "sim_s": float(d.duration_s)})
                 print(f"rep {rep} {d.drive_id} {d.width}x{d.height} {name:32s} {d.duration_s / wall:5.2f}x",
@@ -73,8 +99,8 @@ def run(ds: Dataset, reps: int) -> list[dict]:
 
 def summarise(rows: list[dict]) -> list[dict]:
     """Per size and variant: the median real-time factor over repetitions (each the drives'
-    simulated s over their wall s) and the median, over repetitions, of the variant's wall
-    time over the baseline's on the same drives."""
+    simulated s over their wall s) and the median (and range), over repetitions, of the
+    variant's wall time over the baseline's on the same drives."""
     out = []
     for size in sorted({r["size"] for r in rows}):
         reps = sorted({r["rep"] for r in rows})
@@ -82,13 +108,14 @@ def summarise(rows: list[dict]) -> list[dict]:
         def total(name, rep, key, size=size):
             return sum(r[key] for r in rows if r["size"] == size and r["variant"] == name and r["rep"] == rep)
 
-        for name in VARIANTS:
+        for name in [*VARIANTS, FLOW_ONLY]:
             rtf = [total(name, k, "sim_s") / total(name, k, "wall_s") for k in reps]
             ratio = [total(name, k, "wall_s") / total(BASELINE, k, "wall_s") for k in reps]
             out.append({"size": size, "variant": name, "rtf_median": float(np.median(rtf)),
                         "rtf_min": float(np.min(rtf)), "rtf_max": float(np.max(rtf)),
-                        "time_vs_default": float(np.median(ratio)), "reps": len(reps),
-                        "drives": len({r["drive_id"] for r in rows if r["size"] == size})})
+                        "time_vs_default": float(np.median(ratio)), "time_vs_default_min": float(np.min(ratio)),
+                        "time_vs_default_max": float(np.max(ratio)), "reps": len(reps),
+                        "drives": len({r["drive_id"] for r in rows if r["size"] == size and r["variant"] == name})})
     return out
 
 
@@ -99,20 +126,21 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/stage_speed.json")
     args = p.parse_args()
     try:
+        reps = check_int("--reps", args.reps, 1, 100)
         ds = Dataset.open(args.data)
         if set(ds.drives.fps) != {30.0}:
             raise InputError(f"{args.data}: drives at {sorted(set(ds.drives.fps))} fps: "
                              "generate them with bench/speed_scenario.toml (30 fps)")
+        rows = run(ds, reps)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    rows = run(ds, args.reps)
     table = summarise(rows)
     print(f"\nmotion stage, {len(ds.drives)} drives of {args.data} at 30 fps, {args.reps} repetitions, one process")
-    print(f"{'size':8s} {'variant':32s} {'RTF median':>10s} {'(min-max)':>13s} {'time vs default':>16s}")
+    print(f"{'size':8s} {'variant':38s} {'RTF median':>10s} {'(min-max)':>13s} {'time vs default (min-max)':>26s}")
     for t in table:
-        print(f"{t['size']:8s} {t['variant']:32s} {t['rtf_median']:9.2f}x {t['rtf_min']:5.2f}-{t['rtf_max']:5.2f}x "
-              f"{t['time_vs_default']:15.2f}")
+        print(f"{t['size']:8s} {t['variant']:38s} {t['rtf_median']:9.2f}x {t['rtf_min']:5.2f}-{t['rtf_max']:5.2f}x "
+              f"{t['time_vs_default']:15.2f} ({t['time_vs_default_min']:.2f}-{t['time_vs_default_max']:.2f})")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
             "cpu_count": os.cpu_count(), "data": str(args.data), "reps": args.reps,
             "target_rtf_320x240": TARGET_RTF_320, "baseline": BASELINE,
@@ -132,18 +160,23 @@ def plot(table: list[dict], path: Path) -> None:
 
     sizes = sorted({t["size"] for t in table})
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    width = 0.8 / len(VARIANTS)
-    for i, name in enumerate(VARIANTS):
+    names = [n for n in [*VARIANTS, FLOW_ONLY] if any(t["variant"] == n for t in table)]
+    width = 0.8 / len(names)
+    for i, name in enumerate(names):
         rows = [next(t for t in table if t["size"] == size and t["variant"] == name) for size in sizes]
-        x = np.arange(len(sizes)) + (i - (len(VARIANTS) - 1) / 2) * width
+        x = np.arange(len(sizes)) + (i - (len(names) - 1) / 2) * width
         med = np.array([r["rtf_median"] for r in rows])
         err = [med - [r["rtf_min"] for r in rows], np.array([r["rtf_max"] for r in rows]) - med]
         ax.bar(x, med, width, yerr=err, capsize=3, label=name)
-    ax.axhline(TARGET_RTF_320, color="k", ls="--", lw=1, label=f"target at 320x240 ({TARGET_RTF_320}x)")
+    if "320x240" in sizes:
+        at = sizes.index("320x240")
+        ax.hlines(TARGET_RTF_320, at - 0.45, at + 0.45, color="k", ls="--", lw=1,
+                  label=f"target at 320x240 ({TARGET_RTF_320}x)")
     ax.set_xticks(np.arange(len(sizes)), [f"{s}, 30 fps" for s in sizes])
     ax.set_ylim(0, 1.35 * max(TARGET_RTF_320, max(t["rtf_max"] for t in table)))
     ax.set_ylabel("real-time factor (video s per wall s)")
-    ax.set_title("Motion stage speed by far-field setting (one process, median over repetitions)")
+    ax.set_title("Motion stage speed by far-field setting\n"
+                 "(one process; bars: median over repetitions, whiskers: min-max)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -68,8 +68,8 @@ FAR_MIN_POINTS = 20
 #: far points move almost as a pure rotation moves them, which a patch tracker follows well: on
 #: bench_fidelity's 102 held-out drives "lk" read a_z and the pitch rate as well as DIS did
 #: (r 0.792 and 0.976 against 0.788 and 0.974) with a lower noise floor (still road, lossy
-#: video: 0.127 against 0.173 m/s^2), the whole estimator in 0.73x DIS's time at 320x240 and
-#: 0.87x at 640x480 (bench_stage_speed).
+#: video: 0.127 against 0.173 m/s^2), the whole estimator in about 0.8x DIS's time at 320x240
+#: and 640x480 (bench_stage_speed: 0.77 and 0.81, 0.69-0.93 over repetitions).
 FAR_LK_WINDOW_PX = 15
 FAR_LK_LEVELS = 3
 _ROT = [PARAMS.index(n) for n in ("pitch", "yaw", "roll")]

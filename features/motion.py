@@ -344,14 +344,14 @@ def prior_precision(cfg: MotionConfig, fps: float, lever_m: float) -> np.ndarray
 
 def residual_scale(r: np.ndarray, floor: float = 0.0) -> float:
     """The robust scale of residuals ``r`` (1.4826 x their median absolute value, a normal
-    sd's estimate), at least ``floor``; NaN for no residuals."""
+    sd's estimate), at least ``floor`` (``floor`` for no residuals)."""
     return max(floor, 1.4826 * finite_median(np.abs(r)))
 
 
 def finite_median(x: np.ndarray) -> float:
-    """np.median of a 1-D array without NaN, the same value (the mean of the two middle
-    values for an even count), by one partition: np.median's checks cost most of it on
-    the few hundred residuals of a fit, which runs some 10 times a frame pair."""
+    """np.median of a 1-D array that holds no NaN (NaN if empty), the same value (the mean of
+    the two middle values for an even count), by one partition: np.median's checks cost
+    most of it on the few hundred residuals of a fit, which runs some 10 times a frame pair."""
     n = x.size
     if n == 0:
         return float("nan")

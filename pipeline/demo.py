@@ -29,8 +29,8 @@ METHOD = "dis"
 #: 16 training drives: each drawn 10 times an epoch for enough optimiser steps; one member.
 DEMO_TRAIN = "[train]\nensemble = 1\ndraws_per_epoch = 10\n"
 #: The demo's own estimator: the far field tracked by Lucas-Kanade (``MotionConfig.far_flow``),
-#: the faster far field (the whole estimator in 0.73x the time of the default's DIS far field
-#: at 320x240, bench_stage_speed) with the lower noise floor (bench_fidelity, fidelity_lk.json).
+#: the faster far field (the whole estimator in about 0.8x the time of the default's DIS far
+#: field, bench_stage_speed) with the lower noise floor (bench_fidelity, fidelity_lk.json).
 #: Its model's card records it, so scoring with that model rebuilds the same estimator.
 DEMO_FEATURES = '[motion]\nfar_flow = "lk"\n'
 

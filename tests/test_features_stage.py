@@ -192,3 +192,29 @@ def test_the_demo_runs_its_features_with_the_far_field_by_lucas_kanade():
     cfg = features_config(tomllib.loads(DEMO_FEATURES))
     assert cfg.motion.far_flow == "lk" and cfg.motion.far_field
     assert {k for k, v in vars(cfg.motion).items() if v != getattr(MotionConfig(), k)} == {"far_flow"}
+
+
+def test_the_demo_hands_its_features_settings_to_the_features_verb(tmp_path, monkeypatch):
+    # demo() runs each stage through run_verb: features gets --config with DEMO_FEATURES
+    import pipeline.cli
+    from pipeline.demo import DEMO_FEATURES, demo
+
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_run_verb(argv, quiet):
+        calls.append(argv)
+        if argv[0] == "generate":
+            (tmp_path / "demo" / "data" / "drives").mkdir(parents=True)
+        if argv[0] == "features":
+            raise Stop
+
+    monkeypatch.setattr(pipeline.cli, "run_verb", fake_run_verb)
+    with pytest.raises(Stop):
+        demo(tmp_path / "demo", quiet=True)
+    features = calls[-1]
+    config = features[features.index("--config") + 1]
+    assert (tmp_path / "demo" / "features.toml").read_text() == DEMO_FEATURES
+    assert config == str(tmp_path / "demo" / "features.toml")
