@@ -7,8 +7,9 @@ repetition runs each variant once per drive, in an order that rotates, so a slow
 a shared machine falls on all of them. It reports, per frame size, each variant's median
 real-time factor (simulated s per wall s) and its time relative to the default estimator's
 in the same repetitions (a ratio: what holds from one machine to another). A yardstick of
-the machine's speed on the day runs in the same rotation: the road band's DIS flow alone on
-frames decoded beforehand (``FLOW_ONLY``; the machine facts list about 234 fps at 320x240).
+the machine's speed on the day runs in the same rotation: the road band's flow alone (the
+default method, no first guess, no warp trials) on frames decoded beforehand (``FLOW_ONLY``):
+a measure of the machine, not of the flow's share of the estimator's time.
 One untimed run of the default comes first, so no variant pays the start-up.
 
     pipeline generate --out runs/speed/data --drives 6 --duration 20 --seed 11 \
@@ -35,12 +36,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
-from features.extract import DEFAULT_METHOD, intrinsics_for, video_motion, working_frames, working_intrinsics  # noqa: E402
-from features.flow import make_flow  # noqa: E402
+from features.extract import (  # noqa: E402
+    DEFAULT_METHOD, get_method, intrinsics_for, video_motion, working_frames, working_intrinsics)
 from features.motion import MotionConfig  # noqa: E402
 from features.road_tracker import RoadBand  # noqa: E402
-from features.video import probe  # noqa: E402
-from pipeline.config import check_int  # noqa: E402
+from features.video import VideoError, probe  # noqa: E402
+from pipeline.config import ConfigError, check_int  # noqa: E402
 from pipeline.dataset import Dataset, mount_of  # noqa: E402
 from pipeline.io import InputError, atomic_write_text  # noqa: E402
 
@@ -72,7 +73,7 @@ def time_flow_only(ds: Dataset, drive) -> float:
     pinhole = working_intrinsics(k, cfg)
     band = RoadBand.of(pinhole, mount_of(drive), cfg)
     frames = [f[band.top:band.bottom] for f in working_frames(ds.video_path(drive.drive_id), k, pinhole)]
-    flow = make_flow(DEFAULT_METHOD)
+    flow, _ = get_method(DEFAULT_METHOD).make()
     t0 = time.perf_counter()
     for a, b in zip(frames[:-1], frames[1:], strict=True):
         flow(a, b, band.crop_points)
@@ -132,7 +133,7 @@ def main() -> None:
             raise InputError(f"{args.data}: drives at {sorted(set(ds.drives.fps))} fps: "
                              "generate them with bench/speed_scenario.toml (30 fps)")
         rows = run(ds, reps)
-    except InputError as exc:
+    except (InputError, ConfigError, VideoError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     table = summarise(rows)
