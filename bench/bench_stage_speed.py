@@ -55,6 +55,8 @@ VARIANTS = {
 BASELINE = "far field by DIS (default)"
 #: The yardstick: the default flow (DIS medium) on the road band's crop alone, frames decoded first.
 FLOW_ONLY = "DIS flow alone, road band (yardstick)"
+#: Every timed setting, in the order the tables and bars list them.
+NAMES = (*VARIANTS, FLOW_ONLY)
 
 
 def time_drive(ds: Dataset, drive, cfg: MotionConfig) -> float:
@@ -82,7 +84,7 @@ def time_flow_only(ds: Dataset, drive) -> float:
 
 def run(ds: Dataset, reps: int) -> list[dict]:
     """One row per (repetition, drive, variant): wall s and the drive's simulated s."""
-    names = [*VARIANTS, FLOW_ONLY]
+    names = list(NAMES)
     first = next(ds.drives.itertuples())
     time_drive(ds, first, VARIANTS[BASELINE])  # warm-up, untimed
     rows = []
@@ -109,7 +111,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         def total(name, rep, key, size=size):
             return sum(r[key] for r in rows if r["size"] == size and r["variant"] == name and r["rep"] == rep)
 
-        for name in [*VARIANTS, FLOW_ONLY]:
+        for name in NAMES:
             rtf = [total(name, k, "sim_s") / total(name, k, "wall_s") for k in reps]
             ratio = [total(name, k, "wall_s") / total(BASELINE, k, "wall_s") for k in reps]
             out.append({"size": size, "variant": name, "rtf_median": float(np.median(rtf)),
@@ -161,7 +163,7 @@ def plot(table: list[dict], path: Path) -> None:
 
     sizes = sorted({t["size"] for t in table})
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    names = [n for n in [*VARIANTS, FLOW_ONLY] if any(t["variant"] == n for t in table)]
+    names = [n for n in NAMES if any(t["variant"] == n for t in table)]
     width = 0.8 / len(names)
     for i, name in enumerate(names):
         rows = [next(t for t in table if t["size"] == size and t["variant"] == name) for size in sizes]
