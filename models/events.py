@@ -6,6 +6,11 @@ estimated speed (m/s, NaN = unknown; under ``min_speed_mps`` it is read as unkno
 ``usable`` (the flow is usable at that step). Unusable steps are unknown: they never produce
 events and never count as rough.
 
+A defect event where the estimator itself is unsure of the car's pitch is dropped (``sd_gate``):
+``rel_sd`` per step is the smoother's posterior sd of the pitch rate over the video's own noise
+floor (its median), and a peak whose steps within sd_gate_half_s reach sd_gate times that floor
+is a glitch of the flow (a texture the matcher loses for a moment, a codec burst), not a jolt.
+
 Defects (bump, pothole) are found class-blind: peaks of p_bump + p_pothole, so a mixed bump/
 pothole response is one event, labelled with the larger class at the peak. The network fires at
 the front-axle crossing and may fire again at the rear axle wheelbase/speed later; that weaker
@@ -61,11 +66,27 @@ class EventRules:
     # barely changes between frames (dusk; a codec copying flat blocks) while the car drives on,
     # and a rear axle wheelbase / 0.05 m/s later, or 100 m pieces, would never come.
     min_speed_mps: float = _f(1.0, 0.0, 10.0)
+    # a defect event is dropped where rel_sd (the pitch rate's posterior sd over the video's
+    # median) reaches sd_gate within sd_gate_half_s (s) of its peak; 0: no gate
+    sd_gate: float = _f(0.0, 0.0, 100.0)
+    sd_gate_half_s: float = _f(0.3, 0.0, 2.0)
 
 
 DEFAULT_RULES = EventRules()
+#: The sd_gate values training chooses among on val, and evaluate decodes again at (0: none).
+SD_GATES = (0.0, 3.0, 4.0, 5.0, 6.0, 8.0)
 #: Rules added after models were trained, at the value those models' cards imply.
-RULES_FIELDS_ADDED = {"peak_level": 1.0}
+RULES_FIELDS_ADDED = {"peak_level": 1.0, "sd_gate": 0.0, "sd_gate_half_s": 0.3}
+
+
+def relative_sd(pitch_sd, noise_floor) -> np.ndarray:
+    """rel_sd per step: the pitch rate's posterior sd (rad/s) over the video's noise floor
+    (rad/s, its median sd; per step or one value); NaN where either is missing or the floor
+    is not positive."""
+    sd = np.asarray(pitch_sd, dtype=float)
+    floor = np.broadcast_to(np.asarray(noise_floor, dtype=float), sd.shape)
+    ok = np.isfinite(sd) & np.isfinite(floor) & (floor > 0)
+    return np.divide(sd, floor, out=np.full(sd.shape, np.nan), where=ok)
 
 
 def _grid(t, usable, *columns) -> tuple[np.ndarray, np.ndarray, float, list[np.ndarray]]:
@@ -119,13 +140,16 @@ def _peaks(p: np.ndarray) -> np.ndarray:
 
 
 def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: EventRules = DEFAULT_RULES,
-                  defects: tuple[str, ...] = ("bump", "pothole")) -> pd.DataFrame:
+                  defects: tuple[str, ...] = ("bump", "pothole"), rel_sd=None) -> pd.DataFrame:
     """Defect events of one drive: t_s (s, the front-axle crossing estimate: the peak's plateau
     time, see peak_level), start_s, end_s (s, where the defect probability falls below
     span_level * peak, within max_half_span_s), label, confidence (the label's probability at
     the peak) and severity_cm (the defect-probability-weighted mean of ``severity_cm`` over
-    usable steps within severity_half_s of t_s; NaN if none)."""
-    t, usable, _, (sev, speed) = _grid(t, usable, ("severity_cm", severity_cm), ("speed_mps", speed_mps))
+    usable steps within severity_half_s of t_s; NaN if none). With ``rel_sd`` (relative_sd per
+    step; None: no gate) and rules.sd_gate > 0, an event is dropped where the pitch was too
+    uncertain (uncertain); it still takes its rear-axle echo with it."""
+    t, usable, _, (sev, speed, rel_sd) = _grid(t, usable, ("severity_cm", severity_cm), ("speed_mps", speed_mps),
+                                               ("rel_sd", rel_sd))
     speed = known_speed(speed, rules)
     per = np.stack(_class_probs(probs, classes, defects, t.size), axis=1) if t.size else np.zeros((0, len(defects)))
     p = np.where(usable, np.nan_to_num(per.sum(axis=1), nan=0.0), 0.0)
@@ -143,6 +167,8 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
 
     rows = []
     for i in fronts:
+        if uncertain(t, rel_sd, usable, i, rules):
+            continue
         k = int(np.argmax(per[i]))
         lo, hi = _span(t, p, usable, i, rules)
         at = _plateau_time(t, p, usable, i, rules)
@@ -150,6 +176,15 @@ def defect_events(t, probs, classes, severity_cm, speed_mps, usable, rules: Even
         s = float(np.average(sev[near], weights=p[near])) if near.any() else float("nan")
         rows.append((at, float(t[lo]), float(t[hi]), defects[k], float(per[i, k]), s))
     return pd.DataFrame(rows, columns=EVENT_COLUMNS)
+
+
+def uncertain(t, rel_sd, usable, i: int, rules: EventRules) -> bool:
+    """Whether the usable steps within sd_gate_half_s of step ``i`` reach rules.sd_gate in
+    ``rel_sd`` (never with the gate off, or where rel_sd is NaN throughout)."""
+    if rules.sd_gate <= 0:
+        return False
+    near = usable & (np.abs(t - t[i]) <= rules.sd_gate_half_s + 1e-9) & np.isfinite(rel_sd)
+    return bool(near.any() and rel_sd[near].max() >= rules.sd_gate)
 
 
 def known_speed(speed: np.ndarray, rules: EventRules) -> np.ndarray:

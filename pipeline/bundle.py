@@ -210,10 +210,13 @@ def false_alarm_limit(metrics: dict) -> list[str]:
     rate = metrics.get("camera", {}).get("false_events_per_smooth_hour")
     if rate is None:
         return []
+    gate = metrics["camera"].get("rules", {}).get("sd_gate", 0.0)
+    gated = (f"its rules drop events where the estimator's pitch-rate sd reaches {gate:g} times the video's median"
+             if gate else "its rules drop no event for the estimator's pitch uncertainty (sd gate 0)")
     return [f"False alarms: at the card's threshold the camera model reports {rate:.0f} bumps or potholes per hour "
-            "of smooth road that are not there, on held-out drives of its own distribution. A map for a "
-            "maintenance crew may rather take a higher `pipeline score --threshold`; `pipeline evaluate` prints "
-            "the trade-off."]
+            f"of smooth road that are not there, on held-out drives of its own distribution; {gated}. A map for a "
+            "maintenance crew may rather take a higher `pipeline score --threshold` or a tighter `--sd-gate`; "
+            "`pipeline evaluate` prints both trade-offs."]
 
 
 KNOWN_LIMITS = (

@@ -7,7 +7,9 @@ drive's ``events.parquet`` (``pipeline.judge``). ``DIR/metrics.json`` holds the 
 figures and the same figures sliced by every factor the manifest records (speed bin,
 vehicle, camera, fps, size, codec, surface, overlay, traffic ...); ``DIR/slices.csv`` is that
 table flat. ``metrics.json``'s ``thresholds`` is the trade-off ``score --threshold`` makes:
-the scored steps decoded again at each of CURVE_THRESHOLDS (``threshold_curve``). Scoring
+the scored steps decoded again at each of CURVE_THRESHOLDS (``threshold_curve``); its
+``sd_gates`` the one ``score --sd-gate`` makes, at each of models.events.SD_GATES
+(at the model's threshold). Scoring
 resumes per drive and runs on the local pool or Dask like the other stages.
 """
 
@@ -23,7 +25,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from models.events import EventRules
+from models.events import SD_GATES, EventRules
 from models.prediction import StepPrediction
 from pipeline import executor, layout
 from pipeline.dataset import Dataset
@@ -31,7 +33,7 @@ from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text
 from pipeline.judge import judge, step_truth
 from pipeline.outputs import check_out_dir, folder_lock
-from pipeline.scoring import CameraSpec, decode, load_model, score_video
+from pipeline.scoring import CameraSpec, decode, load_model, score_video, steps_rel_sd
 from pipeline.sequences import drive_labels, true_defects
 
 #: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
@@ -152,18 +154,20 @@ def scored_tables(ds: Dataset, ids: list[str], out: Path,
 
 def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame,
                     scored: dict[str, pd.DataFrame], rules: EventRules, classes: tuple[str, ...],
-                    defects: tuple[str, ...], thresholds: tuple[float, ...] = CURVE_THRESHOLDS) -> list[dict]:
-    """The defect events at each of ``thresholds``: every drive's scored steps decoded again by
-    ``rules`` at that threshold (``redecoded``) and judged (``judge``; ``steps``, ``events``
-    and ``truth`` as ``scored_tables`` gives them). Per threshold: class-blind
-    event F1, precision and recall, bump and pothole F1, predicted events and false events
-    per smooth hour."""
+                    defects: tuple[str, ...], thresholds: tuple[float, ...] = CURVE_THRESHOLDS,
+                    rule: str = "threshold") -> list[dict]:
+    """The defect events at each of ``thresholds``, values of the event rule ``rule`` (the
+    threshold, or sd_gate): every drive's scored steps decoded again by ``rules`` with that
+    value (``redecoded``) and judged (``judge``; ``steps``, ``events`` and ``truth`` as
+    ``scored_tables`` gives them). Per value (keyed by ``rule``): class-blind event F1,
+    precision and recall, bump and pothole F1, predicted events and false events per smooth
+    hour."""
     rows = []
     for th in thresholds:
-        m = judge(steps, redecoded(scored, events, dataclasses.replace(rules, threshold=float(th)), classes, defects),
+        m = judge(steps, redecoded(scored, events, dataclasses.replace(rules, **{rule: float(th)}), classes, defects),
                   truth)
         ev = m["event"]
-        rows.append({"threshold": float(th), "event_f1": ev["defect"]["f1"], "precision": ev["defect"]["precision"],
+        rows.append({rule: float(th), "event_f1": ev["defect"]["f1"], "precision": ev["defect"]["precision"],
                      "recall": ev["defect"]["recall"], "bump_f1": ev["bump"]["f1"], "pothole_f1": ev["pothole"]["f1"],
                      "n_pred_events": m["n_pred_events"],
                      "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
@@ -174,13 +178,14 @@ def redecoded(scored: dict[str, pd.DataFrame], events: pd.DataFrame, rules: Even
               defects: tuple[str, ...]) -> pd.DataFrame:
     """The events of the scored drives (``scored``: drive id -> its steps.parquet) with their
     defects decoded again by ``rules`` through score's own ``decode`` from the steps' class
-    probabilities, severity, camera speed and usable flags; the reported rough stretches of
+    probabilities, severity, camera speed, usable flags and pitch uncertainty; the reported rough stretches of
     ``events`` kept."""
     found = []
     for did, s in scored.items():
         pred = StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
                               s.iri_m_km.to_numpy())
-        decoded, _ = decode(s.t.to_numpy(), pred, s.usable.to_numpy(), s.speed.to_numpy(), classes, defects, rules)
+        decoded, _ = decode(s.t.to_numpy(), pred, s.usable.to_numpy(), s.speed.to_numpy(), classes, defects, rules,
+                            steps_rel_sd(s))
         found.append(decoded[decoded.label.isin(defects)].assign(drive_id=did))
     return pd.concat([*found, events[events.label == "rough"]], ignore_index=True)
 
@@ -196,6 +201,9 @@ def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_d
               "overall": judge(steps, events, truth),
               "thresholds": threshold_curve(steps, events, truth, scored, card.rules, tuple(card.classes),
                                             tuple(card.defects), curve_at),
+              "sd_gates": threshold_curve(steps, events, truth, scored, card.rules, tuple(card.classes),
+                                          tuple(card.defects), tuple(sorted({*SD_GATES, card.rules.sd_gate})),
+                                          "sd_gate"),
               "slices": {}}
     rows = [flat_row("all", "all", len(ids), result["overall"])]
     for factor, values in slice_values(ds.drives[ds.drives.drive_id.isin(ids)]).items():
@@ -234,14 +242,16 @@ def print_slices(out: Path) -> None:
 
 def print_curve(out: Path) -> None:
     m = json.loads(layout.EVAL_METRICS.at(out).read_text())
-    chosen = m["rules"]["threshold"]
-    print(f"\n{'event threshold':>15} {'event F1':>8} {'precision':>9} {'recall':>6} {'bump':>5} {'pothole':>7} "
-          f"{'events':>6} {'false/h':>7}   (score --threshold; the model's own is marked *)")
-    for r in m["thresholds"]:
-        mark = "*" if abs(r["threshold"] - chosen) < 1e-9 else " "
-        print(f"{r['threshold']:>14.2f}{mark} {cell(r['event_f1'], '8.3f')} {cell(r['precision'], '9.2f')} "
-              f"{cell(r['recall'], '6.2f')} {cell(r['bump_f1'], '5.2f')} {cell(r['pothole_f1'], '7.2f')} "
-              f"{r['n_pred_events']:>6d} {cell(r['false_per_smooth_hour'], '7.1f')}")
+    for rule, key, title, flag in (("threshold", "thresholds", "event threshold", "--threshold"),
+                                   ("sd_gate", "sd_gates", "sd gate (0 none)", "--sd-gate")):
+        chosen = m["rules"][rule]
+        print(f"\n{title:>16} {'event F1':>8} {'precision':>9} {'recall':>6} {'bump':>5} {'pothole':>7} "
+              f"{'events':>6} {'false/h':>7}   (score {flag}; the model's own is marked *)")
+        for r in m[key]:
+            mark = "*" if abs(r[rule] - chosen) < 1e-9 else " "
+            print(f"{r[rule]:>15.2f}{mark} {cell(r['event_f1'], '8.3f')} {cell(r['precision'], '9.2f')} "
+                  f"{cell(r['recall'], '6.2f')} {cell(r['bump_f1'], '5.2f')} {cell(r['pothole_f1'], '7.2f')} "
+                  f"{r['n_pred_events']:>6d} {cell(r['false_per_smooth_hour'], '7.1f')}")
 
 
 def print_found(out: Path) -> None:

@@ -185,12 +185,13 @@ SCORE_ACCEL = Artifact("score_accel", "acceleration.parquet", "score_accel/2", _
     "t:f a_z:f a_z_px:f pitch_rate:f usable:b"))
 #: Per step (features.steps.STEP_HZ): the class probabilities, the label (a class, or unknown
 #: where the flow is unusable), the severity (cm) and IRI (m/km) heads, the camera's speed,
-#: and codec_limited: the video's H.264 quantizer there is at or above features.codec's limit,
-#: so a smooth label there is the model's reading of a video that hides small motion, not a
-#: measured smooth road (False where no quantizers were read: cameras and devices read live
-#: through OpenCV, codecs other than H.264).
-SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/2", _cols(
-    "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f codec_limited:b")
+#: the estimator's pitch-rate sd and the video's noise floor (its median sd; both rad/s, which
+#: the event rules' sd_gate compares), and codec_limited: the video's H.264 quantizer there
+#: is at or above features.codec's limit, so a smooth label there is the model's reading of a
+#: video that hides small motion, not a measured smooth road (False where no quantizers were
+#: read: cameras and devices read live through OpenCV, codecs other than H.264).
+SCORE_STEPS = Artifact("score_steps", "steps.parquet", "score_steps/3", _cols(
+    "t:f label:s confidence:f usable:b severity_cm:f iri_m_km:f speed:f pitch_sd:f noise_floor:f codec_limited:b")
     + tuple((f"p_{c}", "f") for c in CLASSES))
 #: Bumps and potholes (t_s: front-axle crossing; severity_cm: height or depth) and rough
 #: stretches (iri_m_km, length_m), one row each, by start time.

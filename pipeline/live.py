@@ -5,9 +5,11 @@ MotionStream``, the estimator the model's card names), on a constant clock of th
 frame rate: a dropped frame leaves its tick empty and is bridged as in a file
 (``features.timing``). Every ``decide_every_s`` of stream the last ``window_s`` are turned
 into steps and run through the network, and the events are decoded exactly as a file's
-are (``pipeline.scoring.decode``). A bump or pothole is decided once ``lag_s`` of stream has
-followed its front-axle crossing (the network has seen both axles by then), rough road once
-its run has ended or, while it goes on, in pieces of a few seconds; each is printed once.
+are (``pipeline.scoring.decode``), save that the rules' sd_gate compares the pitch sd with
+the window's own noise floor (its median), not the whole video's. A bump or pothole is
+decided once ``lag_s`` of stream has followed its front-axle crossing (the network has seen
+both axles by then), rough road once its run has ended or, while it goes on, in pieces of a
+few seconds; each is printed once.
 The network is non-causal, so near "now" it sees less of the future than in a file: the
 live events are those of a file scored with a ``lag_s`` horizon, and ``bench/bench_live.py``
 measures what that costs.
@@ -37,7 +39,7 @@ from features.steps import MIN_USABLE, STEP_HZ, camera_steps
 from features.timing import MAX_BRIDGE, FrameClock
 from models.events import EventRules, known_speed
 from pipeline import layout
-from pipeline.scoring import MIN_SCORE_S, rules_speed
+from pipeline.scoring import MIN_SCORE_S, rules_speed, steps_rel_sd
 
 #: s: a frame time this far from the last one is a jump of the stream's clock, not a gap.
 MAX_JUMP_S = 10.0
@@ -100,8 +102,9 @@ class Growing:
 class LiveDetector:
     """Frames in (``push``), decided events out; ``finish`` decides what is pending.
 
-    ``predict(steps) -> StepPrediction`` runs the network; ``decode(t, pred, usable, speed)
-    -> (events, labels)`` turns its output into events; ``accelerate(motion) -> acc`` is the
+    ``predict(steps) -> StepPrediction`` runs the network; ``decode(t, pred, usable, speed,
+    rel_sd) -> (events, labels)`` turns its output into events (rel_sd: the window's
+    models.events.relative_sd, for the rules' sd_gate); ``accelerate(motion) -> acc`` is the
     score's acceleration with its usable mask; ``rough`` is the column of p_rough in the
     network's class probabilities. ``rule_speed(t) -> m/s`` (a GPS receiver's own speed at
     stream times t, NaN where it has none) replaces the camera's speed in the event rules, as
@@ -195,7 +198,7 @@ class LiveDetector:
         usable = steps.usable.to_numpy() >= MIN_USABLE
         pred = self.predict(steps)
         speed = rules_speed(steps.speed.to_numpy(), None if self.rule_speed is None else self.rule_speed(t))
-        events, _ = self.decode(t, pred, usable, speed)
+        events, _ = self.decode(t, pred, usable, speed, steps_rel_sd(steps))
         horizon = math.inf if final else self.now_s - self.cfg.lag_s
         earliest = t_off + self.cfg.edge_s if t_off > 0 else -math.inf
         rough = self._new_rough(events, earliest, horizon, t, pred, usable, speed, final)

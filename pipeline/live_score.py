@@ -42,6 +42,7 @@ from pipeline.scoring import (
     MIN_SCORE_S,
     GpsInput,
     LoadedModel,
+    chosen_rules,
     codec_limited_share,
     decode,
     detect,
@@ -59,7 +60,8 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
                threshold: float | None = None, camera_options: CameraOptions | None = None,
                gps: GpsInput | None = None, force: bool = False, cfg: LiveConfig | None = None,
                emit: Callable[[str], None] = print, stop: threading.Event | None = None,
-               stall_s: float = READ_TIMEOUT_S, runtime: str = "torch", gps_live: str | None = None) -> dict:
+               stall_s: float = READ_TIMEOUT_S, runtime: str = "torch", gps_live: str | None = None,
+               sd_gate: float | None = None) -> dict:
     """Score the source ``spec`` live into ``out`` (see the module docstring) with the model
     of ``model_dir`` (None: the bundled one) run by ``runtime``; ``emit`` gets each event's
     JSON line as it is decided, ``stop`` ends the run when set. Events get positions from
@@ -68,7 +70,7 @@ def score_live(spec: str, model_dir: Path | None, out: Path, *, fps: float | Non
     out, cfg = Path(out), cfg or LiveConfig()
     model = load_model(model_dir, runtime)
     card = model.card
-    rules = card.rules if threshold is None else dataclasses.replace(card.rules, threshold=threshold)
+    rules = chosen_rules(card.rules, threshold, sd_gate)
     if gps is not None and gps_live is not None:
         raise InputError("--gps-live: give a track file (--gps) or a live NMEA source (--gps-live), not both")
     track = read_track(gps.path) if gps is not None else None
@@ -132,8 +134,8 @@ def _run(source: LiveSource, model: LoadedModel, choice, rules, cfg: LiveConfig,
     fit, paper = get_method(card.method).make()
     stream = MotionStream(fps, pinhole, mount, card.motion, fit, paper)
 
-    def decode_events(t, pred, usable, speed):
-        return decode(t, pred, usable, speed, card.classes, card.defects, rules)
+    def decode_events(t, pred, usable, speed, rel_sd=None):
+        return decode(t, pred, usable, speed, card.classes, card.defects, rules, rel_sd)
 
     def accelerate(motion):
         return motion_acceleration(motion, fps, mount, pinhole.fy, card)[0]
@@ -230,7 +232,8 @@ def _print_line(line: str, stop: threading.Event) -> None:
         stop.set()
 
 
-def run_live(args, opts: CameraOptions, threshold: float | None, offset: float, quiet: bool) -> int:
+def run_live(args, opts: CameraOptions, threshold: float | None, offset: float, quiet: bool,
+             sd_gate: float | None = None) -> int:
     """The CLI side: one source, stdout for the events, SIGINT / SIGTERM for a clean stop."""
     if args.video:
         raise InputError("--live: give the source after --live and no video arguments")
@@ -251,7 +254,7 @@ def run_live(args, opts: CameraOptions, threshold: float | None, offset: float, 
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         record = score_live(args.live, args.model, args.out, fps=args.fps, realtime=args.realtime,
-                            threshold=threshold, camera_options=opts,
+                            threshold=threshold, sd_gate=sd_gate, camera_options=opts,
                             gps=GpsInput(args.gps, offset) if args.gps else None, force=args.force, cfg=cfg,
                             emit=functools.partial(_print_line, stop=stop), stop=stop, runtime=args.runtime,
                             gps_live=args.gps_live)

@@ -30,6 +30,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, help="frame rate (Hz) if the container's is missing or wrong")
     p.add_argument("--threshold", type=float,
                    help="least peak probability (0.01-1) of a bump or pothole event (default: the model card's)")
+    p.add_argument("--sd-gate", type=float,
+                   help="drop a bump or pothole where the estimator's pitch-rate sd reaches this many times the "
+                   "video's own (its median): 0 (no gate) or at least 1 (default: the model card's)")
     p.add_argument("--gps", type=Path, help="GPS track (GPX, NMEA or CSV t,lat,lon[,speed]); with several videos, "
                    "a folder of tracks named as the videos (default: a track beside each video)")
     p.add_argument("--gps-offset", type=float, default=0.0,
@@ -62,16 +65,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     quiet = getattr(args, "quiet", False)
     threshold = None if args.threshold is None else check_float("--threshold", args.threshold, 0.01, 1.0)
+    sd_gate = None if args.sd_gate is None else check_float("--sd-gate", args.sd_gate, 0.0, 100.0)
+    if sd_gate is not None and 0 < sd_gate < 1:
+        raise InputError(f"--sd-gate: {sd_gate:g}; give 0 (no gate) or at least 1: the noise floor is the video's "
+                         "median sd, so a gate under 1 drops most events")
     offset = check_float("--gps-offset", args.gps_offset, -86400.0, 86400.0)
     if args.fps is not None and not FPS_RANGE[0] <= args.fps <= FPS_RANGE[1]:  # NaN fails too
         raise InputError(f"--fps: {args.fps:g} Hz; give a rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] Hz")
     opts = CameraOptions(args.fov, args.k1, args.lens, args.camera_height, args.tilt, args.k2, args.roll).check()
     kwargs = {"model_dir": args.model, "fps": args.fps, "force": args.force, "threshold": threshold,
-              "camera_options": opts, "runtime": args.runtime}
+              "sd_gate": sd_gate, "camera_options": opts, "runtime": args.runtime}
     if args.live is not None:
         from pipeline.live_score import run_live
 
-        return run_live(args, opts, threshold, offset, quiet)
+        return run_live(args, opts, threshold, offset, quiet, sd_gate)
     for flag, value in (("--realtime", args.realtime), ("--lag", args.lag), ("--gps-live", args.gps_live)):
         if value is not None and value is not False:
             raise InputError(f"{flag}: only with --live")

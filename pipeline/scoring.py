@@ -33,7 +33,7 @@ from features.quality import mask_unusable, quality_summary
 from features.steps import FRONT_HALF_S, MIN_USABLE, STEP_HZ, camera_steps, step_times, to_steps
 from features.timing import MAX_BRIDGE
 from features.video import VideoError, VideoInfo, focal_length_35mm, probe
-from models.events import EventRules, defect_events, rough_stretches
+from models.events import EventRules, defect_events, relative_sd, rough_stretches
 from models.prediction import StepPrediction
 from pipeline import layout
 from pipeline.camera_setup import (
@@ -212,7 +212,8 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     finite; the network reads the camera's, as it was trained, and so does the steps'
     ``speed``. ``quantizers`` (the video's, features.codec) mark the steps the codec left
     too coarse to measure (``codec_limited``; none without them); labels and events are the
-    model's reading there all the same."""
+    model's reading there all the same. Each step keeps the estimator's pitch-rate sd and the
+    video's noise floor (rad/s), which the rules' sd_gate reads."""
     card = model.card
     rules = rules or card.rules
     steps = camera_steps(acc, motion, duration_s, fps)
@@ -224,11 +225,13 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     t, speed = steps.t.to_numpy(), steps.speed.to_numpy()
     if rule_speed is not None and len(rule_speed) != len(t):
         raise ValueError(f"rule_speed has {len(rule_speed)} steps, the video {len(t)}")
-    events, labels = decode(t, pred, usable, rules_speed(speed, rule_speed), card.classes, card.defects, rules)
+    events, labels = decode(t, pred, usable, rules_speed(speed, rule_speed), card.classes, card.defects, rules,
+                            steps_rel_sd(steps))
     out = pd.DataFrame({"t": t, "label": labels,
                         "confidence": np.where(usable, pred.probs.max(axis=1), np.nan), "usable": usable,
                         "severity_cm": np.where(usable, pred.severity_cm, np.nan),
                         "iri_m_km": np.where(usable, pred.iri_m_km, np.nan), "speed": speed,
+                        "pitch_sd": steps.pitch_sd.to_numpy(), "noise_floor": steps.noise_floor.to_numpy(),
                         "codec_limited": (quantizers.coarse_at(t) if quantizers is not None
                                           else np.zeros(len(t), bool))})
     for i, c in enumerate(card.classes):
@@ -236,12 +239,25 @@ def detect(model: LoadedModel, acc: pd.DataFrame, motion: pd.DataFrame, fps: flo
     return out, events
 
 
+def steps_rel_sd(steps: pd.DataFrame) -> np.ndarray | None:
+    """A step table's relative pitch uncertainty for the rules' sd_gate (models.events.relative_sd
+    of its ``pitch_sd`` over its ``noise_floor``), or None where it carries none: the IMU's
+    steps, or steps built without the estimator's uncertainty (they are gated by nothing)."""
+    if "pitch_sd" not in steps:
+        return None
+    return relative_sd(steps.pitch_sd.to_numpy(), steps.noise_floor.to_numpy())
+
+
 def decode(t: np.ndarray, pred: StepPrediction, usable: np.ndarray, speed: np.ndarray, classes: tuple[str, ...],
-           defects: tuple[str, ...], rules: EventRules) -> tuple[pd.DataFrame, np.ndarray]:
+           defects: tuple[str, ...], rules: EventRules,
+           rel_sd: np.ndarray | None = None) -> tuple[pd.DataFrame, np.ndarray]:
     """(events, step labels) of one video's per-step outputs: its defect events and rough
     stretches as one table (event_table), and the label each step gets from them
-    (event_labels). Score and train's judging both decode through here."""
-    events = event_table(defect_events(t, pred.probs, classes, pred.severity_cm, speed, usable, rules, defects),
+    (event_labels). ``rel_sd``: the camera's relative pitch uncertainty per step
+    (models.events.relative_sd) for the rules' sd_gate; None (the IMU's) gates nothing.
+    Score and train's judging both decode through here."""
+    events = event_table(defect_events(t, pred.probs, classes, pred.severity_cm, speed, usable, rules, defects,
+                                       rel_sd),
                          rough_stretches(t, pred.probs, classes, pred.iri_m_km, speed, usable, rules))
     return events, event_labels(t, usable, events)
 
@@ -277,12 +293,20 @@ class GpsInput:
     offset_s: float = 0.0
 
 
+def chosen_rules(rules: EventRules, threshold: float | None = None, sd_gate: float | None = None) -> EventRules:
+    """A card's event rules with the user's threshold and sd_gate where given (score's
+    --threshold and --sd-gate)."""
+    given = {k: float(v) for k, v in (("threshold", threshold), ("sd_gate", sd_gate)) if v is not None}
+    return dataclasses.replace(rules, **given)
+
+
 def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | None = None, progress: bool = True,
                 force: bool = False, camera: CameraSpec | None = None, threshold: float | None = None,
                 camera_options: CameraOptions | None = None, gps: GpsInput | None = None,
-                runtime: str = "torch") -> dict:
+                runtime: str = "torch", sd_gate: float | None = None) -> dict:
     """Score ``video`` into ``out`` with the model of ``model_dir`` (None: the bundled one);
-    ``threshold`` replaces the card's least defect probability for an event. The camera is
+    ``threshold`` replaces the card's least defect probability for an event, ``sd_gate`` its
+    gate on the estimator's pitch uncertainty (0: none). The camera is
     ``camera`` if known exactly, else ``camera_options`` completed from the card (and its
     height from GPS speed when ``gps`` is given and no height is). With ``gps`` the events
     get positions and the GeoJSON files and map are written too. A truncated video is scored
@@ -291,7 +315,7 @@ def score_video(video: Path, model_dir: Path | None, out: Path, fps: float | Non
     exported net of ``model_dir`` (a .onnx file or a folder holding model.onnx) without torch."""
     video, out = Path(video), Path(out)
     model = load_model(model_dir, runtime)
-    rules = model.card.rules if threshold is None else dataclasses.replace(model.card.rules, threshold=threshold)
+    rules = chosen_rules(model.card.rules, threshold, sd_gate)
     info = probe(video, fps)
     _check_length(video, info)
     if camera is not None:

@@ -3,7 +3,8 @@
 Reads every drive's cached motion and acceleration (``DATA/features/<method>/``, checked
 through ``windows.parquet``'s metadata) as labeled step sequences (pipeline.sequences);
 trains on the train split, keeping the epochs that score best on val; picks the event
-threshold on val; judges the test split (pipeline.judge). Writes ``MODEL/model.pt``
+threshold, then the camera's gate on its own pitch uncertainty (EventRules.sd_gate), on
+val; judges the test split (pipeline.judge). Writes ``MODEL/model.pt``
 (camera), ``imu_model.pt`` (the same network on the IMU, as the reference),
 ``metrics.json``, ``confusion.png`` and ``config.json``.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 
@@ -26,7 +28,7 @@ from features.quality import QualityConfig
 from features.steps import CAMERA_CHANNELS, IMU_CHANNELS, MIN_USABLE, STEP_HZ, STEP_SCHEMA_VERSION
 from features.windows import WindowConfig
 from models import checkpoint
-from models.events import EventRules
+from models.events import SD_GATES, EventRules
 from models.metrics import f1_standard_error
 from models.train import StepPrediction, TrainConfig, train
 from pipeline import layout
@@ -36,7 +38,7 @@ from pipeline.dataset import Dataset
 from pipeline.io import InputError, atomic_write_bytes, atomic_write_text, file_sha256, parquet_metadata, save_png
 from pipeline.judge import EVENT_TOLERANCE_S, event_counts, judge, step_truth
 from pipeline.outputs import ResultSet
-from pipeline.scoring import decode
+from pipeline.scoring import decode, steps_rel_sd
 from pipeline.sequences import drive_sequence, true_defects
 
 CLASSES, DEFECTS = layout.CLASSES, layout.DEFECTS
@@ -99,7 +101,8 @@ def predict_events(predict, seqs: list[pd.DataFrame], rules: EventRules,
         p = preds[k] if preds is not None else predict(seq)
         t = seq.t.to_numpy()
         usable = seq.usable.to_numpy() >= MIN_USABLE if "usable" in seq else np.ones(len(seq), bool)
-        table, labels = decode(t, p, usable, seq.speed.to_numpy(), layout.CLASSES, layout.DEFECTS, rules)
+        table, labels = decode(t, p, usable, seq.speed.to_numpy(), layout.CLASSES, layout.DEFECTS, rules,
+                               steps_rel_sd(seq))
         steps.append(step_truth(seq).assign(drive_id=seq.drive_id.iloc[0], pred=labels,
                                             iri_m_km=np.where(usable, p.iri_m_km, np.nan)))
         events.append(table.assign(drive_id=seq.drive_id.iloc[0]))
@@ -113,24 +116,35 @@ def val_figure(res: dict) -> float:
 
 
 def choose_threshold(predict, seqs: list[pd.DataFrame], truth: pd.DataFrame,
-                     rules: EventRules | None = None) -> tuple[EventRules, list[dict], float]:
+                     rules: EventRules | None = None,
+                     preds: list[StepPrediction] | None = None) -> tuple[EventRules, list[dict], float]:
     """The rules (default: EventRules()) with the threshold ``pick_threshold`` takes on
     ``seqs``; what each of THRESHOLDS scored there (threshold, event_f1,
     false_per_smooth_hour), so a model's metrics show how close the choice was; and the
-    bootstrap standard error over drives of the best threshold's class-blind event F1."""
+    bootstrap standard error over drives of the best threshold's class-blind event F1.
+    ``preds``: ``predict`` of each sequence, if the caller has them."""
     rules = rules or EventRules()
     if not seqs:
         return rules, [], 0.0
-    preds = [predict(s) for s in seqs]
-    tried, events = [], {}
-    for th in THRESHOLDS:
-        steps, events[th] = predict_events(None, seqs, dataclasses.replace(rules, threshold=th), preds)
-        m = judge(steps, events[th], truth)
-        tried.append({"threshold": th, "event_f1": m["event"]["defect"]["f1"],
-                      "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
+    preds = preds if preds is not None else [predict(s) for s in seqs]
+    tried, events = val_tries(preds, seqs, truth, rules, "threshold", THRESHOLDS)
     top = max(tried, key=lambda t: t["event_f1"])["threshold"]
     se = f1_standard_error(event_counts(events[top], truth, [s.drive_id.iloc[0] for s in seqs]))
     return dataclasses.replace(rules, threshold=pick_threshold(tried, se)), tried, se
+
+
+def val_tries(preds: list[StepPrediction], seqs: list[pd.DataFrame], truth: pd.DataFrame, rules: EventRules,
+              rule: str, values: tuple[float, ...]) -> tuple[list[dict], dict]:
+    """(tried, events): ``rules`` with the event rule ``rule`` at each of ``values``, judged on
+    ``seqs`` (their predictions ``preds``): per value {rule, event_f1, false_per_smooth_hour},
+    and the events it reported, keyed by the value."""
+    tried, events = [], {}
+    for v in values:
+        steps, events[v] = predict_events(None, seqs, dataclasses.replace(rules, **{rule: v}), preds)
+        m = judge(steps, events[v], truth)
+        tried.append({rule: v, "event_f1": m["event"]["defect"]["f1"],
+                      "false_per_smooth_hour": m["false_events_per_smooth_hour"]})
+    return tried, events
 
 
 def pick_threshold(tried: list[dict], se: float) -> float:
@@ -140,6 +154,31 @@ def pick_threshold(tried: list[dict], se: float) -> float:
     margin, not a paired test: two thresholds on the same drives differ by less noise."""
     top = max(t["event_f1"] for t in tried)
     return max(t["threshold"] for t in tried if t["event_f1"] >= top - se - 1e-9)
+
+
+def choose_gate(preds: list[StepPrediction], seqs: list[pd.DataFrame], truth: pd.DataFrame, rules: EventRules,
+                se: float) -> tuple[EventRules, list[dict]]:
+    """``rules`` with the sd_gate ``pick_gate`` takes on ``seqs`` (with their predictions
+    ``preds``) within ``se`` of the best event F1, and what each of SD_GATES scored there
+    (sd_gate, event_f1, false_per_smooth_hour); unchanged, with nothing tried, where the
+    sequences carry no pitch uncertainty (the IMU's)."""
+    if not seqs or any("pitch_sd" not in s for s in seqs):
+        return rules, []
+    tried, _ = val_tries(preds, seqs, truth, rules, "sd_gate", SD_GATES)
+    return dataclasses.replace(rules, sd_gate=pick_gate(tried, se)), tried
+
+
+def pick_gate(tried: list[dict], se: float) -> float:
+    """Of the gates whose val event F1 is within ``se`` of the best, the one that reports the
+    fewest false events per smooth hour; of equals, the loosest (0, no gate, loosest of all)."""
+    top = max(t["event_f1"] for t in tried)
+    near = [t for t in tried if t["event_f1"] >= top - se - 1e-9]
+
+    def key(t):
+        false = t["false_per_smooth_hour"]
+        return (math.inf if false is None else false, -(t["sd_gate"] or math.inf))
+
+    return min(near, key=key)["sd_gate"]
 
 
 def confusion_figure(path: Path, results: dict[str, dict]) -> None:
@@ -200,8 +239,10 @@ def train_stage(root: Path, out: Path, method: str = DEFAULT_METHOD, cfg: TrainC
     ds = Dataset.open(root)
     wt = load_windows(ds, method)
     recipe = recipe or {"dataset": ds.info.identity}
+    # the grids the rules are chosen from on val: a model chosen from others is not this result
     identity = json.dumps({"windows": file_sha256(wt.path), "train": to_dict(cfg), "imu": with_imu,
-                           "recipe": recipe, "version": layout.package_version()}, sort_keys=True)
+                           "recipe": recipe, "version": layout.package_version(),
+                           "choices": {"thresholds": THRESHOLDS, "sd_gates": SD_GATES}}, sort_keys=True)
     names = OUTPUTS if with_imu else tuple(n for n in OUTPUTS if n != Path(layout.IMU_MODEL.path).name)
     with ResultSet(out, names, identity, force) as rs:
         if rs.complete:
@@ -232,12 +273,14 @@ def _train_into(rs: ResultSet, ds: Dataset, wt: WindowTable, method: str, cfg: T
             trained = train(seqs["train"], seqs["val"], list(channels), [c for c, log in channels.items() if log],
                             CLASSES, cfg, progress=bar.update, val_score=val_score,
                             jitter_channels=[c for c in SIGNALS if c in channels])
-        rules, tried, f1_se = choose_threshold(trained.predict, val, val_truth)
+        preds = [trained.predict(s) for s in val]
+        rules, tried, f1_se = choose_threshold(trained.predict, val, val_truth, preds=preds)
+        rules, gates = choose_gate(preds, val, val_truth, rules, f1_se)
         res = judge(*predict_events(trained.predict, seqs[evaluated], rules), truth[evaluated])
         n_train = int(sum(len(s) for s in seqs["train"]))
         res |= {"best_epoch": trained.best_epoch, "epochs_run": len(trained.history),
                 "train_s": time.perf_counter() - t0, "rules": dataclasses.asdict(rules), "val_thresholds": tried,
-                "val_f1_se": f1_se,
+                "val_sd_gates": gates, "val_f1_se": f1_se,
                 "history": trained.history}
         results[kind] = res
         card = make_card(ds, wt, method, kind, rules, n_train, recipe)

@@ -101,6 +101,9 @@ def test_the_card_states_the_models_own_false_alarm_rate():
 
     (line,) = false_alarm_limit({"camera": {"false_events_per_smooth_hour": 57.6}})
     assert "the camera model reports 58 bumps or potholes per hour of smooth road" in line
+    assert "(sd gate 0)" in line  # a card from before the gate: none
+    (gated,) = false_alarm_limit({"camera": {"false_events_per_smooth_hour": 12.0, "rules": {"sd_gate": 4.0}}})
+    assert "reports 12 bumps" in gated and "sd reaches 4 times the video's median" in gated
     assert false_alarm_limit({"camera": {"false_events_per_smooth_hour": None}}) == []  # no smooth road judged
 
 

@@ -106,6 +106,33 @@ def test_the_threshold_curve_decodes_the_scored_steps_again_at_each_threshold():
     assert again == rows
 
 
+def test_the_gate_curve_reads_the_scored_pitch_uncertainty():
+    """10 s of road, one true bump at 2.0 s and a false peak at 6.0 s on smooth road, where the
+    scored pitch sd is 5 times the video's floor. Gate 0 keeps both events, 4 drops the false
+    one, 6 keeps it; steps scored without the uncertainty (no pitch_sd) are gated by none."""
+    from models.events import EventRules
+
+    n = 200
+    t = (np.arange(n) + 0.5) / STEP_HZ
+    p_bump = 0.95 * np.exp(-0.5 * ((t - 2.0) / 0.1) ** 2) + 0.8 * np.exp(-0.5 * ((t - 6.0) / 0.1) ** 2)
+    floor = 0.004  # rad/s
+    base = pd.DataFrame({"t": t, "usable": True, "severity_cm": 6.0, "iri_m_km": 2.0, "speed": 15.0,
+                         "p_smooth": 1 - p_bump, "p_rough": 0.0, "p_bump": p_bump, "p_pothole": 0.0})
+    scored = {"d": base.assign(pitch_sd=np.where(np.abs(t - 6.05) < 0.03, 5 * floor, floor), noise_floor=floor)}
+    true = np.array(["smooth"] * n, dtype=object)
+    true[(t > 1.85) & (t < 2.15)] = "bump"
+    steps = steps_of(true, true.copy())
+    truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.0], "severity_cm": [6.0]})
+    reported = events_of([(np.nan, 9.0, 9.8, "rough", 0.8, np.nan, 3.0, 10.0)])  # kept as reported
+    classes, defects = ("smooth", "rough", "bump", "pothole"), ("bump", "pothole")
+    rows = threshold_curve(steps, reported, truth, scored, EventRules(), classes, defects, (0.0, 4.0, 6.0), "sd_gate")
+    assert [r["sd_gate"] for r in rows] == [0.0, 4.0, 6.0]
+    assert [r["n_pred_events"] for r in rows] == [2, 1, 2] and [r["precision"] for r in rows] == [0.5, 1.0, 0.5]
+    assert rows[1]["false_per_smooth_hour"] == 0.0 and rows[0]["false_per_smooth_hour"] > 0
+    bare = threshold_curve(steps, reported, truth, {"d": base}, EventRules(), classes, defects, (0.0, 4.0), "sd_gate")
+    assert [r["n_pred_events"] for r in bare] == [2, 2]
+
+
 def test_class_blind_events_forgive_the_wrong_class():
     s = steps_of(["smooth"] * 40 + ["bump"] * 7, ["smooth"] * 40 + ["pothole"] * 7)
     truth = pd.DataFrame({"drive_id": ["d"], "label": ["bump"], "t_front": [2.2], "severity_cm": [6.0]})
@@ -128,11 +155,12 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     assert main(["evaluate", str(featured_tiny), "--model", str(model), "--split", "all", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "metrics.json" in printed
-    curve = printed.split("event threshold", 1)[1].splitlines()[1:]
-    rows = [line for line in curve if re.match(r"^ +\d\.\d\d[* ] ", line)]
-    assert len(rows) == len(json.loads(layout.EVAL_METRICS.at(out).read_text())["thresholds"])
-    assert sum(line.split()[0].endswith("*") for line in rows) == 1  # the model's own threshold
     m = json.loads(layout.EVAL_METRICS.at(out).read_text())
+    thresholds, gates = printed.split("event threshold", 1)[1].split("sd gate (0 none)", 1)
+    for table, key in ((thresholds, "thresholds"), (gates, "sd_gates")):
+        rows = [line for line in table.splitlines()[1:] if re.match(r"^ +\d\.\d\d[* ] ", line)]
+        assert len(rows) == len(m[key])
+        assert sum(line.split()[0].endswith("*") for line in rows) == 1  # the model's own value
     assert m["schema"] == layout.EVAL_METRICS.schema and m["n_drives"] == 3
     assert {"speed_mps", "vehicle", "fps", "size"} <= set(m["slices"])
     slices = pd.read_csv(layout.EVAL_SLICES.at(out))
@@ -148,6 +176,12 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     assert own[0]["false_per_smooth_hour"] == m["overall"]["false_events_per_smooth_hour"]
     counts = [r["n_pred_events"] for r in m["thresholds"]]
     assert counts == sorted(counts, reverse=True) and len(counts) >= 7
+    # So is the gate curve at the model's own gate; a tighter gate never reports more events.
+    own = [r for r in m["sd_gates"] if r["sd_gate"] == m["rules"]["sd_gate"]]
+    assert len(own) == 1 and own[0]["n_pred_events"] == m["overall"]["n_pred_events"]
+    assert own[0]["event_f1"] == m["overall"]["event"]["defect"]["f1"]
+    gated = [r["n_pred_events"] for r in m["sd_gates"] if r["sd_gate"] > 0]
+    assert gated == sorted(gated) and gated[-1] <= m["sd_gates"][0]["n_pred_events"]
     # bench_event_time decodes the scored steps again: at the card's own rules, evaluate's figures.
     again = load_bench("bench_event_time").measure(featured_tiny, out, (m["rules"]["peak_level"],))[0]
     assert m["overall"]["n_pred_events"] > 0 and again["event_f1"] == m["overall"]["event"]["defect"]["f1"]

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from models.events import EventRules, defect_events, rough_stretches, unknown_spans
+from models.events import EventRules, defect_events, relative_sd, rough_stretches, unknown_spans
 from models.metrics import event_metrics, iri_metrics, match_events, severity_figures
 
 CLASSES = ("smooth", "rough", "bump", "pothole")
@@ -28,9 +28,10 @@ def gauss(t, t0, height, sigma=0.1):
     return height * np.exp(-0.5 * ((t - t0) / sigma) ** 2)
 
 
-def events(t, speed=14.0, usable=None, severity=None, rules=None, **traces):
+def events(t, speed=14.0, usable=None, severity=None, rules=None, rel_sd=None, **traces):
     return defect_events(t, probs_from(t, **traces), CLASSES, severity, np.full(t.size, speed),
-                         np.ones(t.size, bool) if usable is None else usable, rules or EventRules())
+                         np.ones(t.size, bool) if usable is None else usable, rules or EventRules(),
+                         rel_sd=rel_sd)
 
 
 # --- defect events ---
@@ -127,6 +128,38 @@ def test_unusable_steps_suppress_events_and_are_reported_as_unknown():
     assert len(spans) == 1
     assert spans.start_s.iloc[0] == pytest.approx(3.475) and spans.end_s.iloc[0] == pytest.approx(4.975)
     assert unknown_spans(t, usable, min_s=2.0).empty
+
+
+def test_the_sd_gate_drops_a_peak_where_the_pitch_was_uncertain_and_keeps_its_echo_silent():
+    """Two bumps at 14 m/s, 3.0 s and 6.0 s, each with its rear-axle echo 0.2 s later. The
+    estimator's pitch sd is 5x the video's floor at 6.1 s (within sd_gate_half_s 0.3 s of the
+    second), 2x elsewhere. A gate of 4 drops the second event but not the first; its echo is
+    not promoted to an event. A gate of 6, no gate, or no uncertainty keep both."""
+    t = grid(10.0)
+    trace = sum(gauss(t, t0, 0.9) + gauss(t, t0 + 2.8 / 14.0, 0.6) for t0 in (3.0, 6.0))
+    floor = 0.01  # rad/s
+    pitch_sd = np.where(np.abs(t - 6.1) < 0.01, 5 * floor, 2 * floor)
+    rel = relative_sd(pitch_sd, floor)
+    assert rel.max() == pytest.approx(5.0) and np.median(rel) == pytest.approx(2.0)
+    both = events(t, bump=trace, rel_sd=rel, rules=EventRules(sd_gate=0.0))
+    assert both.t_s.tolist() == pytest.approx([3.0, 6.0], abs=DT)
+    gated = events(t, bump=trace, rel_sd=rel, rules=EventRules(sd_gate=4.0))
+    assert gated.t_s.tolist() == pytest.approx([3.0], abs=DT)
+    assert len(events(t, bump=trace, rel_sd=rel, rules=EventRules(sd_gate=6.0))) == 2
+    assert len(events(t, bump=trace, rules=EventRules(sd_gate=4.0))) == 2  # no rel_sd (the IMU's): no gate
+    # the spike 0.4 s from the peak is outside a 0.3 s gate window, inside a 0.45 s one
+    far = relative_sd(np.where(np.abs(t - 6.4) < 0.01, 5 * floor, 2 * floor), floor)
+    assert len(events(t, bump=trace, rel_sd=far, rules=EventRules(sd_gate=4.0))) == 2
+    assert len(events(t, bump=trace, rel_sd=far, rules=EventRules(sd_gate=4.0, sd_gate_half_s=0.45))) == 1
+    # an unusable step's sd is not read: its flow is unknown, the event's own steps decide
+    unusable = np.abs(t - 6.1) < 0.01
+    kept = events(t, bump=trace, rel_sd=rel, usable=~unusable, rules=EventRules(sd_gate=4.0))
+    assert kept.t_s.tolist() == pytest.approx([3.0, 6.0], abs=DT)
+
+
+def test_relative_sd_is_nan_without_a_positive_floor():
+    rel = relative_sd(np.array([0.02, 0.02, np.nan, 0.02]), np.array([0.01, 0.0, 0.01, np.nan]))
+    assert rel[0] == pytest.approx(2.0) and np.isnan(rel[1:]).all()
 
 
 def test_bad_shapes_raise():
@@ -354,6 +387,32 @@ def test_choose_threshold_takes_the_standard_error_at_the_best_threshold(monkeyp
     assert se == 0.037 and rules.threshold == 0.6  # 0.62 is within 0.037 of 0.65, 0.56 is not
     assert [t["threshold"] for t in tried] == list(train_stage.THRESHOLDS)
     assert tried[0]["false_per_smooth_hour"] == pytest.approx(70.0)
+
+@pytest.mark.parametrize(("f1", "false", "se", "chosen"), [
+    # gates 0 (none), 3, 4, 5, 6, 8: the tightest within one SE of the best F1 reports fewest
+    ((0.70, 0.62, 0.68, 0.69, 0.70, 0.70), (40, 10, 15, 20, 30, 35), 0.03, 4.0),
+    ((0.70, 0.62, 0.68, 0.69, 0.70, 0.70), (40, 10, 15, 20, 30, 35), 0.10, 3.0),
+    ((0.70, 0.62, 0.68, 0.69, 0.70, 0.70), (40, 10, 15, 20, 30, 35), 0.00, 6.0),
+    ((0.70, 0.70, 0.70, 0.70, 0.70, 0.70), (20, 20, 20, 20, 20, 20), 0.00, 0.0),  # no gain: no gate
+    ((0.70, 0.70, 0.70, 0.70, 0.70, 0.70), (20, 10, 10, 10, 20, 20), 0.00, 5.0),  # of equals the loosest
+])
+def test_the_val_gate_reports_fewest_false_events_within_one_standard_error(f1, false, se, chosen):
+    from models.events import SD_GATES
+    from pipeline import train as train_stage
+
+    tried = [{"sd_gate": g, "event_f1": f, "false_per_smooth_hour": n} for g, f, n in zip(SD_GATES, f1, false,
+                                                                                          strict=True)]
+    assert train_stage.pick_gate(tried, se) == chosen
+
+
+def test_choose_gate_leaves_a_model_without_pitch_uncertainty_ungated():
+    """The IMU's sequences carry no pitch sd: nothing is tried, the rules stay as they were."""
+    from pipeline import train as train_stage
+
+    rules = EventRules(threshold=0.7)
+    seqs = [pd.DataFrame({"drive_id": ["d1"], "t": [0.025], "speed": [10.0]})]
+    assert train_stage.choose_gate([None], seqs, pd.DataFrame(), rules, 0.05) == (rules, [])
+
 
 def test_the_f1_standard_error_over_drives_is_the_delta_method_figure():
     """40 drives with one true defect each, half found and none false: F1 = 2R / (1 + R) at

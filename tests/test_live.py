@@ -462,7 +462,7 @@ def scripted_detector(net, fps: float, cfg: LiveConfig | None = None, speed: flo
                              "usable": True, "a_z_px": np.nan})
 
     return LiveDetector(_StillStream(fps), fps, MotionConfig(), net,
-                        lambda t, p, u, v: decode(t, p, u, v, layout.CLASSES, layout.DEFECTS, rules), accelerate,
+                        lambda t, p, u, v, r: decode(t, p, u, v, layout.CLASSES, layout.DEFECTS, rules, r), accelerate,
                         rules, cfg or LiveConfig(), rule_speed=rule_speed)
 
 

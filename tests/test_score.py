@@ -9,10 +9,11 @@ import pandas as pd
 import pytest
 from conftest import PRESETS, remux_index_first
 
+from models.events import SD_GATES
 from pipeline import layout
 from pipeline.cli import main
 from pipeline.scoring import standstill_warning
-from pipeline.train import THRESHOLDS, pick_threshold
+from pipeline.train import THRESHOLDS, pick_gate, pick_threshold
 
 BUMPY = """
 [drive]
@@ -61,6 +62,11 @@ def test_training_writes_model_metrics_and_confusion(trained):
         tried = m[who]["val_thresholds"]
         assert [t["threshold"] for t in tried] == list(THRESHOLDS)
         assert m[who]["rules"]["threshold"] == pick_threshold(tried, m[who]["val_f1_se"])
+    # The camera's sd gate was chosen on val the same way; the IMU has no pitch uncertainty to gate.
+    gates = m["camera"]["val_sd_gates"]
+    assert [g["sd_gate"] for g in gates] == list(SD_GATES)
+    assert m["camera"]["rules"]["sd_gate"] == pick_gate(gates, m["camera"]["val_f1_se"])
+    assert m["imu"]["val_sd_gates"] == [] and m["imu"]["rules"]["sd_gate"] == 0.0
     assert (model / "model.pt").is_file() and (model / "imu_model.pt").is_file()
     assert (model / "confusion.png").stat().st_size > 10_000
 
@@ -94,6 +100,25 @@ def test_scoring_a_generated_drive_finds_its_bump(trained, tmp_path, capsys):
     codec = json.loads((out / "calibration.json").read_text())["codec"]
     assert codec["codec"] == "h264" and codec["qp_median"] == 0 and codec["warning"] is None  # lossless
     assert not steps.codec_limited.any()
+    # The estimator's pitch uncertainty per step, and the video's floor: their median.
+    assert steps.noise_floor.nunique() == 1 and (steps.pitch_sd > 0).all()
+    assert steps.noise_floor.iloc[0] == pytest.approx(steps.pitch_sd[steps.usable].median())
+    # --sd-gate 1 drops every event near which the pitch sd reaches the video's median (half
+    # the steps do); a gate of 100 none, as the card's 0; under 1 is refused before any work.
+    rel = steps.pitch_sd / steps.noise_floor
+    reach = [bool((rel[(steps.t - e.t_s).abs() <= 0.3 + 1e-9] >= 1.0).any()) for e in found.itertuples()]
+    counts = {}
+    for gate in ("1", "100"):
+        again = tmp_path / f"gate{gate}"
+        assert main(["-q", "score", str(data / "drives" / test / "video.mp4"), "--model", str(model), "--out",
+                     str(again), "--sd-gate", gate]) == 0
+        counts[gate] = int((pd.read_csv(again / "events.csv").label == "bump").sum())
+    assert counts == {"1": len(found) - sum(reach), "100": len(found)} and any(reach), (counts, reach)
+    capsys.readouterr()
+    assert main(["score", str(data / "drives" / test / "video.mp4"), "--model", str(model), "--out",
+                 str(tmp_path / "x"), "--sd-gate", "0.5"]) == 2
+    assert "error: --sd-gate: 0.5; give 0 (no gate) or at least 1" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_heavily_compressed_video_is_warned_about(trained, tmp_path, capsys):
