@@ -23,12 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.events import EventRules  # noqa: E402
 from pipeline import layout  # noqa: E402
-from pipeline.card import with_added_rules  # noqa: E402
-from pipeline.config import ConfigError, from_dict  # noqa: E402
-from pipeline.dataset import Dataset  # noqa: E402
-from pipeline.evaluate import redecoded, scored_steps, scored_tables  # noqa: E402
+from pipeline.evaluate import read_evaluation, redecoded  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, save_png  # noqa: E402
 from pipeline.judge import judge  # noqa: E402
 
@@ -37,29 +33,16 @@ LEVELS = (1.0, 0.95, 0.9, 0.8)
 
 def measure(data: Path, evaluated: Path, levels: tuple[float, ...] = LEVELS) -> list[dict]:
     """One row per level: the evaluated drives' events decoded again at that peak_level."""
-    metrics = layout.EVAL_METRICS.at(evaluated)
-    if not metrics.is_file():
-        raise InputError(f"{evaluated}: no {layout.EVAL_METRICS.path}; run `pipeline evaluate` into it first")
-    recorded = json.loads(metrics.read_text())
-    if not isinstance(recorded.get("rules"), dict) or not (evaluated / "drives").is_dir():
-        raise InputError(f"{evaluated}: not a `pipeline evaluate` folder (no rules in its metrics.json, or no drives/)")
-    try:
-        rules = from_dict(EventRules, with_added_rules(recorded["rules"]))
-    except ConfigError as exc:
-        raise InputError(f"{metrics}: {exc}") from None
-    ds = Dataset.open(data)
-    ids = sorted(p.name for p in (evaluated / "drives").iterdir() if p.is_dir())
-    scored = {did: scored_steps(evaluated, did) for did in ids}
-    steps, events, truth = scored_tables(ds, ids, evaluated, scored)
+    ev = read_evaluation(data, evaluated)
     rows = []
     for level in levels:
-        at = dataclasses.replace(rules, peak_level=float(level))
-        m = judge(steps, redecoded(scored, events, at, layout.CLASSES, layout.DEFECTS), truth)
-        ev = m["event"]
-        rows.append({"eval": str(evaluated), "model": recorded["model"], "n_drives": len(ids),
-                     "peak_level": float(level), "event_f1": ev["defect"]["f1"], "n_matched": ev["time_error_s"]["n"],
-                     "time_error_median_s": ev["time_error_s"]["median"], "time_error_p90_s": ev["time_error_s"]["p90"],
-                     "severity_mae_cm": ev["severity"]["mean_abs_error_cm"]})
+        at = dataclasses.replace(ev.rules, peak_level=float(level))
+        m = judge(ev.steps, redecoded(ev.scored, ev.events, at, layout.CLASSES, layout.DEFECTS), ev.truth)
+        e = m["event"]
+        rows.append({"eval": str(evaluated), "model": ev.recorded["model"], "n_drives": len(ev.ids),
+                     "peak_level": float(level), "event_f1": e["defect"]["f1"], "n_matched": e["time_error_s"]["n"],
+                     "time_error_median_s": e["time_error_s"]["median"], "time_error_p90_s": e["time_error_s"]["p90"],
+                     "severity_mae_cm": e["severity"]["mean_abs_error_cm"]})
     return rows
 
 

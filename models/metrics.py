@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.stats import chi2
 
 
 def pooled_f1(counts: np.ndarray) -> np.ndarray:
@@ -34,6 +35,17 @@ def f1_standard_error(counts: np.ndarray, resamples: int = 1000, seed: int = 0) 
     if len(counts) < 2:
         return 0.0
     return float(np.std(pooled_f1(_unit_draws(len(counts), resamples, seed) @ counts), ddof=1))
+
+
+def rate_interval(count: int, exposure: float, level: float = 0.95) -> tuple[float, float] | None:
+    """The exact (Garwood) ``level`` interval of a Poisson rate: ``count`` events seen in
+    ``exposure`` (e.g. hours), as (low, high) events per unit of exposure; None without any
+    exposure. Zero events still bound the rate: (0, -ln((1 - level) / 2) / exposure)."""
+    if exposure <= 0:
+        return None
+    tail = (1.0 - level) / 2.0
+    low = chi2.ppf(tail, 2 * count) / 2.0 if count > 0 else 0.0
+    return float(low / exposure), float(chi2.ppf(1.0 - tail, 2 * count + 2) / 2.0 / exposure)
 
 
 def paired_f1_difference(a: np.ndarray, b: np.ndarray, resamples: int = 1000, seed: int = 0) -> tuple[float, float]:

@@ -28,12 +28,14 @@ from tqdm import tqdm
 from models.events import SD_GATES, EventRules
 from models.prediction import StepPrediction
 from pipeline import executor, layout
+from pipeline.card import with_added_rules
+from pipeline.config import ConfigError, from_dict
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
 from pipeline.io import InputError, atomic_write_text
 from pipeline.judge import judge, step_truth
 from pipeline.outputs import check_out_dir, folder_lock
-from pipeline.scoring import CameraSpec, decode, load_model, score_video, steps_rel_sd
+from pipeline.scoring import CameraSpec, as_reported, decode, load_model, score_video, steps_rel_sd
 from pipeline.sequences import drive_labels, true_defects
 
 #: Slice name -> (manifest column, bin edges or None). Columns absent from a manifest are skipped.
@@ -109,8 +111,18 @@ def flat_row(factor: str, value: str, n_drives: int, m: dict) -> dict:
             "severity_error_cm": sev["median_abs_error_cm"], "severity_mae_cm": sev.get("mean_abs_error_cm"),
             "severity_r": sev.get("r"), "severity_constant_mae_cm": sev.get("constant_mae_cm"),
             "iri_error_m_km": m["iri"]["median_abs_error_m_km"],
-            "false_per_smooth_hour": m["false_events_per_smooth_hour"], "unknown_share": m["unknown_share"],
+            "false_per_smooth_hour": m["false_events_per_smooth_hour"], **false_cells(m),
+            "event_f1_se": m.get("event_f1_se"), "unknown_share": m["unknown_share"],
             "codec_limited_share": m.get("codec_limited_share")}
+
+
+def false_cells(m: dict) -> dict:
+    """A judge result's false events as slices.csv's columns: their count, the hours of
+    smooth road, and the rate's 95 % interval (None where no smooth road was judged)."""
+    f = m.get("false_events") or {}
+    low, high = f.get("per_hour_95") or (None, None)
+    return {"n_false_events": f.get("n"), "smooth_hours": f.get("smooth_hours"), "false_per_hour_low95": low,
+            "false_per_hour_high95": high}
 
 
 def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test", ex: Executor = IN_PROCESS,
@@ -152,6 +164,40 @@ def scored_tables(ds: Dataset, ids: list[str], out: Path,
             pd.concat([t[1] for t in tables], ignore_index=True), true_defects(ds, ids))
 
 
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """A finished ``pipeline evaluate`` folder read back for a bench: its metrics.json
+    (``recorded``), the card's event rules it recorded, the dataset, the scored drive ids,
+    their steps.parquet (``scored``) and the tables ``scored_tables`` gives."""
+
+    recorded: dict
+    rules: EventRules
+    ds: Dataset
+    ids: list[str]
+    scored: dict[str, pd.DataFrame]
+    steps: pd.DataFrame
+    events: pd.DataFrame
+    truth: pd.DataFrame
+
+
+def read_evaluation(data: Path, evaluated: Path) -> Evaluation:
+    """The evaluate folder ``evaluated`` of the dataset ``data`` (InputError if it is none)."""
+    metrics = layout.EVAL_METRICS.at(evaluated)
+    if not metrics.is_file():
+        raise InputError(f"{evaluated}: no {layout.EVAL_METRICS.path}; run `pipeline evaluate` into it first")
+    recorded = json.loads(metrics.read_text())
+    if not isinstance(recorded.get("rules"), dict) or not (Path(evaluated) / "drives").is_dir():
+        raise InputError(f"{evaluated}: not a `pipeline evaluate` folder (no rules in its metrics.json, or no drives/)")
+    try:
+        rules = from_dict(EventRules, with_added_rules(recorded["rules"]))
+    except ConfigError as exc:
+        raise InputError(f"{metrics}: {exc}") from None
+    ds = Dataset.open(data)
+    ids = sorted(p.name for p in (Path(evaluated) / "drives").iterdir() if p.is_dir())
+    scored = {did: scored_steps(evaluated, did) for did in ids}
+    return Evaluation(recorded, rules, ds, ids, scored, *scored_tables(ds, ids, evaluated, scored))
+
+
 def threshold_curve(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame,
                     scored: dict[str, pd.DataFrame], rules: EventRules, classes: tuple[str, ...],
                     defects: tuple[str, ...], thresholds: tuple[float, ...] = CURVE_THRESHOLDS,
@@ -178,15 +224,15 @@ def redecoded(scored: dict[str, pd.DataFrame], events: pd.DataFrame, rules: Even
               defects: tuple[str, ...]) -> pd.DataFrame:
     """The events of the scored drives (``scored``: drive id -> its steps.parquet) with their
     defects decoded again by ``rules`` through score's own ``decode`` from the steps' class
-    probabilities, severity, camera speed, usable flags and pitch uncertainty; the reported rough stretches of
-    ``events`` kept."""
+    probabilities, severity, camera speed, usable flags and pitch uncertainty, rounded as
+    events.csv holds them (as_reported); the reported rough stretches of ``events`` kept."""
     found = []
     for did, s in scored.items():
         pred = StepPrediction(s[[f"p_{c}" for c in classes]].to_numpy(), s.severity_cm.to_numpy(),
                               s.iri_m_km.to_numpy())
         decoded, _ = decode(s.t.to_numpy(), pred, s.usable.to_numpy(), s.speed.to_numpy(), classes, defects, rules,
                             steps_rel_sd(s))
-        found.append(decoded[decoded.label.isin(defects)].assign(drive_id=did))
+        found.append(as_reported(decoded[decoded.label.isin(defects)]).assign(drive_id=did))
     return pd.concat([*found, events[events.label == "rough"]], ignore_index=True)
 
 
@@ -228,16 +274,29 @@ def cell(v, spec: str) -> str:
 
 def print_slices(out: Path) -> None:
     t = pd.read_csv(layout.EVAL_SLICES.at(out))
-    print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'rough':>5} {'event F1':>8} {'bump':>5} "
+    print(f"{'factor':>13} {'value':>14} {'drives':>6} {'macro-F1':>8} {'rough':>5} {'event F1 ± SE':>14} {'bump':>5} "
           f"{'pothole':>7} {'t err p50 s':>11} {'sev MAE cm':>10} {'sev r':>5} {'false/h':>7} {'unknown':>7} "
           f"{'codec-limited':>13}")
     for r in t.itertuples():
         print(f"{r.factor:>13} {str(r.value)[:14]:>14} {r.n_drives:6d} {cell(r.macro_f1, '8.3f')} "
-              f"{cell(r.rough_step_f1, '5.2f')} {cell(r.event_f1, '8.3f')} "
+              f"{cell(r.rough_step_f1, '5.2f')} {cell(r.event_f1, '7.3f')} ±{cell(r.event_f1_se, '5.3f')} "
               f"{cell(r.bump_f1, '5.2f')} {cell(r.pothole_f1, '7.2f')} {cell(r.time_error_median_s, '11.2f')} "
               f"{cell(r.severity_mae_cm, '10.1f')} {cell(r.severity_r, '5.2f')} "
               f"{cell(r.false_per_smooth_hour, '7.1f')} {cell(r.unknown_share, '7.0%')} "
               f"{cell(r.codec_limited_share, '13.0%')}")
+
+
+def print_overall(out: Path) -> None:
+    """What the overall false-event rate is worth: the false events counted, the hours of
+    smooth road they fell in, and the rate's 95 % interval (the table gives F1 ± its SE)."""
+    m = json.loads(layout.EVAL_METRICS.at(out).read_text())
+    f = m["overall"]["false_events"]
+    if f["per_hour_95"] is None:
+        print("\nfalse events: no smooth road judged")
+        return
+    low, high = f["per_hour_95"]
+    print(f"\nfalse events over all {m['n_drives']} drives: {f['n']} in {f['smooth_hours']:.2f} h of smooth road, "
+          f"{f['n'] / f['smooth_hours']:.1f}/h (95 % interval {low:.1f}-{high:.1f}/h)")
 
 
 def print_curve(out: Path) -> None:
@@ -292,6 +351,7 @@ def run(args: argparse.Namespace) -> int:
     evaluate(args.data, args.model, args.out, args.split, ex, progress=not args.quiet, force=args.force)
     if not args.quiet:
         print_slices(args.out)
+        print_overall(args.out)
         print_curve(args.out)
         print_found(args.out)
         print(f"metrics.json and slices.csv in {args.out}")

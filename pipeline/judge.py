@@ -13,7 +13,11 @@ train` judges its held-out drives the same way).
 - IRI: |reported - true| IRI (m/km) over the steps truly on rough road, and per reported
   rough piece against the true IRI over its span (``pieces``: errors and R²).
 - False events per hour of smooth road: reported defects that match nothing and whose
-  time falls on a step truly labeled smooth, per hour of such steps.
+  time falls on a step truly labeled smooth, per hour of such steps; with their count, the
+  hours, and the rate's exact 95 % Poisson interval (``false_events``): a few minutes of
+  smooth road hold one or two false events, and the rate alone hides how few.
+- The class-blind event F1's bootstrap standard error over drives (``event_f1_se``): what a
+  figure on a few dozen drives is worth.
 - Found by crossing speed (``found_by_speed``, where the truth has the car's speed at each
   defect): per class and band of SPEED_BANDS_MPS, the true defects and the share reported
   as any defect (a body-motion sensor feels a short pothole crossed fast as a brief jolt);
@@ -26,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from features.steps import STEP_HZ
-from models.metrics import event_metrics, iri_metrics, match_events, window_metrics
+from models.metrics import event_metrics, f1_standard_error, iri_metrics, match_events, rate_interval, window_metrics
 from pipeline import layout
 
 EVENT_TOLERANCE_S = 0.5
@@ -67,7 +71,10 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
                              "iri_m_km": labeled.iri_true})
     out["iri"]["pieces"] = iri_metrics(events[events.label == "rough"], segments)
     pairs = match_events(defects, truth, EVENT_TOLERANCE_S, class_blind=True)
-    out["false_events_per_smooth_hour"] = false_rate(labeled, defects, {i for i, _ in pairs})
+    n_false, hours = false_events(labeled, defects, {i for i, _ in pairs})
+    out["false_events_per_smooth_hour"] = n_false / hours if hours > 0 else None
+    out["false_events"] = {"n": n_false, "smooth_hours": hours, "per_hour_95": rate_interval(n_false, hours)}
+    out["event_f1_se"] = f1_standard_error(drive_counts(defects, truth, pairs, sorted(set(labeled.drive_id))))
     if "speed_mps" in truth:
         out["found_by_speed"] = found_by_speed(truth, {j for _, j in pairs})
     if "road" in truth:
@@ -106,8 +113,12 @@ def event_counts(events: pd.DataFrame, truth: pd.DataFrame, drive_ids: list[str]
     from the one class-blind match ``judge`` makes (pairs never cross drives)."""
     defects = events[events.label.isin(layout.DEFECTS)].reset_index(drop=True)
     truth = truth.reset_index(drop=True)
-    pairs = match_events(defects, truth, EVENT_TOLERANCE_S, class_blind=True)
+    return drive_counts(defects, truth, match_events(defects, truth, EVENT_TOLERANCE_S, class_blind=True), drive_ids)
 
+
+def drive_counts(defects: pd.DataFrame, truth: pd.DataFrame, pairs: list[tuple], drive_ids: list[str]) -> np.ndarray:
+    """(len(drive_ids), 3): each drive's tp, fp and fn of the reported ``defects`` against
+    ``truth`` (both indexed from 0) under the class-blind match ``pairs`` (match_events)."""
     def per_drive(ids: pd.Series) -> np.ndarray:
         return ids.value_counts().reindex(drive_ids, fill_value=0).to_numpy()
 
@@ -115,17 +126,16 @@ def event_counts(events: pd.DataFrame, truth: pd.DataFrame, drive_ids: list[str]
     return np.column_stack([tp, per_drive(defects.drive_id) - tp, per_drive(truth.drive_id) - tp])
 
 
-def false_rate(steps: pd.DataFrame, defects: pd.DataFrame, matched: set[int]) -> float | None:
-    """Unmatched defect events whose time falls on a step truly labeled smooth, per hour of
-    smooth steps the camera could read (an unknown step can raise no event)."""
+def false_events(steps: pd.DataFrame, defects: pd.DataFrame, matched: set[int]) -> tuple[int, float]:
+    """(count, hours): the unmatched defect events whose time falls on a step truly labeled
+    smooth, and the hours of smooth steps the camera could read (an unknown step can raise
+    no event)."""
     smooth = steps[(steps.true == "smooth") & (steps.pred != layout.UNKNOWN)]
     hours = len(smooth) / STEP_HZ / 3600.0
-    if hours <= 0:
-        return None
     keys = set(zip(smooth.drive_id, np.round(smooth.t * STEP_HZ - 0.5).astype(int), strict=True))
     false = sum((e.drive_id, int(np.floor(e.t_s * STEP_HZ))) in keys
                 for i, e in enumerate(defects.itertuples()) if i not in matched)
-    return false / hours
+    return int(false), float(hours)
 
 
 def step_truth(seq: pd.DataFrame) -> pd.DataFrame:

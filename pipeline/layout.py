@@ -229,11 +229,12 @@ BATCH_EVENTS = Artifact("batch_events", "events.geojson")
 
 # --- an evaluation folder (EVAL): each drive scored as `pipeline score` would, then judged ---
 EVAL_DRIVE = "drives/{drive_id}"  # one score result set per drive
-EVAL_METRICS = Artifact("eval_metrics", "metrics.json", "evaluate/2")
+EVAL_METRICS = Artifact("eval_metrics", "metrics.json", "evaluate/3")
 EVAL_SLICES = Artifact("eval_slices", "slices.csv", "", _cols(
     "factor:s value:s n_drives:i n_steps:i macro_f1:f rough_step_f1:f event_f1:f bump_f1:f pothole_f1:f "
     "time_error_median_s:f time_error_p90_s:f severity_error_cm:f severity_mae_cm:f severity_r:f "
-    "severity_constant_mae_cm:f iri_error_m_km:f false_per_smooth_hour:f unknown_share:f codec_limited_share:f"))
+    "severity_constant_mae_cm:f iri_error_m_km:f false_per_smooth_hour:f n_false_events:i smooth_hours:f "
+    "false_per_hour_low95:f false_per_hour_high95:f event_f1_se:f unknown_share:f codec_limited_share:f"))
 
 _DRIVE_ID = re.compile(r"^drive_\d{5,}$")
 

@@ -457,10 +457,17 @@ def track_record(track: Track, alignment: Alignment, duration_s: float) -> dict:
             "coverage": coverage(track, alignment, 0.0, duration_s)}
 
 
-def event_csv(events: pd.DataFrame) -> str:
-    """events.csv's text: times, sizes and confidences to 3 decimals, positions to 7 (1 cm)."""
+def as_reported(events: pd.DataFrame) -> pd.DataFrame:
+    """``events`` as events.csv holds them: times, sizes and confidences to 3 decimals,
+    positions to 7 (1 cm). Judging decoded events again (evaluate's curves) reads them so,
+    or an event within 0.5 ms of a step's edge would fall on another step's label."""
     digits = {c: 7 if c in layout.EVENT_POSITION_COLUMNS else 3 for c in layout.EVENT_COLUMNS if c != "label"}
-    return events.round(digits).to_csv(index=False)
+    return events.round(digits)
+
+
+def event_csv(events: pd.DataFrame) -> str:
+    """events.csv's text (as_reported)."""
+    return as_reported(events).to_csv(index=False)
 
 
 def write_outputs(rs: ResultSet, video: Path, card: ModelCard, acc: pd.DataFrame, steps: pd.DataFrame,

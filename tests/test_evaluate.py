@@ -10,7 +10,7 @@ import pytest
 from features.steps import STEP_HZ
 from pipeline import layout
 from pipeline.cli import main
-from pipeline.evaluate import flat_row, threshold_curve
+from pipeline.evaluate import flat_row, redecoded, threshold_curve
 from pipeline.judge import judge
 
 
@@ -59,6 +59,11 @@ def test_judge_by_hand():
     # The pothole at 7.5 s lies on smooth road: one false event in the 154 smooth steps the
     # camera read (the 20 unknown ones could raise none) at 20 steps/s.
     assert m["false_events_per_smooth_hour"] == pytest.approx(1 / (154 / STEP_HZ / 3600))
+    # One event in 154 / 20 / 3600 h: the exact 95 % Poisson bounds of one count are 0.0253 and 5.572.
+    hours = 154 / STEP_HZ / 3600
+    assert m["false_events"]["n"] == 1 and m["false_events"]["smooth_hours"] == pytest.approx(hours)
+    assert m["false_events"]["per_hour_95"] == pytest.approx((0.0253 / hours, 5.572 / hours), rel=1e-3)
+    assert m["event_f1_se"] == 0.0  # one drive: no spread over drives to measure
     # Steps without quantizers (train's, from cached features) have no codec-limited share;
     # marked steps are counted, and judged as the model read them.
     assert m["codec_limited_share"] is None
@@ -104,6 +109,60 @@ def test_the_threshold_curve_decodes_the_scored_steps_again_at_each_threshold():
     again = threshold_curve(steps, reported, truth, finite, EventRules(), ("smooth", "rough", "bump", "pothole"),
                             ("bump", "pothole"), (0.6, 0.9, 0.97))
     assert again == rows
+
+
+def test_decoded_events_are_judged_as_events_csv_holds_them():
+    """A bump plateau whose weighted time lies 0.3 ms before the edge of step 101 (5.05 s),
+    where a rough stretch begins: events.csv holds 5.05, which falls on the rough step; the
+    curves judge the same rounded time, so they count the event where the overall figures do."""
+    from models.events import EventRules
+
+    n = 200
+    t = (np.arange(n) + 0.5) / STEP_HZ
+    p_bump = np.zeros(n)
+    share = (5.0497 - t[100]) / (t[101] - t[100])  # of the plateau's weight on step 101 (5.075 s)
+    p_bump[[100, 101]] = [0.9, 0.9 * share / (1 - share)]
+    scored = {"d": pd.DataFrame({"t": t, "usable": True, "severity_cm": 6.0, "iri_m_km": 2.0, "speed": 15.0,
+                                 "p_smooth": 1 - p_bump, "p_rough": 0.0, "p_bump": p_bump, "p_pothole": 0.0})}
+    classes, defects = ("smooth", "rough", "bump", "pothole"), ("bump", "pothole")
+    rules = EventRules(peak_level=0.5)
+    none = pd.DataFrame(columns=[*layout.EVENT_COLUMNS, "drive_id"])
+    found = redecoded(scored, none, rules, classes, defects)
+    assert found.t_s.tolist() == [5.05]  # as events.csv has it, not 5.0497
+    true = np.array(["smooth"] * 101 + ["rough"] * 99, dtype=object)
+    steps = steps_of(true, true.copy())
+    no_defect = pd.DataFrame({"drive_id": [], "label": [], "t_front": [], "severity_cm": []})
+    (row,) = threshold_curve(steps, none, no_defect, scored, rules, classes, defects, (0.5,))
+    assert row["n_pred_events"] == 1 and row["false_per_smooth_hour"] == 0.0  # on the rough step
+
+
+def test_bench_misses_places_a_miss_by_its_peak_and_a_false_event_by_its_distance(load_bench):
+    """One drive, 10 s: a bump at 2.0 s where the network peaks at 0.4 (under half the 0.9
+    threshold: never fired), a pothole at 5.0 s it reported at 5.1 s (found), and a false
+    bump 2.5 s after that crossing on smooth road, near no rear axle."""
+    from models.events import EventRules
+    from pipeline.evaluate import Evaluation
+
+    bench = load_bench("bench_misses")
+    n = 200
+    t = (np.arange(n) + 0.5) / STEP_HZ
+    p = 0.4 * np.exp(-0.5 * ((t - t[40]) / 0.1) ** 2)  # its peak on the step at 2.025 s
+    scored = pd.DataFrame({"t": t, "usable": True, "p_bump": p, "p_pothole": 0.0})
+    truth = pd.DataFrame({"drive_id": "d", "label": ["bump", "pothole"], "t_front": [2.0, 5.0], "t_rear": [2.2, 5.2],
+                          "speed_mps": [14.0, 20.0], "road": "smooth", "severity_cm": [6.0, 5.0]})
+    events = events_of([(5.1, 5.0, 5.2, "pothole", 0.95, 5.0, np.nan, np.nan),
+                        (7.5, 7.4, 7.6, "bump", 0.92, 4.0, np.nan, np.nan)])
+    true = np.array(["smooth"] * n, dtype=object)
+    steps = steps_of(true, true.copy())
+    ev = Evaluation({"model": "m"}, EventRules(threshold=0.9), None, ["d"], {"d": scored}, steps, events, truth)
+    missed, false = bench.diagnose(ev)
+    assert missed.label.tolist() == ["bump"] and missed.peak_p.iloc[0] == pytest.approx(0.4, abs=1e-3)
+    (row,) = bench.miss_table(missed, 0.9)
+    assert (row["n"], row["unknown"], row["0-0.5 x threshold"], row["0.5-1 x threshold"]) == (1, 0, 1, 0)
+    assert false.t_s.tolist() == [7.5] and false.dt_front_s.iloc[0] == pytest.approx(2.5)
+    assert not false.at_rear_axle.iloc[0] and false.true_step.iloc[0] == "smooth"
+    table = {r["from_true_crossing_s"]: (r["n"], r["on_smooth"]) for r in bench.false_table(false)}
+    assert table["2-3"] == (1, 1) and sum(n for n, _ in table.values()) == 1
 
 
 def test_the_gate_curve_reads_the_scored_pitch_uncertainty():
@@ -162,6 +221,12 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
         assert len(rows) == len(m[key])
         assert sum(line.split()[0].endswith("*") for line in rows) == 1  # the model's own value
     assert m["schema"] == layout.EVAL_METRICS.schema and m["n_drives"] == 3
+    # What the overall false-event rate is worth, printed from metrics.json: its count, hours and interval.
+    o = m["overall"]
+    f = o["false_events"]
+    assert f"false events over all 3 drives: {f['n']} in {f['smooth_hours']:.2f} h of smooth road" in printed
+    assert o["event_f1_se"] > 0  # three drives: a spread to measure
+    assert f["per_hour_95"][0] <= o["false_events_per_smooth_hour"] < f["per_hour_95"][1]
     assert {"speed_mps", "vehicle", "fps", "size"} <= set(m["slices"])
     slices = pd.read_csv(layout.EVAL_SLICES.at(out))
     layout.EVAL_SLICES.check(slices, "slices.csv")
@@ -187,6 +252,12 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     assert m["overall"]["n_pred_events"] > 0 and again["event_f1"] == m["overall"]["event"]["defect"]["f1"]
     # (events.csv, which evaluate judges, keeps t_s to the ms)
     assert again["time_error_median_s"] == pytest.approx(m["overall"]["event"]["time_error_s"]["median"], abs=5e-4)
+    # bench_misses lists exactly the defects evaluate counts as missed and the events it counts as false.
+    from pipeline.evaluate import read_evaluation
+
+    missed, false = load_bench("bench_misses").diagnose(read_evaluation(featured_tiny, out))
+    blind = m["overall"]["event"]["defect"]
+    assert (len(missed), len(false)) == (blind["fn"], blind["fp"])
 
     # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"

@@ -414,6 +414,17 @@ def test_choose_gate_leaves_a_model_without_pitch_uncertainty_ungated():
     assert train_stage.choose_gate([None], seqs, pd.DataFrame(), rules, 0.05) == (rules, [])
 
 
+def test_the_poisson_rate_interval_has_the_exact_garwood_bounds():
+    """Tabulated exact 95 % bounds of a Poisson mean: 0 events (0, 3.689), 1 (0.0253, 5.572),
+    10 (4.795, 18.39); a rate divides them by the exposure."""
+    from models.metrics import rate_interval
+
+    assert rate_interval(0, 1.0) == pytest.approx((0.0, 3.689), abs=1e-3)
+    assert rate_interval(1, 1.0) == pytest.approx((0.0253, 5.572), abs=1e-3)
+    assert rate_interval(10, 0.5) == pytest.approx((4.795 / 0.5, 18.39 / 0.5), rel=1e-3)
+    assert rate_interval(3, 0.0) is None
+
+
 def test_the_f1_standard_error_over_drives_is_the_delta_method_figure():
     """40 drives with one true defect each, half found and none false: F1 = 2R / (1 + R) at
     recall R = 0.5, so its standard error is 2 / (1 + R)^2 * sqrt(R (1 - R) / 40) = 0.070.
