@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline import layout  # noqa: E402
-from pipeline.evaluate import read_evaluation, redecoded  # noqa: E402
+from pipeline.evaluate import evaluation_label, evaluation_pairs, read_evaluation, redecoded  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, save_png  # noqa: E402
 from pipeline.judge import judge  # noqa: E402
 
@@ -50,14 +50,9 @@ def print_table(rows: list[dict]) -> None:
     print(f"{'evaluation':<28} {'drives':>6} {'peak_level':>10} {'event F1':>8} {'matched':>7} "
           f"{'time err p50 s':>14} {'p90 s':>6} {'severity MAE cm':>15}")
     for r in rows:
-        print(f"{label(r['eval']):<28} {r['n_drives']:6d} {r['peak_level']:10.2f} {r['event_f1']:8.3f} "
+        print(f"{evaluation_label(r['eval']):<28} {r['n_drives']:6d} {r['peak_level']:10.2f} {r['event_f1']:8.3f} "
               f"{r['n_matched']:7d} {r['time_error_median_s']:14.3f} {r['time_error_p90_s']:6.3f} "
               f"{r['severity_mae_cm']:15.2f}")
-
-
-def label(evaluated: str) -> str:
-    """An evaluation folder's last two parts (runs/shift4/slower/eval -> slower/eval)."""
-    return "/".join(Path(evaluated).parts[-2:])
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -73,7 +68,7 @@ def plot(rows: list[dict], path: Path) -> None:
         n = mine[0]["n_matched"]
         for ax, key in zip(axes, ("time_error_median_s", "time_error_p90_s"), strict=True):
             ax.plot(x, [r[key] for r in mine], marker="o", lw=2.5 if n >= 50 else 1, alpha=1 if n >= 50 else 0.6,
-                    label=f"{label(name)} ({n} matched events)")
+                    label=f"{evaluation_label(name)} ({n} matched events)")
     for ax, what in zip(axes, ("median", "90th percentile"), strict=True):
         ax.set(title=f"Event time error against the front-axle crossing, {what}",
                xlabel="peak_level (1.0: the highest step; below: mean over the plateau)", ylabel="|t_s - crossing| (s)",
@@ -93,10 +88,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/event_time.json")
     args = p.parse_args()
     try:
-        pairs = [tuple(Path(x) for x in run.split(":", 1)) for run in args.runs]
-        bad = next((run for run, pair in zip(args.runs, pairs, strict=True) if len(pair) != 2), None)
-        if bad is not None:
-            raise InputError(f"{bad}: expected DATA:EVAL")
+        pairs = evaluation_pairs(args.runs)
         if not all(0.5 <= lv <= 1.0 for lv in args.levels):
             raise InputError(f"--levels {args.levels}: each must lie in 0.5-1.0")
         rows = [r for data, evaluated in pairs for r in measure(data, evaluated, tuple(args.levels))]

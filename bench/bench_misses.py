@@ -9,7 +9,9 @@ potholes are matched to the true ones class-blind, as evaluate matches them
 - every missed true defect gets the network's highest defect probability (p_bump +
   p_pothole) over the usable steps within EVENT_TOLERANCE_S of its front-axle crossing:
   under the card's threshold the network never fired there, and no event rule can find it;
-  at or above it a rule dropped the peak (min_gap_s, the rear-axle rule, the sd gate).
+  at or above it an event rule dropped the peak (min_gap_s, the rear-axle rule, the sd
+  gate), or the event was reported more than the tolerance away, or the window caught the
+  flank of a neighbouring defect's peak.
   ``unknown`` where no step there was usable. Split by class, the road under the crossing
   (smooth, or a rough stretch) and the crossing speed;
 - every unmatched event gets the signed time (s) from the nearest true front-axle crossing
@@ -32,15 +34,14 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from features.steps import STEP_HZ  # noqa: E402
 from models.metrics import match_events  # noqa: E402
 from pipeline import layout  # noqa: E402
-from pipeline.evaluate import Evaluation, read_evaluation  # noqa: E402
+from pipeline.evaluate import Evaluation, evaluation_label, evaluation_pairs, read_evaluation  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, save_png  # noqa: E402
-from pipeline.judge import EVENT_TOLERANCE_S  # noqa: E402
+from pipeline.judge import EVENT_TOLERANCE_S, event_step, step_index  # noqa: E402
 
 #: Bands of the network's peak defect probability at a missed crossing, as shares of the
-#: card's threshold: far under it, near under it, at or above it (a rule dropped the peak).
+#: card's threshold: far under it, near under it, at or above it (see the module docstring).
 PEAK_BANDS = ((0.0, 0.5), (0.5, 1.0), (1.0, np.inf))
 #: s: bands of |time from the nearest true front-axle crossing| of a false event.
 NEAR_BANDS_S = (EVENT_TOLERANCE_S, 1.0, 2.0, 3.0, np.inf)
@@ -63,7 +64,7 @@ def diagnose(ev: Evaluation) -> tuple[pd.DataFrame, pd.DataFrame]:
         peak = float((s.p_bump + s.p_pothole).to_numpy()[near].max()) if near.any() else np.nan
         misses.append({"drive_id": d.drive_id, "label": d.label, "t_front": d.t_front, "speed_mps": d.speed_mps,
                        "road": d.road, "severity_cm": d.severity_cm, "peak_p": peak})
-    judged = ev.steps.set_index(["drive_id", np.round(ev.steps.t * STEP_HZ - 0.5).astype(int)]).true
+    judged = ev.steps.set_index(["drive_id", step_index(ev.steps.t)]).true
     false = []
     for i, e in defects.iterrows():
         if i in found_events:
@@ -74,7 +75,7 @@ def diagnose(ev: Evaluation) -> tuple[pd.DataFrame, pd.DataFrame]:
         false.append({"drive_id": e.drive_id, "t_s": e.t_s, "label": e.label, "confidence": e.confidence,
                       "dt_front_s": float(dt[np.argmin(np.abs(dt))]) if dt.size else np.nan,
                       "at_rear_axle": bool(rear.size and rear.min() <= ev.rules.rear_slack_s + 0.1),
-                      "true_step": judged.get((e.drive_id, int(np.floor(e.t_s * STEP_HZ))))})
+                      "true_step": judged.get((e.drive_id, event_step(e.t_s)))})
     return pd.DataFrame(misses), pd.DataFrame(false)
 
 
@@ -149,8 +150,9 @@ def plot(results: list[dict], path: Path) -> None:
         if len(false):
             right.hist(false.dt_front_s.dropna().clip(-5, 5), bins=np.linspace(-5, 5, 41), histtype="step", lw=1.8,
                        label=f"{r['name']} ({len(false)})")
-    left.set(title="Missed defects: the network's peak defect probability\nwithin 0.5 s of the crossing "
-             "(dashed: the card's threshold)", xlabel="peak p_bump + p_pothole", ylabel="missed defects")
+    left.set(title="Missed defects: the network's peak defect probability\n"
+             f"within {EVENT_TOLERANCE_S:g} s of the crossing (dashed: the card's threshold)",
+             xlabel="peak p_bump + p_pothole", ylabel="missed defects")
     right.set(title="Unmatched events: time from the nearest true\nfront-axle crossing (clipped at ±5 s)",
               xlabel="event time - crossing (s)", ylabel="events")
     for ax in (left, right):
@@ -168,14 +170,11 @@ def main() -> None:
     args = p.parse_args()
     results = []
     try:
-        for run in args.runs:
-            data, sep, evaluated = run.partition(":")
-            if not sep or not data or not evaluated:
-                raise InputError(f"{run}: expected DATA:EVAL")
-            ev = read_evaluation(Path(data), Path(evaluated))
+        for data, evaluated in evaluation_pairs(args.runs):
+            ev = read_evaluation(data, evaluated)
             missed, false = diagnose(ev)
-            name = "/".join(Path(evaluated).parts[-2:])
-            results.append({"name": name, "data": data, "eval": evaluated, "model": ev.recorded["model"],
+            results.append({"name": evaluation_label(evaluated), "data": str(data), "eval": str(evaluated),
+                            "model": ev.recorded["model"],
                             "n_drives": len(ev.ids), "n_true": int(len(ev.truth)), "threshold": ev.rules.threshold,
                             "miss_table": miss_table(missed, ev.rules.threshold), "false_table": false_table(false),
                             "missed": missed.to_dict("records"), "false": false.to_dict("records")})
@@ -184,9 +183,20 @@ def main() -> None:
         raise SystemExit(2) from None
     for r in results:
         print_tables(r["name"], r["n_drives"], r["threshold"], r["miss_table"], r["false_table"])
-    atomic_write_text(args.out, json.dumps({"results": results}, indent=1, default=_plain))
+    atomic_write_text(args.out, json.dumps(finite({"results": results}), indent=1, default=_plain, allow_nan=False))
     plot(results, args.out.with_suffix(".png"))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+
+
+def finite(v):
+    """``v`` with every NaN float (a miss with no usable step, a drive without defects) as None."""
+    if isinstance(v, dict):
+        return {k: finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [finite(x) for x in v]
+    if isinstance(v, float | np.floating) and not np.isfinite(v):
+        return None
+    return v
 
 
 def _plain(v):

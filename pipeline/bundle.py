@@ -212,8 +212,8 @@ def false_alarm_limit(metrics: dict) -> list[str]:
         return []
     gate = metrics["camera"].get("rules", {}).get("sd_gate", 0.0)
     seen = metrics["camera"].get("false_events")
-    counted = (f" ({seen['n']} in {seen['smooth_hours']:.2f} h; 95 % interval {seen['per_hour_95'][0]:.0f}-"
-               f"{seen['per_hour_95'][1]:.0f} per hour)" if seen and seen.get("per_hour_95") else "")
+    counted = (f" ({seen['n']} in {seen['smooth_hours']:.2f} h; 95 % interval {seen['per_hour_95'][0]:.1f}-"
+               f"{seen['per_hour_95'][1]:.1f} per hour)" if seen and seen.get("per_hour_95") else "")
     gated = (f"its rules drop events where the estimator's pitch-rate sd reaches {gate:g} times the video's median"
              if gate else "its rules drop no event for the estimator's pitch uncertainty (sd gate 0)")
     return [f"False alarms: at the card's threshold the camera model reports {rate:.0f} bumps or potholes per hour "

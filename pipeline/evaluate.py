@@ -151,7 +151,7 @@ def evaluate(root: Path, model_dir: Path | None, out: Path, split: str = "test",
             run_tasks(evaluate_task, args, ex, root, on_done=lambda _: bar.update())
         result, rows = judge_all(ds, ids, out, model, split, model_dir)
         atomic_write_text(layout.EVAL_METRICS.at(out), json.dumps(result, indent=2, default=_plain))
-        atomic_write_text(layout.EVAL_SLICES.at(out), pd.DataFrame(rows).to_csv(index=False, float_format="%.4f"))
+        atomic_write_text(layout.EVAL_SLICES.at(out), pd.DataFrame(rows).to_csv(index=False, float_format="%.6g"))
     return result
 
 
@@ -180,6 +180,23 @@ class Evaluation:
     truth: pd.DataFrame
 
 
+def evaluation_pairs(runs: list[str]) -> list[tuple[Path, Path]]:
+    """A bench's DATA:EVAL arguments as (dataset, evaluate folder) paths (InputError if one
+    is not such a pair)."""
+    pairs = []
+    for run in runs:
+        data, sep, evaluated = run.partition(":")
+        if not sep or not data or not evaluated:
+            raise InputError(f"{run}: expected DATA:EVAL, a dataset and a `pipeline evaluate` folder of it")
+        pairs.append((Path(data), Path(evaluated)))
+    return pairs
+
+
+def evaluation_label(evaluated: Path | str) -> str:
+    """An evaluate folder's last two parts, for a bench's tables (runs/shift4/slower/eval -> slower/eval)."""
+    return "/".join(Path(evaluated).parts[-2:])
+
+
 def read_evaluation(data: Path, evaluated: Path) -> Evaluation:
     """The evaluate folder ``evaluated`` of the dataset ``data`` (InputError if it is none)."""
     metrics = layout.EVAL_METRICS.at(evaluated)
@@ -193,6 +210,9 @@ def read_evaluation(data: Path, evaluated: Path) -> Evaluation:
     except ConfigError as exc:
         raise InputError(f"{metrics}: {exc}") from None
     ds = Dataset.open(data)
+    if recorded.get("dataset") != ds.info.identity:
+        raise InputError(f"{evaluated}: evaluated on dataset {recorded.get('dataset')}, not on {data} "
+                         f"({ds.info.identity}); give the dataset it was scored from")
     ids = sorted(p.name for p in (Path(evaluated) / "drives").iterdir() if p.is_dir())
     scored = {did: scored_steps(evaluated, did) for did in ids}
     return Evaluation(recorded, rules, ds, ids, scored, *scored_tables(ds, ids, evaluated, scored))

@@ -16,8 +16,8 @@ train` judges its held-out drives the same way).
   time falls on a step truly labeled smooth, per hour of such steps; with their count, the
   hours, and the rate's exact 95 % Poisson interval (``false_events``): a few minutes of
   smooth road hold one or two false events, and the rate alone hides how few.
-- The class-blind event F1's bootstrap standard error over drives (``event_f1_se``): what a
-  figure on a few dozen drives is worth.
+- The class-blind event F1's bootstrap standard error over drives (``event_f1_se``; None
+  for fewer than two): what a figure on a few dozen drives is worth.
 - Found by crossing speed (``found_by_speed``, where the truth has the car's speed at each
   defect): per class and band of SPEED_BANDS_MPS, the true defects and the share reported
   as any defect (a body-motion sensor feels a short pothole crossed fast as a brief jolt);
@@ -74,7 +74,9 @@ def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dic
     n_false, hours = false_events(labeled, defects, {i for i, _ in pairs})
     out["false_events_per_smooth_hour"] = n_false / hours if hours > 0 else None
     out["false_events"] = {"n": n_false, "smooth_hours": hours, "per_hour_95": rate_interval(n_false, hours)}
-    out["event_f1_se"] = f1_standard_error(drive_counts(defects, truth, pairs, sorted(set(labeled.drive_id))))
+    drives = sorted({*labeled.drive_id, *defects.drive_id, *truth.drive_id})
+    out["event_f1_se"] = (f1_standard_error(drive_counts(defects, truth, pairs, drives)) if len(drives) >= 2
+                          else None)
     if "speed_mps" in truth:
         out["found_by_speed"] = found_by_speed(truth, {j for _, j in pairs})
     if "road" in truth:
@@ -132,10 +134,19 @@ def false_events(steps: pd.DataFrame, defects: pd.DataFrame, matched: set[int]) 
     no event)."""
     smooth = steps[(steps.true == "smooth") & (steps.pred != layout.UNKNOWN)]
     hours = len(smooth) / STEP_HZ / 3600.0
-    keys = set(zip(smooth.drive_id, np.round(smooth.t * STEP_HZ - 0.5).astype(int), strict=True))
-    false = sum((e.drive_id, int(np.floor(e.t_s * STEP_HZ))) in keys
-                for i, e in enumerate(defects.itertuples()) if i not in matched)
+    keys = set(zip(smooth.drive_id, step_index(smooth.t), strict=True))
+    false = sum((e.drive_id, event_step(e.t_s)) in keys for i, e in enumerate(defects.itertuples()) if i not in matched)
     return int(false), float(hours)
+
+
+def step_index(t) -> np.ndarray:
+    """The index of each step of times ``t`` (s; a step's centre, (k + 0.5) / STEP_HZ)."""
+    return np.round(np.asarray(t, dtype=float) * STEP_HZ - 0.5).astype(int)
+
+
+def event_step(t_s: float) -> int:
+    """The index of the step an event at ``t_s`` (s) falls on (step k spans [k, k + 1) / STEP_HZ)."""
+    return int(np.floor(t_s * STEP_HZ))
 
 
 def step_truth(seq: pd.DataFrame) -> pd.DataFrame:

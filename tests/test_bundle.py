@@ -105,6 +105,12 @@ def test_the_card_states_the_models_own_false_alarm_rate():
     (gated,) = false_alarm_limit({"camera": {"false_events_per_smooth_hour": 12.0, "rules": {"sd_gate": 4.0}}})
     assert "reports 12 bumps" in gated and "sd reaches 4 times the video's median" in gated
     assert false_alarm_limit({"camera": {"false_events_per_smooth_hour": None}}) == []  # no smooth road judged
+    # With judge's count, the hours and the interval (metrics of models judged since), they are quoted.
+    counted = {"false_events_per_smooth_hour": 19.35,
+               "false_events": {"n": 4, "smooth_hours": 0.2067, "per_hour_95": [5.27, 49.5]}}
+    (line,) = false_alarm_limit({"camera": counted})
+    assert "reports 19 bumps or potholes per hour of smooth road that are not there (4 in 0.21 h; 95 % interval " \
+           "5.3-49.5 per hour)" in line
 
 
 def test_the_card_takes_shift_figures_of_this_model_only(bundled):

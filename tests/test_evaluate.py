@@ -63,7 +63,7 @@ def test_judge_by_hand():
     hours = 154 / STEP_HZ / 3600
     assert m["false_events"]["n"] == 1 and m["false_events"]["smooth_hours"] == pytest.approx(hours)
     assert m["false_events"]["per_hour_95"] == pytest.approx((0.0253 / hours, 5.572 / hours), rel=1e-3)
-    assert m["event_f1_se"] == 0.0  # one drive: no spread over drives to measure
+    assert m["event_f1_se"] is None  # one drive: no spread over drives to measure
     # Steps without quantizers (train's, from cached features) have no codec-limited share;
     # marked steps are counted, and judged as the model read them.
     assert m["codec_limited_share"] is None
@@ -258,6 +258,14 @@ def test_evaluate_scores_exactly_as_score_does_and_resumes(featured_tiny, model,
     missed, false = load_bench("bench_misses").diagnose(read_evaluation(featured_tiny, out))
     blind = m["overall"]["event"]["defect"]
     assert (len(missed), len(false)) == (blind["fn"], blind["fp"])
+    # An evaluate folder read against another dataset than it scored is refused, not judged against it.
+    other = tmp_path / "other_eval"
+    (other / "drives").mkdir(parents=True)
+    layout.EVAL_METRICS.at(other).write_text(json.dumps({**m, "dataset": "another-0"}))
+    from pipeline.io import InputError
+
+    with pytest.raises(InputError, match="evaluated on dataset another-0, not on"):
+        read_evaluation(featured_tiny, other)
 
     # One drive through `pipeline score` gives the same steps, to the bit.
     did = "drive_00002"
