@@ -15,11 +15,12 @@ the drive's recorded camera, made a pinhole without roll for the copies) and jud
 the drive's exact labels (``pipeline.judge``). Drives wider than ``--max-width`` are skipped
 (ray tracing costs about 30 ms a frame at 640x480).
 
-Also, on one camera (640x480, 50 deg vertical field of view, 1.4 m high, tilted 8 deg), the
-flow-quality gate's statistic (``features.quality.match_corr``, usable at
-QualityConfig.min_match_corr and above) between two ray-traced frames under the *true* flow
-of a forward step, per texture and step length, and on white noise: what the gate makes of a
-perfect match as the car covers more road per frame.
+Also, on two cameras (320x240 and 640x480, 50 deg vertical field of view, 1.4 m high, tilted
+8 deg; the 640x480 one at the 480x360 the estimator works at), the flow-quality gate's
+statistic (``features.quality.match_corr``, usable at QualityConfig.min_match_corr and
+above) between two ray-traced frames under the *true* flow of a forward step, per texture
+and step length, and on white noise: what the gate makes of a perfect match as the car
+covers more road per frame.
 
 Prints per rendering: class-blind event F1 (± its bootstrap SE over drives), precision,
 recall, bump and pothole F1, step macro-F1, false events on smooth road (count, hours, rate
@@ -44,6 +45,7 @@ sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401,I001  (MUJOCO_GL before mujoco)
 from features import quality  # noqa: E402
+from features.extract import working_intrinsics  # noqa: E402
 from features.motion import Intrinsics, MotionConfig, Mount, RoadPlane  # noqa: E402
 from features.quality import QualityConfig  # noqa: E402
 from features.road_tracker import RoadBand  # noqa: E402
@@ -54,6 +56,7 @@ from pipeline.dataset import Dataset  # noqa: E402
 from pipeline.evaluate import evaluate_task, scored_tables  # noqa: E402
 from pipeline.executor import Executor, run_tasks  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, file_sha256, save_png  # noqa: E402
+from pipeline.outputs import check_out_dir  # noqa: E402
 from pipeline.judge import event_counts, judge  # noqa: E402
 from pipeline.scoring import CameraSpec, load_model  # noqa: E402
 from pipeline.sequences import true_defects  # noqa: E402
@@ -99,39 +102,44 @@ def copy_score(data: str, did: str, texture: str, video: str, model_dir: str, ou
 
 #: m: forward steps per frame of the gate table (25 m/s at 30, 25 and 15 fps is 0.83, 1.0 and 1.67 m).
 GATE_STEPS_M = (0.0, 0.3, 0.6, 0.94, 1.5)
+#: px: the gate table's cameras (before the estimator's own downscaling to MotionConfig.max_height_px).
+GATE_SIZES = ((320, 240), (640, 480))
 
 
-def gate_table(textures: list[str]) -> list[dict]:
-    """match_corr under the true flow of each of GATE_STEPS_M, per texture and on white noise
-    (two independent frames: nothing to match), on the module docstring's camera."""
-    k, mount = Intrinsics.from_fov(640, 480, 50), Mount(height_m=1.4, tilt_deg=8.0)
-    band = RoadBand.of(k, mount, MotionConfig())
-    plane = RoadPlane(band.crop_points + [0, band.top], k, mount)
-    rng = np.random.default_rng(0)
+def gate_table(textures: list[str], sizes: tuple[tuple[int, int], ...] = GATE_SIZES) -> list[dict]:
+    """match_corr under the true flow of each of GATE_STEPS_M, per camera size and texture,
+    and on white noise (two independent frames: nothing to match), on the module docstring's
+    cameras at the resolution the estimator works at."""
+    cfg, mount = MotionConfig(), Mount(height_m=1.4, tilt_deg=8.0)
     rows = []
-    for texture in textures:
-        ladder = prefilter_ladder(TEXTURES[texture](np.random.default_rng(1)), k, mount)
-        for step in GATE_STEPS_M:
-            a, b = (quality.smooth(render(ladder, k, mount, 5.0 + x, 0.0, 0.0, rng, NOISE)[band.top:band.bottom])
-                    for x in (0.0, step))
-            true = plane.flow(np.array([0, 0, 0, 0, step, 0.0])).reshape(2, -1).T
-            rows.append({"texture": texture, "step_m": step,
-                         "match_corr": quality.match_corr(a, b, band.crop_points, true)})
-    a, b = (quality.smooth(rng.normal(128, 30, (band.bottom - band.top, k.width))) for _ in range(2))
-    still = np.zeros((len(band.crop_points), 2))
-    rows.append({"texture": "white noise", "step_m": None,
-                 "match_corr": quality.match_corr(a, b, band.crop_points, still)})
+    for width, height in sizes:
+        k = working_intrinsics(Intrinsics.from_fov(width, height, 50), cfg)
+        band = RoadBand.of(k, mount, cfg)
+        plane = RoadPlane(band.crop_points + [0, band.top], k, mount)
+        rng = np.random.default_rng(0)
+        size = f"{width}x{height}"
+        for texture in textures:
+            ladder = prefilter_ladder(TEXTURES[texture](np.random.default_rng(1)), k, mount)
+            for step in GATE_STEPS_M:
+                a, b = (quality.smooth(render(ladder, k, mount, 5.0 + x, 0.0, 0.0, rng, NOISE)[band.top:band.bottom])
+                        for x in (0.0, step))
+                true = plane.flow(np.array([0, 0, 0, 0, step, 0.0])).reshape(2, -1).T
+                rows.append({"size": size, "texture": texture, "step_m": step,
+                             "match_corr": quality.match_corr(a, b, band.crop_points, true)})
+        a, b = (quality.smooth(rng.normal(128, 30, (band.bottom - band.top, k.width))) for _ in range(2))
+        still = np.zeros((len(band.crop_points), 2))
+        rows.append({"size": size, "texture": "white noise", "step_m": None,
+                     "match_corr": quality.match_corr(a, b, band.crop_points, still)})
     return rows
 
 
 def print_gate(rows: list[dict]) -> None:
     print(f"\nthe flow-quality gate under the true flow (usable at match_corr >= {QualityConfig().min_match_corr:g})")
-    print(f"{'texture':>12} " + " ".join(f"{f'{s:g} m':>7}" for s in GATE_STEPS_M))
-    for texture in dict.fromkeys(r["texture"] for r in rows):
-        mine = [r for r in rows if r["texture"] == texture]
-        cells = [f"{r['match_corr']:7.3f}" for r in mine]
+    print(f"{'camera':>8} {'texture':>12} " + " ".join(f"{f'{s:g} m':>7}" for s in GATE_STEPS_M))
+    for size, texture in dict.fromkeys((r["size"], r["texture"]) for r in rows):
+        cells = [f"{r['match_corr']:7.3f}" for r in rows if r["size"] == size and r["texture"] == texture]
         note = "   (two independent frames: nothing to match)" if len(cells) == 1 else ""
-        print(f"{texture:>12} " + " ".join(cells) + note)
+        print(f"{size:>8} {texture:>12} " + " ".join(cells) + note)
 
 
 def figures(m: dict) -> dict:
@@ -166,6 +174,9 @@ def main() -> None:
             ids = ids[:check_int("--drives", args.drives, 1, 100000)]
         if not ids:
             raise InputError(f"--data {args.data}: no {args.split} drive at most {args.max_width} px wide")
+        if args.out.suffix != ".json":
+            raise InputError(f"--out {args.out}: give a .json path (the plot goes beside it as .png)")
+        check_out_dir(args.out.parent)
         n_true = len(true_defects(ds, ids))
         if not n_true:
             raise InputError(f"--data {args.data}: its {len(ids)} drives hold no bump or pothole to find")
@@ -200,8 +211,8 @@ def main() -> None:
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), "data": str(args.data),
             "split": args.split, "max_width": args.max_width, "drives": ids, "true_defects": n_true,
             "model_sha256": file_sha256(model.path), "noise_grey_levels": NOISE}
-    atomic_write_text(args.out, json.dumps({"meta": meta, "results": results, "gate": gate}, indent=1))
-    plot(results, len(ids), args.out.with_suffix(".png"))
+    atomic_write_text(args.out, json.dumps({"meta": meta, "results": results, "gate": gate}, indent=1, allow_nan=False))
+    plot(results, f"{len(ids)} drives of {args.data}", args.out.with_suffix(".png"))
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
 
 
@@ -219,8 +230,9 @@ def print_table(results: dict, n_drives: int, n_true: int) -> None:
               f"{r['n_false']:>6d} ({r['smooth_hours']:.2f} h) {rate:>18} {r['unknown_share']:7.0%}")
 
 
-def plot(results: dict, n_drives: int, path: Path) -> None:
-    """Bars of event F1 (with its SE), precision and recall per rendering."""
+def plot(results: dict, what: str, path: Path) -> None:
+    """Bars of event F1 (with its SE), precision, recall and step macro-F1 per rendering of
+    ``what`` (the drives)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -240,8 +252,8 @@ def plot(results: dict, n_drives: int, path: Path) -> None:
     ax.set_xticks(np.arange(len(keys)), [label for _, label in keys])
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("score")
-    ax.set_title(f"The bundled detector on the same {n_drives} drives, rendered by MuJoCo and ray-traced\n"
-                 "(the body's exact motion from the simulator; whisker: bootstrap SE of event F1)")
+    ax.set_title(f"The detector on {what}, rendered by MuJoCo and ray-traced\n"
+                 "(the body's exact motion from the simulator; whisker: bootstrap SE of event F1)", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from test_periodic_surface import MOUNT, K, footage, paver_ground, prefilter_ladder
+from test_periodic_surface import MOUNT, K, footage
 
 from models import checkpoint
 from pipeline import layout
@@ -15,6 +15,7 @@ from pipeline.bundle import load_recipe
 from pipeline.cli import main
 from pipeline.config import to_dict
 from pipeline.scoring import load_model
+from sim.raytrace import paver_ground, prefilter_ladder
 
 BUNDLED = layout.BUNDLED_MODEL_DIR
 

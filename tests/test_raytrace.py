@@ -46,7 +46,8 @@ def test_asphalt_is_textured_at_every_scale_the_flow_reads():
 
 def test_the_raytraced_copy_follows_the_drives_body_motion(tiny_dataset, load_bench, tmp_path):
     """bench_renderer's copy of a simulated drive has its frames, and the estimator reads the
-    drive's true pitch from it (r of the pitch increments above 0.9)."""
+    drive's true pitch from it (r of the pitch increments above 0.9) and the camera's heave
+    (the chassis's less lever x sin(pitch)) better than with the lever's sign flipped."""
     from features.extract import DEFAULT_METHOD, video_motion
 
     bench = load_bench("bench_renderer")
@@ -55,7 +56,7 @@ def test_the_raytraced_copy_follows_the_drives_body_motion(tiny_dataset, load_be
     did = ds.ids()[0]
     video = tmp_path / "copy.mp4"
     bench.raytraced_copy(str(data), did, "asphalt", str(video))
-    truth = layout.TRUTH.read(ds.root, columns=["t", "pitch"], drive_id=did)
+    truth = layout.TRUTH.read(ds.root, columns=["t", "pitch", "heave"], drive_id=did)
     cap = cv2.VideoCapture(str(video))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(truth)
     cap.release()
@@ -64,13 +65,19 @@ def test_the_raytraced_copy_follows_the_drives_body_motion(tiny_dataset, load_be
     motion, _, _ = video_motion(video, DEFAULT_METHOD, intrinsics=k, mount=mount, cfg=MotionConfig())
     r = np.corrcoef(motion.pitch.to_numpy(), np.diff(truth.pitch.to_numpy()))[0, 1]
     assert r > 0.9, r
+    # and the camera's own heave: the chassis's less lever x sin(pitch) (a wrong sign or lever reads worse)
+    camera = truth.heave.to_numpy() - mount.lever_m * np.sin(truth.pitch.to_numpy())
+    r_heave = np.corrcoef(motion.heave_fit.to_numpy(), np.diff(camera))[0, 1]
+    r_wrong = np.corrcoef(motion.heave_fit.to_numpy(), np.diff(truth.heave.to_numpy() + mount.lever_m *
+                                                                  np.sin(truth.pitch.to_numpy())))[0, 1]
+    assert r_heave > 0.8 and r_heave > r_wrong + 0.1, (r_heave, r_wrong)
 
 
 def test_the_gate_table_reads_a_perfect_match_near_one_and_noise_near_zero(load_bench):
     """bench_renderer's gate table: under the true flow of a still or slow camera the
     statistic is a perfect match, on two independent noise frames none; it only falls as
     the step grows (the shipped statistic's limit the README describes)."""
-    rows = load_bench("bench_renderer").gate_table(["asphalt"])
+    rows = load_bench("bench_renderer").gate_table(["asphalt"], ((320, 240),))
     by_step = {r["step_m"]: r["match_corr"] for r in rows if r["texture"] == "asphalt"}
     assert by_step[0.0] > 0.99 and by_step[0.3] > 0.95
     corr = [by_step[s] for s in sorted(by_step)]
