@@ -20,7 +20,9 @@ Also, on two cameras (320x240 and 640x480, 50 deg vertical field of view, 1.4 m 
 statistic (``features.quality.match_corr``, usable at QualityConfig.min_match_corr and
 above) between two ray-traced frames under the *true* flow of a forward step, per texture
 and step length, and on white noise: what the gate makes of a perfect match as the car
-covers more road per frame.
+covers more road per frame; and beside it the same correlation at matched scale, the second
+frame warped back by the step's true road homography (``features.road_tracker.warped_crop``)
+and compared point for point with the first: the statistic a fix would take.
 
 Prints per rendering: class-blind event F1 (± its bootstrap SE over drives), precision,
 recall, bump and pothole F1, step macro-F1, false events on smooth road (count, hours, rate
@@ -48,7 +50,7 @@ from features import quality  # noqa: E402
 from features.extract import working_intrinsics  # noqa: E402
 from features.motion import Intrinsics, MotionConfig, Mount, RoadPlane  # noqa: E402
 from features.quality import QualityConfig  # noqa: E402
-from features.road_tracker import RoadBand  # noqa: E402
+from features.road_tracker import RoadBand, warped_crop  # noqa: E402
 from models.metrics import paired_f1_difference  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.config import ConfigError, check_int  # noqa: E402
@@ -121,25 +123,40 @@ def gate_table(textures: list[str], sizes: tuple[tuple[int, int], ...] = GATE_SI
         for texture in textures:
             ladder = prefilter_ladder(TEXTURES[texture](np.random.default_rng(1)), k, mount)
             for step in GATE_STEPS_M:
-                a, b = (quality.smooth(render(ladder, k, mount, 5.0 + x, 0.0, 0.0, rng, NOISE)[band.top:band.bottom])
-                        for x in (0.0, step))
-                true = plane.flow(np.array([0, 0, 0, 0, step, 0.0])).reshape(2, -1).T
+                first, second = (render(ladder, k, mount, 5.0 + x, 0.0, 0.0, rng, NOISE) for x in (0.0, step))
+                a, b = (quality.smooth(f[band.top:band.bottom]) for f in (first, second))
+                p = np.array([0, 0, 0, 0, step, 0.0])
+                true = plane.flow(p).reshape(2, -1).T
+                back, inside = warped_crop(plane.homography(p), second, band.top, band.bottom)
+                px = band.crop_points.astype(int)
+                kept = band.crop_points[inside[px[:, 1], px[:, 0]]]
                 rows.append({"size": size, "texture": texture, "step_m": step,
-                             "match_corr": quality.match_corr(a, b, band.crop_points, true)})
-        a, b = (quality.smooth(rng.normal(128, 30, (band.bottom - band.top, k.width))) for _ in range(2))
+                             "match_corr": quality.match_corr(a, b, band.crop_points, true),
+                             "matched_scale": quality.match_corr(a, quality.smooth(back), kept,
+                                                                 np.zeros((len(kept), 2)))})
+        first, second = (rng.normal(128, 30, (k.height, k.width)).astype(np.float32) for _ in range(2))
+        a, b = (quality.smooth(f[band.top:band.bottom]) for f in (first, second))
         still = np.zeros((len(band.crop_points), 2))
+        back, inside = warped_crop(plane.homography(np.array([0, 0, 0, 0, 0.94, 0.0])), second, band.top, band.bottom)
+        px = band.crop_points.astype(int)
+        kept = band.crop_points[inside[px[:, 1], px[:, 0]]]
         rows.append({"size": size, "texture": "white noise", "step_m": None,
-                     "match_corr": quality.match_corr(a, b, band.crop_points, still)})
+                     "match_corr": quality.match_corr(a, b, band.crop_points, still),
+                     "matched_scale": quality.match_corr(a, quality.smooth(back), kept, np.zeros((len(kept), 2)))})
     return rows
 
 
 def print_gate(rows: list[dict]) -> None:
     print(f"\nthe flow-quality gate under the true flow (usable at match_corr >= {QualityConfig().min_match_corr:g})")
     print(f"{'camera':>8} {'texture':>12} " + " ".join(f"{f'{s:g} m':>7}" for s in GATE_STEPS_M))
+    print(" " * 22 + "(at matched scale, the second frame warped back by the true homography)")
     for size, texture in dict.fromkeys((r["size"], r["texture"]) for r in rows):
-        cells = [f"{r['match_corr']:7.3f}" for r in rows if r["size"] == size and r["texture"] == texture]
+        mine = [r for r in rows if r["size"] == size and r["texture"] == texture]
+        cells = [f"{r['match_corr']:7.3f}" for r in mine]
         note = "   (two independent frames: nothing to match)" if len(cells) == 1 else ""
         print(f"{size:>8} {texture:>12} " + " ".join(cells) + note)
+        print(" " * 22 + " ".join(f"{r['matched_scale']:7.3f}" for r in mine)
+              + ("   (warped as for a 0.94 m step)" if note else ""))
 
 
 def figures(m: dict) -> dict:

@@ -76,11 +76,14 @@ def test_the_raytraced_copy_follows_the_drives_body_motion(tiny_dataset, load_be
 def test_the_gate_table_reads_a_perfect_match_near_one_and_noise_near_zero(load_bench):
     """bench_renderer's gate table: under the true flow of a still or slow camera the
     statistic is a perfect match, on two independent noise frames none; it only falls as
-    the step grows (the shipped statistic's limit the README describes)."""
+    the step grows (the shipped statistic's limit the README describes), and not at all
+    when taken at matched scale."""
     rows = load_bench("bench_renderer").gate_table(["asphalt"], ((320, 240),))
     by_step = {r["step_m"]: r["match_corr"] for r in rows if r["texture"] == "asphalt"}
     assert by_step[0.0] > 0.99 and by_step[0.3] > 0.95
     corr = [by_step[s] for s in sorted(by_step)]
     assert corr == sorted(corr, reverse=True)
-    (noise,) = [r["match_corr"] for r in rows if r["texture"] == "white noise"]
-    assert abs(noise) < 0.2
+    (noise,) = [r for r in rows if r["texture"] == "white noise"]
+    assert abs(noise["match_corr"]) < 0.2 and abs(noise["matched_scale"]) < 0.2
+    # At matched scale (the second frame warped back by the true homography) a true match stays one.
+    assert min(r["matched_scale"] for r in rows if r["texture"] == "asphalt") > 0.99
