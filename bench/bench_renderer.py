@@ -108,6 +108,17 @@ GATE_STEPS_M = (0.0, 0.3, 0.6, 0.94, 1.5)
 GATE_SIZES = ((320, 240), (640, 480))
 
 
+def matched_scale_corr(plane: RoadPlane, band: RoadBand, first_band: np.ndarray, second: np.ndarray,
+                       p: np.ndarray) -> float:
+    """match_corr of ``first_band`` (the first frame's smoothed road band) against the whole
+    ``second`` frame warped back by the road homography of the motion ``p`` (PARAMS), point
+    for point, at the band's points the warp keeps inside the frame."""
+    back, inside = warped_crop(plane.homography(p), second, band.top, band.bottom)
+    px = band.crop_points.astype(int)
+    kept = band.crop_points[inside[px[:, 1], px[:, 0]]]
+    return quality.match_corr(first_band, quality.smooth(back), kept, np.zeros((len(kept), 2)))
+
+
 def gate_table(textures: list[str], sizes: tuple[tuple[int, int], ...] = GATE_SIZES) -> list[dict]:
     """match_corr under the true flow of each of GATE_STEPS_M, per camera size and texture,
     and on white noise (two independent frames: nothing to match), on the module docstring's
@@ -127,22 +138,15 @@ def gate_table(textures: list[str], sizes: tuple[tuple[int, int], ...] = GATE_SI
                 a, b = (quality.smooth(f[band.top:band.bottom]) for f in (first, second))
                 p = np.array([0, 0, 0, 0, step, 0.0])
                 true = plane.flow(p).reshape(2, -1).T
-                back, inside = warped_crop(plane.homography(p), second, band.top, band.bottom)
-                px = band.crop_points.astype(int)
-                kept = band.crop_points[inside[px[:, 1], px[:, 0]]]
                 rows.append({"size": size, "texture": texture, "step_m": step,
                              "match_corr": quality.match_corr(a, b, band.crop_points, true),
-                             "matched_scale": quality.match_corr(a, quality.smooth(back), kept,
-                                                                 np.zeros((len(kept), 2)))})
+                             "matched_scale": matched_scale_corr(plane, band, a, second, p)})
         first, second = (rng.normal(128, 30, (k.height, k.width)).astype(np.float32) for _ in range(2))
         a, b = (quality.smooth(f[band.top:band.bottom]) for f in (first, second))
         still = np.zeros((len(band.crop_points), 2))
-        back, inside = warped_crop(plane.homography(np.array([0, 0, 0, 0, 0.94, 0.0])), second, band.top, band.bottom)
-        px = band.crop_points.astype(int)
-        kept = band.crop_points[inside[px[:, 1], px[:, 0]]]
         rows.append({"size": size, "texture": "white noise", "step_m": None,
                      "match_corr": quality.match_corr(a, b, band.crop_points, still),
-                     "matched_scale": quality.match_corr(a, quality.smooth(back), kept, np.zeros((len(kept), 2)))})
+                     "matched_scale": matched_scale_corr(plane, band, a, second, np.array([0, 0, 0, 0, 0.94, 0.0]))})
     return rows
 
 

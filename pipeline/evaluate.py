@@ -310,13 +310,13 @@ def print_overall(out: Path) -> None:
     """What the overall false-event rate is worth: the false events counted, the hours of
     smooth road they fell in, and the rate's 95 % interval (the table gives F1 ± its SE)."""
     m = json.loads(layout.EVAL_METRICS.at(out).read_text())
-    f = m["overall"]["false_events"]
+    f, rate = m["overall"]["false_events"], m["overall"]["false_events_per_smooth_hour"]
     if f["per_hour_95"] is None:
         print("\nfalse events: no smooth road judged")
         return
     low, high = f["per_hour_95"]
     print(f"\nfalse events over all {m['n_drives']} drives: {f['n']} in {f['smooth_hours']:.2f} h of smooth road, "
-          f"{f['n'] / f['smooth_hours']:.1f}/h (95 % interval {low:.1f}-{high:.1f}/h)")
+          f"{rate:.1f}/h (95 % interval {low:.1f}-{high:.1f}/h)")
 
 
 def print_curve(out: Path) -> None:
