@@ -95,9 +95,11 @@ VARIANTS = {
     "no photometric check (13)": {"photo_check_s": 0.0, "warp_zoom": 0.0},
     "no warp (14)": {"warp_zoom": 0.0},
     "warp above 3% zoom": {"warp_zoom": 0.03},
-    "no far field (15)": {"far_field": False},
+    "no far field (15)": {"far_field": False, "matched_corr": False},
+    "far field by DIS, point-for-point correlation (f9049861)": {"far_flow": "road", "matched_corr": False},
+    "far field by DIS": {"far_flow": "road"},
+    "point-for-point match correlation": {"matched_corr": False},
     "current": {},
-    "far field by Lucas-Kanade": {"far_flow": "lk"},
     "wheelbase term 2.75 m": {"wheelbase_m": NOMINAL_WHEELBASE_M},
 }
 #: The VARIANTS key that is the calibration's, not MotionConfig's.

@@ -21,8 +21,9 @@ statistic (``features.quality.match_corr``, usable at QualityConfig.min_match_co
 above) between two ray-traced frames under the *true* flow of a forward step, per texture
 and step length, and on white noise: what the gate makes of a perfect match as the car
 covers more road per frame; and beside it the same correlation at matched scale, the second
-frame warped back by the step's true road homography (``features.road_tracker.warped_crop``)
-and compared point for point with the first: the statistic a fix would take.
+frame warped back by the step's true road homography before both are blurred
+(``features.road_tracker.matched_scale_corr``): the statistic the estimator takes since
+``MotionConfig.matched_corr``.
 
 Prints per rendering: class-blind event F1 (± its bootstrap SE over drives), precision,
 recall, bump and pothole F1, step macro-F1, false events on smooth road (count, hours, rate
@@ -50,7 +51,7 @@ from features import quality  # noqa: E402
 from features.extract import working_intrinsics  # noqa: E402
 from features.motion import Intrinsics, MotionConfig, Mount, RoadPlane  # noqa: E402
 from features.quality import QualityConfig  # noqa: E402
-from features.road_tracker import RoadBand, warped_crop  # noqa: E402
+from features.road_tracker import RoadBand, matched_scale_corr  # noqa: E402
 from models.metrics import paired_f1_difference  # noqa: E402
 from pipeline import layout  # noqa: E402
 from pipeline.config import ConfigError, check_int  # noqa: E402
@@ -59,7 +60,7 @@ from pipeline.evaluate import evaluate_task, scored_tables  # noqa: E402
 from pipeline.executor import Executor, run_tasks  # noqa: E402
 from pipeline.io import InputError, atomic_write_text, file_sha256, save_png  # noqa: E402
 from pipeline.outputs import check_out_dir  # noqa: E402
-from pipeline.judge import event_counts, judge  # noqa: E402
+from pipeline.judge import event_counts, headline, judge  # noqa: E402
 from pipeline.scoring import CameraSpec, load_model  # noqa: E402
 from pipeline.sequences import true_defects  # noqa: E402
 from sim.raytrace import asphalt_ground, paver_ground, prefilter_ladder, render  # noqa: E402
@@ -108,17 +109,6 @@ GATE_STEPS_M = (0.0, 0.3, 0.6, 0.94, 1.5)
 GATE_SIZES = ((320, 240), (640, 480))
 
 
-def matched_scale_corr(plane: RoadPlane, band: RoadBand, first_band: np.ndarray, second: np.ndarray,
-                       p: np.ndarray) -> float:
-    """match_corr of ``first_band`` (the first frame's smoothed road band) against the whole
-    ``second`` frame warped back by the road homography of the motion ``p`` (PARAMS), point
-    for point, at the band's points the warp keeps inside the frame."""
-    back, inside = warped_crop(plane.homography(p), second, band.top, band.bottom)
-    px = band.crop_points.astype(int)
-    kept = band.crop_points[inside[px[:, 1], px[:, 0]]]
-    return quality.match_corr(first_band, quality.smooth(back), kept, np.zeros((len(kept), 2)))
-
-
 def gate_table(textures: list[str], sizes: tuple[tuple[int, int], ...] = GATE_SIZES) -> list[dict]:
     """match_corr under the true flow of each of GATE_STEPS_M, per camera size and texture,
     and on white noise (two independent frames: nothing to match), on the module docstring's
@@ -140,13 +130,15 @@ def gate_table(textures: list[str], sizes: tuple[tuple[int, int], ...] = GATE_SI
                 true = plane.flow(p).reshape(2, -1).T
                 rows.append({"size": size, "texture": texture, "step_m": step,
                              "match_corr": quality.match_corr(a, b, band.crop_points, true),
-                             "matched_scale": matched_scale_corr(plane, band, a, second, p)})
+                             "matched_scale": matched_scale_corr(plane, band, a, second, p, true)})
         first, second = (rng.normal(128, 30, (k.height, k.width)).astype(np.float32) for _ in range(2))
+        step_094 = np.array([0, 0, 0, 0, 0.94, 0.0])
+        as_step = plane.flow(step_094).reshape(2, -1).T
         a, b = (quality.smooth(f[band.top:band.bottom]) for f in (first, second))
         still = np.zeros((len(band.crop_points), 2))
         rows.append({"size": size, "texture": "white noise", "step_m": None,
                      "match_corr": quality.match_corr(a, b, band.crop_points, still),
-                     "matched_scale": matched_scale_corr(plane, band, a, second, np.array([0, 0, 0, 0, 0.94, 0.0]))})
+                     "matched_scale": matched_scale_corr(plane, band, a, second, step_094, as_step)})
     return rows
 
 
@@ -161,16 +153,6 @@ def print_gate(rows: list[dict]) -> None:
         print(f"{size:>8} {texture:>12} " + " ".join(cells) + note)
         print(" " * 22 + " ".join(f"{r['matched_scale']:7.3f}" for r in mine)
               + ("   (warped as for a 0.94 m step)" if note else ""))
-
-
-def figures(m: dict) -> dict:
-    """The judged figures the table and JSON keep."""
-    ev, f = m["event"], m["false_events"]
-    return {"event_f1": ev["defect"]["f1"], "event_f1_se": m["event_f1_se"], "precision": ev["defect"]["precision"],
-            "recall": ev["defect"]["recall"], "bump_f1": ev["bump"]["f1"], "pothole_f1": ev["pothole"]["f1"],
-            "macro_f1": m["step"]["macro_f1"], "n_false": f["n"], "smooth_hours": f["smooth_hours"],
-            "false_per_smooth_hour": m["false_events_per_smooth_hour"], "false_per_hour_95": f["per_hour_95"],
-            "unknown_share": m["unknown_share"], "n_pred_events": m["n_pred_events"]}
 
 
 def main() -> None:
@@ -219,7 +201,7 @@ def main() -> None:
                               str(folder / layout.EVAL_DRIVE.format(drive_id=did)), camera))
             run_tasks(copy_score, tasks, Executor(workers=args.workers), ds.root)
             steps, events, truth = scored_tables(ds, ids, folder)
-            results[name] = figures(judge(steps, events, truth))
+            results[name] = headline(judge(steps, events, truth))
             counts[name] = event_counts(events, truth, ids)
             print(f"{name}: event F1 {results[name]['event_f1']:.3f}", flush=True)
     for name in results:

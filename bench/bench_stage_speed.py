@@ -1,16 +1,17 @@
-"""Benchmark: the motion stage's real-time factor, far field off, by DIS and by Lucas-Kanade.
+"""Benchmark: the motion stage's real-time factor, far field off, by DIS and by Lucas-Kanade,
+and with the match correlation point for point or at matched scale.
 
 The features stage's per-drive work is ``features.extract.video_motion``: decode, flow and
 the rigid-motion fit of every frame pair. This bench times it on the same drives for each
 estimator variant, in one process on an otherwise idle machine, interleaved: every
 repetition runs each variant once per drive, in an order that rotates, so a slow spell of
 a shared machine falls on all of them. It reports, per frame size, each variant's median
-real-time factor (simulated s per wall s) and its time relative to the default estimator's
-in the same repetitions (a ratio: what holds from one machine to another). A yardstick of
+real-time factor (simulated s per wall s) and its time relative to BASELINE's (the estimator
+of the bundled model f9049861) in the same repetitions (a ratio: what holds from one machine to another). A yardstick of
 the machine's speed on the day runs in the same rotation: the road band's flow alone (the
 default method, no first guess, no warp trials) on frames decoded beforehand (``FLOW_ONLY``):
 a measure of the machine, not of the flow's share of the estimator's time.
-One untimed run of the default comes first, so no variant pays the start-up.
+One untimed run of BASELINE comes first, so no variant pays the start-up.
 
     pipeline generate --out runs/speed/data --drives 6 --duration 20 --seed 11 \
         --config bench/speed_scenario.toml
@@ -48,11 +49,12 @@ from pipeline.io import InputError, atomic_write_text  # noqa: E402
 #: The issue's target: the features stage at 320x240 at least 4.7x real time.
 TARGET_RTF_320 = 4.7
 VARIANTS = {
-    "no far field (motion model 15)": MotionConfig(far_field=False),
-    "far field by DIS (default)": MotionConfig(),
-    "far field by Lucas-Kanade": MotionConfig(far_flow="lk"),
+    "no far field (motion model 15)": MotionConfig(far_field=False, matched_corr=False),
+    "far field by DIS, point for point (f9049861)": MotionConfig(far_flow="road", matched_corr=False),
+    "far field by Lucas-Kanade, point for point": MotionConfig(matched_corr=False),
+    "current (Lucas-Kanade, matched scale)": MotionConfig(),
 }
-BASELINE = "far field by DIS (default)"
+BASELINE = "far field by DIS, point for point (f9049861)"
 #: The yardstick: the default flow (DIS medium) on the road band's crop alone, frames decoded first.
 FLOW_ONLY = "DIS flow alone, road band (yardstick)"
 #: Every timed setting, in the order the tables and bars list them.
@@ -116,8 +118,8 @@ def summarise(rows: list[dict]) -> list[dict]:
             ratio = [total(name, k, "wall_s") / total(BASELINE, k, "wall_s") for k in reps]
             out.append({"size": size, "variant": name, "rtf_median": float(np.median(rtf)),
                         "rtf_min": float(np.min(rtf)), "rtf_max": float(np.max(rtf)),
-                        "time_vs_default": float(np.median(ratio)), "time_vs_default_min": float(np.min(ratio)),
-                        "time_vs_default_max": float(np.max(ratio)), "reps": len(reps),
+                        "time_vs_baseline": float(np.median(ratio)), "time_vs_baseline_min": float(np.min(ratio)),
+                        "time_vs_baseline_max": float(np.max(ratio)), "reps": len(reps),
                         "drives": len({r["drive_id"] for r in rows if r["size"] == size and r["variant"] == name})})
     return out
 
@@ -140,10 +142,10 @@ def main() -> None:
         raise SystemExit(2) from None
     table = summarise(rows)
     print(f"\nmotion stage, {len(ds.drives)} drives of {args.data} at 30 fps, {args.reps} repetitions, one process")
-    print(f"{'size':8s} {'variant':38s} {'RTF median':>10s} {'(min-max)':>13s} {'time vs default (min-max)':>26s}")
+    print(f"{'size':8s} {'variant':38s} {'RTF median':>10s} {'(min-max)':>13s} {'time vs baseline (min-max)':>26s}")
     for t in table:
         print(f"{t['size']:8s} {t['variant']:38s} {t['rtf_median']:9.2f}x {t['rtf_min']:5.2f}-{t['rtf_max']:5.2f}x "
-              f"{t['time_vs_default']:15.2f} ({t['time_vs_default_min']:.2f}-{t['time_vs_default_max']:.2f})")
+              f"{t['time_vs_baseline']:15.2f} ({t['time_vs_baseline_min']:.2f}-{t['time_vs_baseline_max']:.2f})")
     meta = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
             "cpu_count": os.cpu_count(), "data": str(args.data), "reps": args.reps,
             "target_rtf_320x240": TARGET_RTF_320, "baseline": BASELINE,

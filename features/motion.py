@@ -131,11 +131,11 @@ class MotionConfig:
     # rotation's alone, whatever the depth, so it pins the pitch that the road band confuses
     # with the heave (features.far_field; bench_fidelity measures it against "no far field").
     far_field: bool = True
-    # The far field's flow (features.far_field.FAR_FLOW_METHODS): "road" runs the road band's
-    # method over the whole band (the bundled model's); "lk" tracks its textured points
-    # (pyramidal Lucas-Kanade): a lower noise floor at less cost (bench_fidelity), to become
-    # the default with the next bundled model trained on it.
-    far_flow: str = field(default="road", metadata={"choices": FAR_FLOW_METHODS})
+    # The far field's flow (features.far_field.FAR_FLOW_METHODS): "lk" tracks its textured
+    # points (pyramidal Lucas-Kanade): a lower noise floor at less cost than "road", which runs
+    # the road band's method over the whole band (bench_fidelity; models trained before "lk"
+    # became the default ran "road").
+    far_flow: str = field(default="lk", metadata={"choices": FAR_FLOW_METHODS})
     # A Gaussian prior (sd, m/s; 0 = none) in each pair's fit on the body's heave rate at the
     # pitch centre: the camera's heave plus lever x pitch rate. Over the road band, heave flow
     # (~ s) and pitch flow (uniform) are nearly collinear, so flow noise trades between them:
@@ -172,17 +172,24 @@ class MotionConfig:
     # match by translation, and at high speed or a low frame rate the near road zooms between
     # frames. 0.1 is about 0.43 m per frame on a camera 1.5 m high: 13 m/s at 30 fps.
     warp_zoom: float = field(default=0.1, metadata={"range": (0.0, 10.0)})
+    # The flow-quality statistic (match_corr, features.quality) at matched scale: the second
+    # frame warped back onto the first by the pair's fitted road homography before both are
+    # blurred and sampled (features.road_tracker.matched_scale_corr). Point for point, the
+    # near road's image grows between frames at speed and a true match reads low on real-world
+    # textures (0.28-0.70 at 0.94-1.5 m a frame, bench/bench_renderer.py), so the gate marks
+    # good pairs unusable; at matched scale it reads 0.99 there and about 0 on noise.
+    matched_corr: bool = True
 
 
 #: MotionConfig fields added after model cards and features files were first written, each with
 #: the value that computes what the estimator did before it existed: a card or a features file's
 #: metadata without the field was made at it.
 MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0,
-                       "far_field": False, "far_flow": "road"}
+                       "far_field": False, "far_flow": "road", "matched_corr": False}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).
-MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow")
+MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow", "matched_corr")
 #: Settings read only while a switch is on (setting -> that switch): a motion identity leaves
 #: each out while its switch is off, since the motion is the same whatever its value.
 MOTION_FIELDS_NEEDS = {"far_flow": "far_field"}

@@ -11,6 +11,11 @@ Both statistics are taken on the road band the motion fit uses, after a Gaussian
   first frame at each point and the second frame where the flow says the point went. A
   real correspondence gives about 0.9-1 (0.98-1 for a still camera: zero flow is true);
   flow through independent noise, which has texture but nothing to match, about 0.1.
+  With ``MotionConfig.matched_corr`` (the default) the second frame is first warped back
+  onto the first by the pair's fitted road homography and blurred there
+  (``features.road_tracker.matched_scale_corr``), so the blur covers the same road in both:
+  point for point a true match fell to 0.28-0.70 at 0.94-1.5 m a frame on textures finer
+  than MuJoCo's (bench/bench_renderer.py), at matched scale it stays 0.99.
 
 The rigid fit's own statistics do not separate these cases per pair: on rendered drives
 with sigma-8 sensor noise the fit leaves resid_px 0.3-1.5 px (5th-95th percentile) and
@@ -86,7 +91,10 @@ class QualityConfig:
     frame, a still noisy camera and a 5 m/s drive, and at most 0.49 on white noise, mp4v
     white noise and noise on a blank frame. Fewer grid points widen the noise's spread.
     farneback and lk agree; hs fits white noise so well that 23 % of its pairs reach 0.41
-    to 0.77, which the window rule (min_share) still rejects."""
+    to 0.77, which the window rule (min_share) still rejects. These were measured point for
+    point; at matched scale (``MotionConfig.matched_corr``, the default) tests/test_quality.py
+    checks the same cases: true matches, a still camera and noisy mp4v usable, white noise
+    incoherent."""
 
     min_texture: float = field(default=0.05, metadata={"range": (0.0, 10.0)})
     min_match_corr: float = field(default=0.65, metadata={"range": (-1.0, 1.0)})

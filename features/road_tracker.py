@@ -187,6 +187,42 @@ def through_homography(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return q[:, :2] / q[:, 2:]
 
 
+def matched_scale_corr(plane: RoadPlane, band: RoadBand, prev_band: np.ndarray, frame: np.ndarray,
+                       p: np.ndarray, flow: np.ndarray) -> float:
+    """``quality.match_corr`` at matched scale: the second ``frame`` (whole, unsmoothed) is
+    first warped back onto the first by the road homography of the motion ``p`` (PARAMS) and
+    smoothed there, then sampled where the ``flow`` (N, 2 px at the band's points; NaN: left
+    out) says each point went, and correlated with ``prev_band`` (the first frame's smoothed
+    band crop) at the points. The samples are those of the point-for-point statistic, but the
+    blur covers the same patch of road in both frames: at 1 m a frame the near road's image
+    grows by a third, and point for point a true match read 0.28-0.70 on textures the
+    renderer did not make (bench/bench_renderer.py's gate table), here 0.99. A point is left
+    out where the blur around its sample (WARP_EDGE_PX + 3 sigmas, in warped px) reaches past
+    the frame's edge, or on road under WARP_MIN_DEPTH of its depth ahead after the step; NaN
+    with fewer than 8 left. A ``p`` without a finite homography falls back to the
+    point-for-point statistic."""
+    h = plane.homography(p)
+    if not np.isfinite(h).all() or abs(np.linalg.det(h)) < 1e-12:
+        return quality.match_corr(prev_band, quality.smooth(frame[band.top:band.bottom]), band.crop_points, flow)
+    crop_to_frame = h @ np.array([[1.0, 0.0, 0.0], [0.0, 1.0, band.top], [0.0, 0.0, 1.0]])
+    shape = (frame.shape[1], band.bottom - band.top)
+    warped = cv2.warpPerspective(frame, crop_to_frame, shape, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
+    back = through_homography(np.linalg.inv(crop_to_frame), band.points + flow)
+    depth = np.column_stack([back, np.ones(len(back))]) @ crop_to_frame[2]
+    # The blur's reach around each sample, in warped px; its box's corners (and so, for a
+    # homography of road still ahead, the whole box) must land inside the frame.
+    reach = WARP_EDGE_PX + 3 * quality.BLUR_PX
+    size = np.array([frame.shape[1] - 1, frame.shape[0] - 1])
+    with np.errstate(invalid="ignore"):
+        ok = (depth >= WARP_MIN_DEPTH) & ((back >= 0) & (back <= [shape[0] - 1, shape[1] - 1])).all(axis=1)
+        for corner in ((-reach, -reach), (-reach, reach), (reach, -reach), (reach, reach)):
+            landed = through_homography(crop_to_frame, np.nan_to_num(back) + corner)
+            ok &= ((landed >= 0) & (landed <= size)).all(axis=1)
+    return quality.match_corr(prev_band, quality.smooth(warped), band.crop_points,
+                              np.where(ok[:, None], back - band.crop_points, np.nan))
+
+
 def point_texture(band: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(N,) texture (gray levels/px) at ``points`` (N, 2; x, y px in ``band``, a 2-D gray image
     already smoothed by quality.BLUR_PX, so sensor noise is mostly averaged out): the square
@@ -561,7 +597,8 @@ class MotionStream:
                 inliers = self.pair.explained(fit, vec)
                 # Through a warped frame a static overlay's points get no true flow: left out.
                 seen = np.where(self.pair.masked[:, None], np.nan, vec) if self.pair.pair_warped else vec
-                corr = quality.match_corr(self.prev_s, frame_s, road.crop_points, seen)
+                corr = (matched_scale_corr(self.pair.plane, road, self.prev_s, frame, fit.p, seen)
+                        if self.cfg.matched_corr else quality.match_corr(self.prev_s, frame_s, road.crop_points, seen))
                 p, sd, resid, n = fit.p, fit.sd, fit.resid_px, fit.n_used
                 if self.pair.photo_forward is not None and self.pair.photo_forward > p[_FORWARD]:
                     p = p.copy()  # the held step never shortens a pair's own

@@ -28,11 +28,6 @@ DEMO_SEED = 7
 METHOD = "dis"
 #: 16 training drives: each drawn 10 times an epoch for enough optimiser steps; one member.
 DEMO_TRAIN = "[train]\nensemble = 1\ndraws_per_epoch = 10\n"
-#: The demo's own estimator: the far field tracked by Lucas-Kanade (``MotionConfig.far_flow``),
-#: the faster far field (the whole estimator in about 0.8x the time of the default's DIS far
-#: field, bench_stage_speed) with the lower noise floor (bench_fidelity, fidelity_lk.json).
-#: Its model's card records it, so scoring with that model rebuilds the same estimator.
-DEMO_FEATURES = '[motion]\nfar_flow = "lk"\n'
 
 
 def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION_S, workers: int | None = None,
@@ -58,10 +53,8 @@ def demo(out: Path, drives: int = DEMO_DRIVES, duration_s: float = DEMO_DURATION
     step("generate", f"[1/4] generate: {drives} drives of {duration_s:g} s into {data}",
          ["generate", "--out", str(data), "--drives", str(drives), "--seed", str(DEMO_SEED),
           "--duration", str(duration_s), *w])
-    settings = out / "features.toml"
-    atomic_write_text(settings, DEMO_FEATURES)
-    step("features", f"[2/4] features ({METHOD}, far field by Lucas-Kanade): camera acceleration, windows, fidelity",
-         ["features", "--data", str(data), "--method", METHOD, "--config", str(settings), "--report", *w])
+    step("features", f"[2/4] features ({METHOD}): camera acceleration, windows, fidelity",
+         ["features", "--data", str(data), "--method", METHOD, "--report", *w])
     # The demo folder is its own: train and score replace their earlier results when the inputs changed.
     # One ensemble member keeps the demo within its 10 minutes; the bundled model has three.
     recipe = out / "train.toml"

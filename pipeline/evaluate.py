@@ -32,7 +32,7 @@ from pipeline.card import with_added_rules
 from pipeline.config import ConfigError, from_dict
 from pipeline.dataset import Dataset
 from pipeline.executor import IN_PROCESS, Executor, run_tasks
-from pipeline.io import InputError, atomic_write_text
+from pipeline.io import InputError, atomic_write_text, file_sha256
 from pipeline.judge import judge, step_truth
 from pipeline.outputs import check_out_dir, folder_lock
 from pipeline.scoring import CameraSpec, as_reported, decode, load_model, score_video, steps_rel_sd
@@ -263,7 +263,8 @@ def judge_all(ds: Dataset, ids: list[str], out: Path, model, split: str, model_d
     card = model.card
     curve_at = tuple(sorted({*CURVE_THRESHOLDS, card.rules.threshold}))
     result = {"schema": layout.EVAL_METRICS.schema, "dataset": ds.info.identity, "split": split,
-              "model": str(Path(model_dir).resolve()), "rules": card.to_dict()["rules"], "n_drives": len(ids),
+              "model": str(Path(model_dir).resolve()), "model_sha256": file_sha256(model.path),
+              "rules": card.to_dict()["rules"], "n_drives": len(ids),
               "overall": judge(steps, events, truth),
               "thresholds": threshold_curve(steps, events, truth, scored, card.rules, tuple(card.classes),
                                             tuple(card.defects), curve_at),

@@ -40,6 +40,19 @@ BLIND = "defect"  # every defect class as one, for class-blind event metrics
 SPEED_BANDS_MPS = (0.0, 8.0, 15.0, 22.0, 70.0)
 
 
+def headline(m: dict) -> dict:
+    """The figures of a ``judge`` result that a bench's table and JSON keep: class-blind event
+    F1 (its bootstrap SE over drives), precision, recall, bump and pothole F1, step macro-F1,
+    false events on smooth road (count, smooth hours, rate per hour and its 95 % interval),
+    the unknown share and the events reported."""
+    ev, f = m["event"], m["false_events"]
+    return {"event_f1": ev["defect"]["f1"], "event_f1_se": m["event_f1_se"], "precision": ev["defect"]["precision"],
+            "recall": ev["defect"]["recall"], "bump_f1": ev["bump"]["f1"], "pothole_f1": ev["pothole"]["f1"],
+            "macro_f1": m["step"]["macro_f1"], "n_false": f["n"], "smooth_hours": f["smooth_hours"],
+            "false_per_smooth_hour": m["false_events_per_smooth_hour"], "false_per_hour_95": f["per_hour_95"],
+            "unknown_share": m["unknown_share"], "n_pred_events": m["n_pred_events"]}
+
+
 def judge(steps: pd.DataFrame, events: pd.DataFrame, truth: pd.DataFrame) -> dict:
     """Every figure of the module docstring.
 

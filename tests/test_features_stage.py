@@ -161,17 +161,21 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    # motion model 15 counts every setting but the far field's, each left out at its old value;
-    # its flow method (far_flow, MOTION_FIELDS_NEEDS) also whenever the far field is off
-    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow")
+    # motion model 15 counts every setting but the far field's and the matched-scale statistic's,
+    # each left out at its old value; the far field's flow method (far_flow, MOTION_FIELDS_NEEDS)
+    # also whenever the far field is off
+    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow", "matched_corr")
     far_off = MotionConfig(far_field=MOTION_FIELDS_ADDED["far_field"])
     fields = ("far_field", "far_flow")
     assert motion_identity(method, far_off, "abc") == formula(far_off, fields) != formula(far_off, ("far_field",))
-    assert motion_identity(method, dataclasses.replace(far_off, far_flow="lk"), "abc") == formula(far_off, fields)
+    assert motion_identity(method, dataclasses.replace(far_off, far_flow="road"), "abc") == formula(far_off, fields)
     dense, lk = MotionConfig(far_flow=MOTION_FIELDS_ADDED["far_flow"]), MotionConfig(far_flow="lk")
     assert motion_identity(method, dense, "abc") == formula(dense, ("far_flow",))
     assert motion_identity(method, lk, "abc") == formula(lk) != motion_identity(method, dense, "abc")
-    assert motion_identity(method, off, "abc") == formula(off, ("far_flow",)) != formula(off, ("min_point_texture",))
+    point_for_point = MotionConfig(matched_corr=MOTION_FIELDS_ADDED["matched_corr"])
+    assert motion_identity(method, point_for_point, "abc") == formula(point_for_point, ("matched_corr",))
+    assert motion_identity(method, point_for_point, "abc") != motion_identity(method, MotionConfig(), "abc")
+    assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture",))
     monkeypatch.setattr(features_stage, "MOTION_FIELDS_UNHASHED", ("min_point_texture",))
     # The identity before the setting existed, for the default and for a prior switched off.
     for c in (off, dataclasses.replace(off, heave_prior_mps=0.0)):
@@ -181,40 +185,3 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
     assert motion_identity(method, off, "abd") != motion_identity(method, off, "abc")
 
 
-def test_the_demo_runs_its_features_with_the_far_field_by_lucas_kanade():
-    # the demo writes DEMO_FEATURES as its features.toml: a valid config that changes far_flow alone
-    import tomllib
-
-    from features.motion import MotionConfig
-    from pipeline.demo import DEMO_FEATURES
-    from pipeline.features import features_config
-
-    cfg = features_config(tomllib.loads(DEMO_FEATURES))
-    assert cfg.motion.far_flow == "lk" and cfg.motion.far_field
-    assert {k for k, v in vars(cfg.motion).items() if v != getattr(MotionConfig(), k)} == {"far_flow"}
-
-
-def test_the_demo_hands_its_features_settings_to_the_features_verb(tmp_path, monkeypatch):
-    # demo() runs each stage through run_verb: features gets --config with DEMO_FEATURES
-    import pipeline.cli
-    from pipeline.demo import DEMO_FEATURES, demo
-
-    calls = []
-
-    class Stop(Exception):
-        pass
-
-    def fake_run_verb(argv, quiet):
-        calls.append(argv)
-        if argv[0] == "generate":
-            (tmp_path / "demo" / "data" / "drives").mkdir(parents=True)
-        if argv[0] == "features":
-            raise Stop
-
-    monkeypatch.setattr(pipeline.cli, "run_verb", fake_run_verb)
-    with pytest.raises(Stop):
-        demo(tmp_path / "demo", quiet=True)
-    features = calls[-1]
-    config = features[features.index("--config") + 1]
-    assert (tmp_path / "demo" / "features.toml").read_text() == DEMO_FEATURES
-    assert config == str(tmp_path / "demo" / "features.toml")

@@ -69,7 +69,8 @@ def test_a_stream_whose_flow_reads_still_gets_its_speed_back():
     frames = [np.clip(moved(base, plane, i * STEP_M), 0, 255).astype(np.uint8) for i in range(int(FPS))]
     speeds = {}
     for check_s in (0.0, MotionConfig().photo_check_s):
-        cfg = dataclasses.replace(MotionConfig(), photo_check_s=check_s)
+        # far_flow "road": the far band is read by the same still flow (Lucas-Kanade would see the motion)
+        cfg = dataclasses.replace(MotionConfig(), photo_check_s=check_s, far_flow="road")
         m = estimate_motion(frames, FPS, K, MOUNT, cfg, flow=still_flow)
         speeds[check_s] = m.forward.to_numpy() * FPS
         assert np.allclose(m.pitch_fit, 0.0, atol=1e-6) and np.allclose(m.heave_fit, 0.0, atol=1e-6)

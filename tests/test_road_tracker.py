@@ -393,17 +393,20 @@ def test_warp_zoom_zero_never_warps_a_zooming_stream(monkeypatch):
         assert calls == [True] and not m.pair_warped
 
 
+@pytest.mark.parametrize("matched", [False, True])
 @pytest.mark.parametrize("warped", [False, True])
-def test_match_corr_leaves_out_masked_points_only_through_the_warped_frame(monkeypatch, warped):
+def test_match_corr_leaves_out_masked_points_only_through_the_warped_frame(monkeypatch, warped, matched):
     """Through a warped frame a masked point (a static overlay) gets no true flow, so the
     stream's match correlation leaves it out; from the plain first guess its flow is real
-    (the overlay's own, near zero) and it stays in."""
+    (the overlay's own, near zero) and it stays in. So point for point (the f9049861
+    estimator's statistic) and at matched scale, where a sample whose blur reaches past the
+    frame's edge is left out too."""
     import features.road_tracker as rt
     from features.motion import PARAMS, Fit
 
-    stream = rt.MotionStream(10.0, K, MOUNT, MotionConfig(), make_flow("dis"))
+    stream = rt.MotionStream(10.0, K, MOUNT, MotionConfig(matched_corr=matched), make_flow("dis"))
     n = len(stream.pair.road_pts)
-    vec = np.ones((n, 2))
+    vec = np.full((n, 2), 1.5)  # off the integer px, so no sample sits exactly at the blur margin
     masked = np.zeros(n, bool)
     masked[: n // 3] = True
 
@@ -419,4 +422,37 @@ def test_match_corr_leaves_out_masked_points_only_through_the_warped_frame(monke
     row = stream.push(frame)
     assert row[rt.MOTION_COLUMNS.index("match_corr")] == 0.9
     left_out = ~np.isfinite(seen[0]).all(axis=1)
-    assert (left_out == (masked if warped else np.zeros(n, bool))).all()
+    expected = masked if warped else np.zeros(n, bool)
+    if matched:  # p = 0: the identity warp, so the blur's reach is 10 px of the frame itself
+        landed = stream.pair.road_pts + vec
+        inner = ((landed >= 10) & (landed <= [K.width - 11, K.height - 11])).all(axis=1)
+        assert 0 < (~inner).sum() < n / 4
+        expected = expected | ~inner
+    assert (left_out == expected).all()
+
+
+def test_match_corr_at_matched_scale_reads_a_true_zooming_match_high_and_a_wrong_one_low():
+    """A 1.5 m step at 10 fps grows the near road's image by about a third, so point for point
+    the blur covers another patch of road in each frame and a true match on fine texture reads
+    low; with the second frame warped back by the step's homography before the blur it reads
+    about 1. The same flow 8 px off (a wrong match) reads low, and a motion without a finite
+    homography falls back to the point-for-point statistic."""
+    from features import quality
+    from features.road_tracker import PARAMS, RoadBand, matched_scale_corr
+
+    k, mount = Intrinsics.from_fov(320, 240, 60), Mount(height_m=1.4, tilt_deg=6.0, lever_m=2.0)
+    band = RoadBand.of(k, mount, MotionConfig())
+    plane = RoadPlane(band.points, k, mount)
+    first = cv2.GaussianBlur(np.random.default_rng(4).uniform(0, 255, (240, 320)).astype(np.float32), (0, 0),
+                             0.8).astype(np.uint8)
+    p = np.zeros(len(PARAMS))
+    p[PARAMS.index("forward")] = 1.5
+    second = cv2.warpPerspective(first, plane.homography(p), (320, 240), flags=cv2.INTER_LINEAR)
+    true = plane.flow(p).reshape(2, -1).T
+    a, b = (quality.smooth(f[band.top:band.bottom]) for f in (first, second))
+    point_for_point = quality.match_corr(a, b, band.crop_points, true)
+    matched = matched_scale_corr(plane, band, a, second, p, true)
+    assert matched > 0.98 and point_for_point < 0.85, (matched, point_for_point)
+    assert matched_scale_corr(plane, band, a, second, p, true + [8.0, 0.0]) < 0.3
+    lost = np.full(len(PARAMS), np.nan)
+    assert matched_scale_corr(plane, band, a, second, lost, true) == pytest.approx(point_for_point)
