@@ -26,10 +26,27 @@ from models.metrics import paired_f1_difference  # noqa: E402
 from pipeline.evaluate import read_evaluation  # noqa: E402
 from pipeline.io import InputError, atomic_write_text  # noqa: E402
 from pipeline.judge import event_counts, headline, judge  # noqa: E402
+from pipeline.outputs import RECORD, check_out_dir  # noqa: E402
+
+
+def scoring_model(evaluated: Path) -> str:
+    """The first 8 hex digits of the model file that scored the drives under ``evaluated``,
+    read from each drive's result record (its identity names the model); "mixed" if they
+    differ, "unknown" if none says."""
+    found = set()
+    for record in (Path(evaluated) / "drives").glob(f"*/{RECORD}"):
+        try:
+            identity = json.loads(json.loads(record.read_text())["identity"])
+            found.add(str(identity["model"])[:8])
+        except (OSError, ValueError, KeyError, TypeError):
+            found.add("unknown")
+    return found.pop() if len(found) == 1 else ("mixed" if found else "unknown")
 
 
 def compare(data: Path, first: Path, second: Path) -> dict:
     """Both evaluations' figures over the drives both scored, and B - A's paired F1 difference."""
+    if Path(first).resolve() == Path(second).resolve():
+        raise InputError(f"{first}: given as both EVAL_A and EVAL_B; compare two evaluations")
     a, b = read_evaluation(data, first), read_evaluation(data, second)
     ids = sorted(set(a.ids) & set(b.ids))
     if len(ids) < 2:
@@ -37,8 +54,7 @@ def compare(data: Path, first: Path, second: Path) -> dict:
     rows, counts = {}, {}
     for name, ev, folder in (("A", a, first), ("B", b, second)):
         steps, events, truth = (t[t.drive_id.isin(ids)] for t in (ev.steps, ev.events, ev.truth))
-        model = ev.recorded.get("model_sha256", "")[:8] or "model file not recorded"
-        rows[name] = {"folder": str(folder), "model": model, **headline(judge(steps, events, truth))}
+        rows[name] = {"folder": str(folder), "model": scoring_model(folder), **headline(judge(steps, events, truth))}
         counts[name] = event_counts(events, truth, ids)
     diff, se = paired_f1_difference(counts["B"], counts["A"])
     return {"data": str(data), "drives": len(ids), "n_true": int(counts["A"][:, [0, 2]].sum()), **rows,
@@ -51,9 +67,9 @@ def print_table(r: dict) -> None:
           f"{'false events (95 % per h)':>28} {'unknown':>7}  folder (model)")
     for name in ("A", "B"):
         x = r[name]
-        lo, hi = x["false_per_hour_95"]
         se = f"{x['event_f1_se']:.3f}" if x["event_f1_se"] is not None else "-"
-        false = f"{x['n_false']} in {x['smooth_hours']:.2f} h ({lo:.0f}-{hi:.0f})"
+        band = x["false_per_hour_95"]
+        false = f"{x['n_false']} in {x['smooth_hours']:.2f} h" + (f" ({band[0]:.0f}-{band[1]:.0f})" if band else "")
         print(f"{name:2} {x['event_f1']:7.3f} ± {se:5} {x['precision']:5.2f}/{x['recall']:4.2f} {x['bump_f1']:5.2f} "
               f"{x['pothole_f1']:7.2f} {x['macro_f1']:6.3f} {false:>28} {x['unknown_share']:7.1%}  "
               f"{x['folder']} ({x['model']})")
@@ -68,12 +84,15 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/paired.json")
     args = p.parse_args()
     try:
+        if args.out.suffix != ".json":
+            raise InputError(f"--out {args.out}: give a .json path")
+        check_out_dir(args.out.parent)
         result = compare(args.data, args.first, args.second)
-    except InputError as exc:
+    except (InputError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     print_table(result)
-    atomic_write_text(args.out, json.dumps(result, indent=1))
+    atomic_write_text(args.out, json.dumps(result, indent=1, allow_nan=False))
     print(f"wrote {args.out}")
 
 
