@@ -99,6 +99,7 @@ VARIANTS = {
     "far field by DIS, point-for-point correlation (f9049861)": {"far_flow": "road", "matched_corr": False},
     "far field by DIS": {"far_flow": "road"},
     "point-for-point match correlation": {"matched_corr": False},
+    "photometric step not the next first guess": {"photo_guides": False},
     "current": {},
     "wheelbase term 2.75 m": {"wheelbase_m": NOMINAL_WHEELBASE_M},
 }

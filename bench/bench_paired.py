@@ -26,7 +26,7 @@ from models.metrics import paired_f1_difference  # noqa: E402
 from pipeline.evaluate import read_evaluation  # noqa: E402
 from pipeline.io import InputError, atomic_write_text  # noqa: E402
 from pipeline.judge import event_counts, headline, judge  # noqa: E402
-from pipeline.outputs import RECORD, check_out_dir  # noqa: E402
+from pipeline.outputs import RECORD, check_out_dir, recorded_identity  # noqa: E402
 
 
 def scoring_model(evaluated: Path) -> str:
@@ -35,11 +35,8 @@ def scoring_model(evaluated: Path) -> str:
     differ, "unknown" if none says."""
     found = set()
     for record in (Path(evaluated) / "drives").glob(f"*/{RECORD}"):
-        try:
-            identity = json.loads(json.loads(record.read_text())["identity"])
-            found.add(str(identity["model"])[:8])
-        except (OSError, ValueError, KeyError, TypeError):
-            found.add("unknown")
+        identity = recorded_identity(record.parent)
+        found.add(str(identity["model"])[:8] if identity and "model" in identity else "unknown")
     return found.pop() if len(found) == 1 else ("mixed" if found else "unknown")
 
 

@@ -72,6 +72,17 @@ TEXTURES = {"asphalt": asphalt_ground, "pavers": paver_ground}
 NOISE = 1.0
 
 
+def copyable_drives(ds: Dataset, ids: list[str], max_width: int, first: int | None, least: int) -> list[str]:
+    """The first ``first`` (all if None) of ``ids`` at most ``max_width`` px wide; InputError
+    (a --drives out of range, or fewer than ``least`` such drives) otherwise."""
+    ids = [d for d in ids if ds.intrinsics(d).width <= max_width]
+    if first is not None:
+        ids = ids[:check_int("--drives", first, least, 100000)]
+    if len(ids) < least:
+        raise InputError(f"--data {ds.root}: {len(ids)} drives at most {max_width} px wide; need {least}")
+    return ids
+
+
 def raytraced_copy(data: str, did: str, texture: str, dst: str) -> None:
     """Render drive ``did`` of ``data`` again by ``sim.raytrace`` over ``texture`` (see the
     module docstring) into ``dst``."""
@@ -171,12 +182,8 @@ def main() -> None:
         check_int("--max-width", args.max_width, 16, 8192)
         ds = Dataset.open(args.data)
         model = load_model(args.model)
-        ids = ds.ids() if args.split == "all" else ds.ids(args.split)
-        ids = [d for d in ids if ds.intrinsics(d).width <= args.max_width]
-        if args.drives is not None:
-            ids = ids[:check_int("--drives", args.drives, 1, 100000)]
-        if not ids:
-            raise InputError(f"--data {args.data}: no {args.split} drive at most {args.max_width} px wide")
+        ids = copyable_drives(ds, ds.ids() if args.split == "all" else ds.ids(args.split), args.max_width,
+                              args.drives, 1)
         if args.out.suffix != ".json":
             raise InputError(f"--out {args.out}: give a .json path (the plot goes beside it as .png)")
         check_out_dir(args.out.parent)

@@ -99,15 +99,12 @@ def scored_by_other(eval_dir: Path, model_sha256: str) -> bool:
     """True if a drive under ``eval_dir`` holds the scores of a model file other than the one
     of ``model_sha256``, or of another roadvib version or steps.parquet schema (its result
     record's identity names them): evaluate's --force then rescores every drive."""
-    from pipeline.outputs import RECORD
+    from pipeline.outputs import RECORD, recorded_identity
 
     want = {"model": model_sha256, "version": layout.package_version(), "steps": layout.SCORE_STEPS.schema}
     for record in (eval_dir / "drives").glob(f"*/{RECORD}"):
-        try:
-            identity = json.loads(json.loads(record.read_text())["identity"])
-        except (OSError, ValueError, KeyError, TypeError):
-            return True  # unreadable: let evaluate replace it
-        if not isinstance(identity, dict) or any(identity.get(k) != v for k, v in want.items()):
+        identity = recorded_identity(record.parent)  # None (unreadable): let evaluate replace it
+        if identity is None or any(identity.get(k) != v for k, v in want.items()):
             return True
     return False
 

@@ -164,8 +164,16 @@ class MotionConfig:
     # forward step (the fit's pitch and heave kept) finds a step over 20 % longer that
     # correlates the road's pixels of the two frames better than the fit's own, that step is
     # the pairs' ``forward`` (the speed) until the next check, unless a pair's own is longer;
-    # pitch, heave, the fit's statistics and the next pair's first guess stay the flow's.
+    # pitch, heave and the fit's statistics stay the flow's (the next pair's first guess too,
+    # unless ``photo_guides``).
     photo_check_s: float = field(default=0.5, metadata={"range": (0.0, 60.0)})
+    # The step PhotoCheck holds is also the next pairs' first guess (with ``predict``) while it
+    # is over 20 % longer than the fit's own and the check correlated the frames at least 0.2
+    # there (features.road_tracker.PHOTO_GUIDE_MIN_CORR). On a periodic road the flow can match
+    # a neighbouring block or read the road as still; the fit explains its points as well as
+    # the true motion, so from its own first guess it stays locked pair after pair while the
+    # check reads the true step (bench/bench_raytraced_fidelity.py, pavers).
+    photo_guides: bool = True
     # Where the predicted step grows the nearest road point's image by more than this share
     # (0 = never), the flow also runs on the second frame warped by the predicted motion, and
     # the trial that explains more points wins (features.road_tracker): the flow's patches
@@ -185,14 +193,15 @@ class MotionConfig:
 #: the value that computes what the estimator did before it existed: a card or a features file's
 #: metadata without the field was made at it.
 MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0,
-                       "far_field": False, "far_flow": "road", "matched_corr": False}
+                       "far_field": False, "far_flow": "road", "matched_corr": False,
+                       "photo_guides": False}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).
-MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow", "matched_corr")
+MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow", "matched_corr", "photo_guides")
 #: Settings read only while a switch is on (setting -> that switch): a motion identity leaves
 #: each out while its switch is off, since the motion is the same whatever its value.
-MOTION_FIELDS_NEEDS = {"far_flow": "far_field"}
+MOTION_FIELDS_NEEDS = {"far_flow": "far_field", "photo_guides": "photo_check_s"}
 
 
 def grid(width: int, height: int, step: int, y_from: float = 0.0, y_to: float | None = None) -> np.ndarray:
@@ -407,13 +416,15 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
         r_x = extra.z - extra.a @ p
         scale_x = residual_scale(r_x, cfg.huber_px)
         w_x = extra.weight.copy()
+    jac = None
     for it in range(cfg.irls_passes):
-        j = plane.jacobian_near(p)[ok]
-        # Weighted normal equations, columns scaled to unit norm (rotations are ~f px/rad,
-        # translations ~10-100 px/m): 6 x 6, well conditioned. The prior, in px^2 at the
-        # residual scale, pulls what it constrains towards 0 (Gauss-Newton on the MAP objective).
-        scale_cols = norm_cols(j)
-        jn = j / scale_cols
+        if plane.jacobian_near(p) is not jac:  # the Jacobian is reused while the forward step holds
+            jac = plane.jacobian_near(p)
+            # Weighted normal equations, columns scaled to unit norm (rotations are ~f px/rad,
+            # translations ~10-100 px/m): 6 x 6, well conditioned. The prior, in px^2 at the
+            # residual scale, pulls what it constrains towards 0 (Gauss-Newton on the MAP objective).
+            scale_cols = norm_cols(jac[ok])
+            jn = jac[ok] / scale_cols
         jw = jn * w[:, None]
         lam = precision * scale**2 / np.outer(scale_cols, scale_cols)
         normal = jw.T @ jn + lam + 1e-9 * np.eye(len(PARAMS))

@@ -71,6 +71,7 @@ from features.motion import (
     MotionConfig,
     Mount,
     RoadPlane,
+    finite_median,
     fit_motion,
     grid,
     prior_precision,
@@ -98,6 +99,10 @@ PHOTO_SPEEDS_MPS = (0.0, 1.0, 2.0, 3.5, 5.0, 7.0, 9.5, 12.5, 16.0, 20.0, 25.0, 3
 PHOTO_REFINE = 8  # golden-section steps of that refinement
 PHOTO_MARGIN = 0.002  # correlation the scan's step must gain over the fit's to replace it...
 PHOTO_MIN_CHANGE = 0.2  # ...and be longer than it by more than this share of it (nearer, the flow's is finer)
+#: The held step guides the next pairs' flow (MotionConfig.photo_guides) only where the check's correlation
+#: at it is at least this: on white noise the scan's best read 0.02, a true step on ray-traced
+#: asphalt and pavers 0.26-0.82 (tests/test_photo_check.py holds the noise).
+PHOTO_GUIDE_MIN_CORR = 0.2
 #: A warped pixel counts where the road under it is still this share of its depth ahead after the step.
 WARP_MIN_DEPTH = 0.3
 WARP_CHECK_S = 0.5  # s: how often a zooming pair's flow is run both ways (plain and warped) to pick one
@@ -216,9 +221,9 @@ def matched_scale_corr(plane: RoadPlane, band: RoadBand, prev_band: np.ndarray, 
     size = np.array([frame.shape[1] - 1, frame.shape[0] - 1])
     with np.errstate(invalid="ignore"):
         ok = (depth >= WARP_MIN_DEPTH) & ((back >= 0) & (back <= [shape[0] - 1, shape[1] - 1])).all(axis=1)
-        for corner in ((-reach, -reach), (-reach, reach), (reach, -reach), (reach, reach)):
-            landed = through_homography(crop_to_frame, np.nan_to_num(back) + corner)
-            ok &= ((landed >= 0) & (landed <= size)).all(axis=1)
+        corners = np.array([(-reach, -reach), (-reach, reach), (reach, -reach), (reach, reach)], dtype=float)
+        landed = through_homography(crop_to_frame, (np.nan_to_num(back)[None] + corners[:, None]).reshape(-1, 2))
+        ok &= ((landed >= 0) & (landed <= size)).all(axis=1).reshape(len(corners), -1).all(axis=0)
     return quality.match_corr(prev_band, quality.smooth(warped), band.crop_points,
                               np.where(ok[:, None], back - band.crop_points, np.nan))
 
@@ -261,6 +266,7 @@ class PhotoCheck:
         half = PATCH_PX // 2
         self.offsets = np.stack(np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1)), -1).reshape(-1, 2)
         self.plane, self.shift = plane, np.array([0.0, top])
+        self.corr = -math.inf  # the correlation at the step ``forward`` last returned (-inf: none)
 
     def samples(self, masked: np.ndarray) -> np.ndarray:
         """(M, 2) px: the pixels around the grid points on the road and not ``masked`` (all
@@ -285,6 +291,7 @@ class PhotoCheck:
         step is taken: static texture the mask missed (a hood, an overlay, the codec's block
         edges) favours a standstill in the correlation as in the flow, so the scan's reading
         can be too short, not too long."""
+        self.corr = -math.inf
         q = np.zeros(len(PARAMS))
         q[[_PITCH, _HEAVE]] = p[[_PITCH, _HEAVE]]
         samples = self.samples(masked)
@@ -322,6 +329,7 @@ class PhotoCheck:
             return None
         if best <= own + PHOTO_MIN_CHANGE * abs(own):
             return None
+        self.corr = float(c_best)
         return float(best)
 
 
@@ -349,7 +357,7 @@ class PersistentOutliers:
     def masked(self) -> np.ndarray:
         if not np.isfinite(self.resid).any():
             return np.zeros(self.resid.size, bool)
-        limit = max(self.floor, self.factor * float(np.nanmedian(self.resid)))
+        limit = max(self.floor, self.factor * finite_median(self.resid[np.isfinite(self.resid)]))
         wrong = np.nan_to_num(self.resid, nan=0.0) > limit
         moved = np.nan_to_num(np.hypot(*self.flow.T), nan=np.inf)
         # The road's forward flow grows as s^2 down the band: each point's average flow
@@ -436,6 +444,7 @@ class PairMeasurer:
         self.far_flow = far_flow(cfg, flow) if self.far is not None else None
         self.since_photo = math.inf  # pairs since the last PhotoCheck (the first pair has one)
         self.photo_forward: float | None = None  # m: the forward step PhotoCheck holds, if any
+        self.photo_guide: float | None = None  # m: that step where it may guide the next flow (photo_guides)
         self.warped = False  # the last pair tried both ways found the warped frame's flow better
         self.pair_warped = False  # this pair's flow ran through the warped frame
         self.since_warp_check = math.inf  # pairs since both ways were last tried
@@ -500,6 +509,12 @@ class PairMeasurer:
         self.last = fit.p if np.isfinite(fit.p).all() else None
         self.score = score
         self._check_forward(fit, prev, frame, prev_smooth, frame_smooth)
+        held = self.photo_guide
+        if held is not None and self.last is not None and self.last[_FORWARD] * (1 + PHOTO_MIN_CHANGE) >= held:
+            self.photo_guide = held = None  # the fit has caught up: its own step leads again (the car may brake)
+        if self.cfg.photo_guides and self.cfg.predict and held is not None and self.last is not None:
+            self.last = self.last.copy()  # the next pair starts from the held step (MotionConfig.photo_guides)
+            self.last[_FORWARD] = held
         return fit, vec
 
     def _with_far_field(self, prev: np.ndarray, frame: np.ndarray, fit: Fit, vec: np.ndarray) -> Fit:
@@ -533,7 +548,7 @@ class PairMeasurer:
         """Every photo_check_s (and on the first pair), PhotoCheck's verdict on the fit's forward
         step, held until the next check; a failed fit drops it."""
         if self.photo is None or not np.isfinite(fit.p).all():
-            self.photo_forward = None
+            self.photo_forward = self.photo_guide = None
             self.since_photo = math.inf  # the next good pair checks again
             return
         self.since_photo += 1
@@ -543,6 +558,7 @@ class PairMeasurer:
         crops = [quality.smooth(f[self.top:self.bottom]) if s is None else s
                  for f, s in ((prev, prev_smooth), (frame, frame_smooth))]
         self.photo_forward = self.photo.forward(fit.p, self.fps, *crops, self.masked)
+        self.photo_guide = self.photo_forward if self.photo.corr >= PHOTO_GUIDE_MIN_CORR else None
 
     def misses(self, fit: Fit, vec: np.ndarray) -> np.ndarray:
         """Each point's distance (px) between its measured flow and the fit's."""

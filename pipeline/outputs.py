@@ -61,6 +61,18 @@ def file_stamp(path: Path) -> dict:
     return {"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
+def recorded_identity(folder: Path) -> dict | None:
+    """The identity that the output set in ``folder`` records (its RECORD; ``score``'s
+    names the model file, roadvib version and schemas), or None where the record is
+    missing or unreadable or its identity is not a JSON object."""
+    record = _read_json(Path(folder) / RECORD)
+    try:
+        identity = json.loads(record["identity"])
+    except (TypeError, KeyError, ValueError):
+        return None
+    return identity if isinstance(identity, dict) else None
+
+
 def changed_inputs(old: object, new: str, limit: int = 4) -> list[str]:
     """The inputs two identities differ in, when both are JSON objects (``score``'s are):
     top-level keys, and one level down for objects (``rules.threshold``); at most ``limit``

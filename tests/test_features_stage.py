@@ -161,10 +161,16 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    # motion model 15 counts every setting but the far field's and the matched-scale statistic's,
-    # each left out at its old value; the far field's flow method (far_flow, MOTION_FIELDS_NEEDS)
-    # also whenever the far field is off
-    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow", "matched_corr")
+    # motion model 15 counts every setting but the far field's, the matched-scale statistic's and
+    # the held photometric step's as first guess, each left out at its old value; the far field's
+    # flow method (far_flow, MOTION_FIELDS_NEEDS) also whenever the far field is off, and
+    # photo_guides whenever the photometric check is
+    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow", "matched_corr", "photo_guides")
+    unguided = MotionConfig(photo_guides=MOTION_FIELDS_ADDED["photo_guides"])
+    assert motion_identity(method, unguided, "abc") == formula(unguided, ("photo_guides",))
+    assert motion_identity(method, unguided, "abc") != motion_identity(method, MotionConfig(), "abc")
+    unchecked = MotionConfig(photo_check_s=0.0)
+    assert motion_identity(method, unchecked, "abc") == formula(unchecked, ("photo_guides",))
     far_off = MotionConfig(far_field=MOTION_FIELDS_ADDED["far_field"])
     fields = ("far_field", "far_flow")
     assert motion_identity(method, far_off, "abc") == formula(far_off, fields) != formula(far_off, ("far_field",))

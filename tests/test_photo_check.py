@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from features import quality
+from features.flow import sample
 from features.motion import Intrinsics, MotionConfig, Mount, RoadPlane
 from features.road_tracker import PARAMS, PhotoCheck, RoadBand, estimate_motion, speed_hypothesis
 
@@ -113,3 +114,66 @@ def test_the_check_runs_every_photo_check_s_and_its_step_never_shortens_a_pair(m
 def test_with_every_point_masked_there_is_no_verdict(pair):
     check, crops, masked = pair
     assert check.forward(speed_hypothesis(0.1 * STEP_M), FPS, *crops, np.ones_like(masked)) is None
+
+
+def test_the_held_step_guides_the_next_pair_off_a_still_lock():
+    """A flow that finds the match nearest its first guess, as block matching does on a
+    periodic road whose step is a whole number of periods a frame: from no guess, or from a
+    guess 18 % off (the search's 14 and 20 m/s), it reads the road as still. The check reads
+    the true step (17 m/s) from the frames. With ``photo_guides`` the next pair's flow starts
+    there and the fit is the one the exact flow gives, the car's pitch with it; without, the
+    fit stays still, its pitch 0."""
+    step = 17.0 / FPS
+    road = RoadBand.of(K, MOUNT, MotionConfig())
+    plane = RoadPlane(road.points, K, MOUNT)
+    base = road_texture(11)
+    n = int(FPS)
+    pitch = 0.004 * np.sin(2 * np.pi * 2.0 * np.arange(n) / FPS)  # rad: the car's pose at each frame
+    hom = [plane.homography(np.array([pitch[i], 0.0, 0.0, 0.0, i * step, 0.0])) for i in range(n)]
+    frames = [np.clip(cv2.warpPerspective(base, h, base.shape[::-1]), 0, 255).astype(np.uint8) for h in hom]
+    exact = []  # each pair's true displacement of the road band's points (px)
+    for i in range(n - 1):
+        pts = np.column_stack([road.points, np.ones(len(road.points))]) @ (hom[i + 1] @ np.linalg.inv(hom[i])).T
+        exact.append(pts[:, :2] / pts[:, 2:] - road.points)
+
+    def flows(nearest: bool):
+        def flow(prev, nxt, points, init=None):
+            i = next(j for j in range(n - 1) if np.array_equal(prev, frames[j][road.top:road.bottom]))
+            guess = sample(init, points) if init is not None else np.zeros((len(points), 2))
+            off = np.median(np.hypot(*(guess - exact[i]).T)) / np.median(np.hypot(*exact[i].T))
+            return exact[i] if off < 0.1 or not nearest else np.zeros((len(points), 2))
+        return flow
+
+    cfg = dataclasses.replace(MotionConfig(), far_field=False, warp_zoom=0.0)
+    got = {guides: estimate_motion(frames, FPS, K, MOUNT, dataclasses.replace(cfg, photo_guides=guides),
+                                   flow=flows(nearest=True)) for guides in (False, True)}
+    oracle = estimate_motion(frames, FPS, K, MOUNT, cfg, flow=flows(nearest=False))
+    late = slice(1, None)  # from the pair after the first check
+    assert np.abs(got[False].pitch_fit).max() < 1e-6  # locked still
+    assert np.abs(oracle.pitch_fit[late]).max() > 1e-3  # the car's pitch, which the lock misses
+    np.testing.assert_allclose(got[True].pitch_fit[late], oracle.pitch_fit[late], atol=2e-5)
+    assert np.median(got[True].forward) == pytest.approx(step, rel=0.05)
+
+
+def test_a_check_that_matched_nothing_guides_nothing(monkeypatch):
+    """On white noise the scan's best step correlates the frames at about 0: it may be held
+    as the pairs' forward step, but under PHOTO_GUIDE_MIN_CORR it guides no flow. A flow that
+    returns its first guess (as on flat road) would otherwise make it the next fit's."""
+    import features.road_tracker as rt
+
+    rng = np.random.default_rng(4)
+    frames = [rng.integers(0, 256, (K.height, K.width), dtype=np.uint8) for _ in range(20)]
+
+    def first_guess(prev, nxt, points, init=None):
+        return sample(init, points).astype(float) if init is not None else np.zeros((len(points), 2))
+
+    cfg = dataclasses.replace(MotionConfig(), far_field=False, warp_zoom=0.0)
+
+    def run(guides: bool):
+        return estimate_motion(frames, FPS, K, MOUNT, dataclasses.replace(cfg, photo_guides=guides), flow=first_guess)
+    off, on = run(False), run(True)
+    assert (off.forward > 0.1).any()  # the scan held a step on the noise
+    np.testing.assert_array_equal(on.match_corr, off.match_corr)
+    np.testing.assert_array_equal(on.inlier_frac, off.inlier_frac)
+    monkeypatch.setattr(rt, "PHOTO_GUIDE_MIN_CORR", -1.0)  # without the floor, the noise's step leads the fit
+    assert not np.array_equal(run(True).match_corr, off.match_corr, equal_nan=True)
