@@ -93,7 +93,7 @@ def copy_figures(data: str, did: str, texture: str, variants: list[str]) -> list
 
 def summarise(rows: list[dict], variants: list[str], textures: list[str]) -> list[dict]:
     """Per texture and variant: medians over drives, the share with r >= 0.9, and the paired
-    median difference of r and r_pitch from the first variant (same drives)."""
+    mean difference of r and r_pitch from the first variant (same drives) with its SE."""
     table = []
     for texture in textures:
         base = {r["drive_id"]: r for r in rows if r["texture"] == texture and r["variant"] == variants[0]}
@@ -155,7 +155,7 @@ def plot(rows: list[dict], variants: list[str], textures: list[str], path: Path)
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True, help="a dataset of drives (their body motion is reused)")
-    p.add_argument("--drives", type=int, help="the first N drives that fit --max-width (default: all)")
+    p.add_argument("--drives", type=int, help="the first N (at least 2) drives that fit --max-width (default: all)")
     p.add_argument("--max-width", type=int, default=640, help="skip drives wider than this (px)")
     p.add_argument("--textures", nargs="+", default=list(TEXTURES), choices=list(TEXTURES))
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
@@ -163,6 +163,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=ROOT / "bench/results/raytraced_fidelity.json")
     args = p.parse_args()
+    args.textures, args.variants = list(dict.fromkeys(args.textures)), list(dict.fromkeys(args.variants))
     try:  # bad input: one line, before any rendering
         check_int("--workers", args.workers, 1, 64)
         check_int("--max-width", args.max_width, 16, 8192)

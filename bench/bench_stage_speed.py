@@ -1,5 +1,6 @@
 """Benchmark: the motion stage's real-time factor, far field off, by DIS and by Lucas-Kanade,
-and with the match correlation point for point or at matched scale.
+with the match correlation point for point or at matched scale, and with the held
+photometric step guiding the flow (``MotionConfig.photo_guides``, the default) or not.
 
 The features stage's per-drive work is ``features.extract.video_motion``: decode, flow and
 the rigid-motion fit of every frame pair. This bench times it on the same drives for each
@@ -49,10 +50,12 @@ from pipeline.io import InputError, atomic_write_text  # noqa: E402
 #: The issue's target: the features stage at 320x240 at least 4.7x real time.
 TARGET_RTF_320 = 4.7
 VARIANTS = {
-    "no far field (motion model 15)": MotionConfig(far_field=False, matched_corr=False),
-    "far field by DIS, point for point (f9049861)": MotionConfig(far_flow="road", matched_corr=False),
-    "far field by Lucas-Kanade, point for point": MotionConfig(matched_corr=False),
-    "current (Lucas-Kanade, matched scale)": MotionConfig(),
+    "no far field (motion model 15)": MotionConfig(far_field=False, matched_corr=False, photo_guides=False),
+    "far field by DIS, point for point (f9049861)": MotionConfig(far_flow="road", matched_corr=False,
+                                                                photo_guides=False),
+    "far field by Lucas-Kanade, point for point": MotionConfig(matched_corr=False, photo_guides=False),
+    "Lucas-Kanade, matched scale (b8d45926)": MotionConfig(photo_guides=False),
+    "current (and the held step guides the flow)": MotionConfig(),
 }
 BASELINE = "far field by DIS, point for point (f9049861)"
 #: The yardstick: the default flow (DIS medium) on the road band's crop alone, frames decoded first.
