@@ -100,6 +100,7 @@ VARIANTS = {
     "far field by DIS": {"far_flow": "road"},
     "point-for-point match correlation": {"matched_corr": False},
     "photometric step not the next first guess": {"photo_guides": False},
+    "flow along an edge weighed down": {"aperture_weights": True},
     "current": {},
     "wheelbase term 2.75 m": {"wheelbase_m": NOMINAL_WHEELBASE_M},
 }

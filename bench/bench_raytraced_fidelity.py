@@ -53,6 +53,7 @@ from pipeline.outputs import check_out_dir  # noqa: E402
 VARIANTS = {
     "current": {},
     "photometric step not the next first guess": {"photo_guides": False},
+    "flow along an edge weighed down": {"aperture_weights": True},
     "no photometric check": {"photo_check_s": 0.0},
 }
 CACHE = ROOT / "runs/bench_raytraced"

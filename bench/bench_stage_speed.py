@@ -1,6 +1,7 @@
 """Benchmark: the motion stage's real-time factor, far field off, by DIS and by Lucas-Kanade,
 with the match correlation point for point or at matched scale, and with the held
-photometric step guiding the flow (``MotionConfig.photo_guides``, the default) or not.
+photometric step guiding the flow (``MotionConfig.photo_guides``, the default) or not, and with
+the aperture refit (``MotionConfig.aperture_weights``, off by default).
 
 The features stage's per-drive work is ``features.extract.video_motion``: decode, flow and
 the rigid-motion fit of every frame pair. This bench times it on the same drives for each
@@ -56,6 +57,7 @@ VARIANTS = {
     "far field by Lucas-Kanade, point for point": MotionConfig(matched_corr=False, photo_guides=False),
     "Lucas-Kanade, matched scale (b8d45926)": MotionConfig(photo_guides=False),
     "current (and the held step guides the flow)": MotionConfig(),
+    "current, and the flow along an edge weighed down": MotionConfig(aperture_weights=True),
 }
 BASELINE = "far field by DIS, point for point (f9049861)"
 #: The yardstick: the default flow (DIS medium) on the road band's crop alone, frames decoded first.

@@ -174,6 +174,17 @@ class MotionConfig:
     # the true motion, so from its own first guess it stays locked pair after pair while the
     # check reads the true step (bench/bench_raytraced_fidelity.py, pavers).
     photo_guides: bool = True
+    # After the fit (and its far-field refit), its pitch, roll and heave are fitted again with
+    # each road point's flow in its own axes: across the edge of the first frame around it (the
+    # strongest gradient's direction), and along the edge, weighed by the smaller over the larger
+    # eigenvalue of the gradient's outer product (features.road_tracker.point_apertures);
+    # forward, lateral and yaw are held. A patch on an edge fixes the flow across it only; along
+    # it DIS returns what its search drifted to, often a standstill (a paver joint running along
+    # the road). Off: on ray-traced pavers and asphalt it lifts a_z r by 0.025 and 0.010 (paired,
+    # 24 drives each), but on MuJoCo's held-out drives the gain is within noise, a dusk drive's
+    # noise floor grows 25-fold, and the motion stage takes about a sixth longer
+    # (bench/bench_raytraced_fidelity.py, bench/bench_fidelity.py: "flow along an edge weighed down").
+    aperture_weights: bool = False
     # Where the predicted step grows the nearest road point's image by more than this share
     # (0 = never), the flow also runs on the second frame warped by the predicted motion, and
     # the trial that explains more points wins (features.road_tracker): the flow's patches
@@ -194,11 +205,11 @@ class MotionConfig:
 #: metadata without the field was made at it.
 MOTION_FIELDS_ADDED = {"heave_prior_mps": 0.0, "min_point_texture": 0.0, "photo_check_s": 0.0, "warp_zoom": 0.0,
                        "far_field": False, "far_flow": "road", "matched_corr": False,
-                       "photo_guides": False}
+                       "photo_guides": False, "aperture_weights": False}
 #: Those of MOTION_FIELDS_ADDED added since MOTION_MODEL_VERSION last changed: a motion identity
 #: leaves each out while it holds its old value, so a setting added switched off keeps every
 #: cached motion file valid. Empty it when the version changes (each then always counts).
-MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow", "matched_corr", "photo_guides")
+MOTION_FIELDS_UNHASHED: tuple[str, ...] = ("far_field", "far_flow", "matched_corr", "photo_guides", "aperture_weights")
 #: Settings read only while a switch is on (setting -> that switch): a motion identity leaves
 #: each out while its switch is off, since the motion is the same whatever its value.
 MOTION_FIELDS_NEEDS = {"far_flow": "far_field", "photo_guides": "photo_check_s"}
@@ -387,8 +398,33 @@ def robust_weights(r: np.ndarray, scale: float, it: int) -> np.ndarray:
     return np.clip(1 - (r / (4.685 * scale)) ** 2, 0, None) ** 2
 
 
+@dataclass(frozen=True)
+class Apertures:
+    """Each road point's axes for the fit (MotionConfig.aperture_weights): ``axes`` (N, 2, 2),
+    rows the unit directions (x, y px) across the edge of the first frame around it (the
+    strongest gradient's) and along it, and ``along`` (N,), the weight (0-1) of the flow
+    along the edge, the weight across being 1."""
+
+    axes: np.ndarray
+    along: np.ndarray
+
+    def rotate(self, x: np.ndarray) -> np.ndarray:
+        """Stacked flow rows (2N,: all dx then all dy; or (2N, k) columns of them) in the points'
+        axes, stacked the same way: all across components, then all along."""
+        n = len(self.along)
+        if x.shape[0] != 2 * n:
+            raise ValueError(f"expected {2 * n} stacked rows (2 a point), got {x.shape[0]}")
+        xy = x.reshape(2, n, -1)
+        return np.einsum("nij,jnk->ink", self.axes, xy).reshape(x.shape)
+
+    def row_weights(self) -> np.ndarray:
+        """(2N,) static weight of each rotated row: 1 across, ``along`` along."""
+        return np.concatenate([np.ones_like(self.along), self.along])
+
+
 def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.ndarray | None = None,
-               extra: FarRows | None = None) -> Fit:
+               extra: FarRows | None = None, apertures: Apertures | None = None,
+               start: np.ndarray | None = None, free: np.ndarray | None = None) -> Fit:
     """Robust fit of PARAMS to the measured flow (N, 2; px) at the plane's points:
     Gauss-Newton on the exact projective model, reweighted (Huber, then Tukey).
     NaN flow (lost tracks, masked points) is ignored. ``prior`` is the (6, 6) precision of a
@@ -396,7 +432,11 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
     the flow at the fit's own residual scale (px), as a maximum a posteriori estimate would,
     and enters the standard errors too. ``extra``: linear rows a p = z (px) with prior
     weights (``features.far_field.FarRows``), reweighted the same way at their own residual
-    scale; the returned residual scale is the road's."""
+    scale; the returned residual scale is the road's. ``apertures``: each point's flow is fitted
+    in its own axes, the component along its edge weighed down (``Apertures``); the residual
+    scale is then the components' across. ``start``: the parameters to start from (else 0, the
+    forward step ``plane.last_forward``); ``free``: bool (6,), the parameters fitted, the rest
+    held at ``start`` (their sd is then 0, and the free ones' sd is conditional on them)."""
     if extra is not None and not len(extra.z):
         extra = None
     b = np.concatenate([flow[:, 0], flow[:, 1]])
@@ -405,13 +445,30 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
     if ok.sum() < 12:
         nan = np.full(len(PARAMS), np.nan)
         return Fit(nan, nan.copy(), np.nan, n_used)
+    if apertures is None:
+        def axes(x):
+            return x
+        static, across = np.ones(ok.sum()), slice(None)
+    else:
+        axes = apertures.rotate
+        ok = np.tile(ok.reshape(2, -1).all(axis=0), 2)  # a point with either component NaN is left out
+        if ok.sum() < 12:
+            nan = np.full(len(PARAMS), np.nan)
+            return Fit(nan, nan.copy(), np.nan, n_used)
+        b = axes(np.where(ok, b, 0.0))
+        static = apertures.row_weights()[ok]
+        across = np.arange(len(b))[ok] < len(b) // 2  # the rows the residual scale is taken over
     b = b[ok]
-    p = np.zeros(len(PARAMS))
-    p[4] = plane.last_forward  # start from the last pair's forward step: the car keeps its speed
-    w = np.ones_like(b)
-    r = b - plane.flow(p)[ok]
+    if start is None:
+        p = np.zeros(len(PARAMS))
+        p[4] = plane.last_forward  # start from the last pair's forward step: the car keeps its speed
+    else:
+        p = np.array(start, dtype=float)
+    free = np.ones(len(PARAMS), bool) if free is None else np.asarray(free, bool)
+    w = static.copy()
+    r = b - axes(plane.flow(p))[ok]
     precision = np.zeros((len(PARAMS), len(PARAMS))) if prior is None else np.asarray(prior, dtype=float)
-    scale = residual_scale(r, cfg.huber_px)
+    scale = residual_scale(r[across], cfg.huber_px)
     if extra is not None:
         r_x = extra.z - extra.a @ p
         scale_x = residual_scale(r_x, cfg.huber_px)
@@ -423,8 +480,9 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
             # Weighted normal equations, columns scaled to unit norm (rotations are ~f px/rad,
             # translations ~10-100 px/m): 6 x 6, well conditioned. The prior, in px^2 at the
             # residual scale, pulls what it constrains towards 0 (Gauss-Newton on the MAP objective).
-            scale_cols = norm_cols(jac[ok])
-            jn = jac[ok] / scale_cols
+            jac_ok = axes(jac)[ok]
+            scale_cols = norm_cols(jac_ok)
+            jn = jac_ok / scale_cols
         jw = jn * w[:, None]
         lam = precision * scale**2 / np.outer(scale_cols, scale_cols)
         normal = jw.T @ jn + lam + 1e-9 * np.eye(len(PARAMS))
@@ -433,16 +491,18 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
             xn = extra.a / scale_cols
             xw = xn * (w_x * (scale / scale_x) ** 2)[:, None]
             normal, rhs = normal + xw.T @ xn, rhs + xw.T @ r_x
-        p = p + np.linalg.solve(normal, rhs) / scale_cols
-        r = b - plane.flow(p)[ok]
-        scale = residual_scale(r, cfg.huber_px)
-        w = robust_weights(r, scale, it)
+        step = np.zeros(len(PARAMS))
+        step[free] = np.linalg.solve(normal[np.ix_(free, free)], rhs[free])
+        p = p + step / scale_cols
+        r = b - axes(plane.flow(p))[ok]
+        scale = residual_scale(r[across], cfg.huber_px)
+        w = static * robust_weights(r, scale, it)
         if extra is not None:
             r_x = extra.z - extra.a @ p
             scale_x = residual_scale(r_x, cfg.huber_px)
             w_x = extra.weight * robust_weights(r_x, scale_x, it)
     plane.last_forward = float(p[4])
-    resid = residual_scale(r)
+    resid = residual_scale(r[across])
     # Standard errors: residual scale over the effective (weighted) information, the prior's
     # and the extra rows' included.
     jw = jn * w[:, None]
@@ -452,7 +512,8 @@ def fit_motion(plane: RoadPlane, flow: np.ndarray, cfg: MotionConfig, prior: np.
         noise_x = max(residual_scale(r_x), 1e-3)
         xn = extra.a / scale_cols
         info = info + (xn * (w_x * (noise / noise_x) ** 2)[:, None]).T @ xn
-    sd = noise * np.sqrt(np.clip(np.diag(np.linalg.pinv(info)), 0, None)) / scale_cols
+    sd = np.zeros(len(PARAMS))
+    sd[free] = noise * np.sqrt(np.clip(np.diag(np.linalg.pinv(info[np.ix_(free, free)])), 0, None)) / scale_cols[free]
     return Fit(p, sd, resid, n_used)
 
 

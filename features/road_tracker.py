@@ -32,7 +32,9 @@ Per pair (``MotionConfig`` switches each step):
    A fit far faster than a road vehicle moves (``MAX_RATES``) has diverged and counts as failed.
    With ``far_field``, the flow also runs on the scene above the horizon (its own flow
    instance, no first guess) and the winning fit is solved again with its rows
-   (``features.far_field``): they pin the rotation, and with it the heave.
+   (``features.far_field``): they pin the rotation, and with it the heave. With
+   ``aperture_weights`` (off), its pitch, roll and heave are then fitted once more with each
+   point's flow in its own axes (``point_apertures``): the flow along an edge weighed down.
 
 5. **The forward step against the frames** (``PhotoCheck``; ``MotionConfig.photo_check_s``):
    on the first pair and then every ``photo_check_s``, a scan of forward steps, the fit's
@@ -62,10 +64,11 @@ import numpy as np
 import pandas as pd
 
 from features import quality
-from features.far_field import FAR_MIN_POINTS, FarField, far_flow
+from features.far_field import FAR_MIN_POINTS, FarField, FarRows, far_flow
 from features.motion import (
     MOTION_COLUMNS,
     PARAMS,
+    Apertures,
     Fit,
     Intrinsics,
     MotionConfig,
@@ -89,7 +92,10 @@ STILL_SHARE = 0.2  # ...and under this share of a road point's at its depth is s
 SEARCH_SPEEDS_MPS = (2.0, 5.0, 9.0, 14.0, 20.0, 27.0, 35.0)  # m/s: first guesses when lost
 SEARCH_BELOW = 0.3  # a fit explaining less than this share of the points counts as lost...
 SEARCH_EVERY_S = 2.0  # ...and the speeds are searched again at most this often (s)
-TEXTURE_BLOCK_PX = 7  # window (px) of point_texture
+TEXTURE_BLOCK_PX = 7  # window (px) of point_texture and point_apertures
+APERTURE_FREE = np.isin(PARAMS, ("pitch", "roll", "heave"))  # the parameters the aperture refit fits
+APERTURE_FREE.setflags(write=False)
+APERTURE_MIN_WEIGHT = 0.01  # the least weight of a point's flow along its edge (point_apertures)
 TEXTURED_MIN_SHARE = 0.15  # with fewer textured points than this share of the unmasked ones,...
 TEXTURED_MIN_POINTS = 20  # ...or than this many, every unmasked point is fitted (fit_points)
 ROAD_HALF_WIDTH_M = 3.0  # m: grid points this close to the camera's line (laterally) are on the road
@@ -238,6 +244,29 @@ def point_texture(band: np.ndarray, points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float32)
     at = cv2.remap(eig, pts[:, :1], pts[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
     return np.sqrt(np.clip(at, 0, None) / 4.0)  # OpenCV's value is 4x the eigenvalue in (gray levels/px)^2
+
+
+def point_apertures(band: np.ndarray, points: np.ndarray) -> Apertures:
+    """Each point's axes for the fit (``features.motion.Apertures``) from the gradient's outer
+    product of ``band`` (smoothed, as for point_texture) averaged over TEXTURE_BLOCK_PX
+    around ``points`` (N, 2; x, y px): the first axis along its larger eigenvector (across an
+    edge), the flow along the second weighed by the smaller eigenvalue over the larger (1 on a
+    flat patch, where both are 0; at least APERTURE_MIN_WEIGHT)."""
+    img = np.ascontiguousarray(band, dtype=np.float32)
+    gx, gy = (cv2.Sobel(img, cv2.CV_32F, dx, 1 - dx, ksize=3) / 8 for dx in (1, 0))  # gray levels/px
+    block = (TEXTURE_BLOCK_PX, TEXTURE_BLOCK_PX)
+    tensor = cv2.merge([cv2.boxFilter(a * b, -1, block) for a, b in ((gx, gx), (gx, gy), (gy, gy))])
+    pts = np.asarray(points, dtype=np.float32)
+    xx, xy, yy = cv2.remap(tensor, pts[:, :1], pts[:, 1:], cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3).astype(np.float64).T
+    half_diff, mean = (xx - yy) / 2, (xx + yy) / 2
+    spread = np.hypot(half_diff, xy)
+    big, small = mean + spread, np.clip(mean - spread, 0, None)
+    along = np.where(big > 1e-12, small / np.maximum(big, 1e-12), 1.0)
+    theta = 0.5 * np.arctan2(2 * xy, xx - yy)  # the larger eigenvector's angle
+    c, s = np.cos(theta), np.sin(theta)
+    axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
+    return Apertures(axes, np.maximum(along, APERTURE_MIN_WEIGHT))
 
 
 def fit_points(texture: np.ndarray | None, masked: np.ndarray, min_texture: float) -> np.ndarray:
@@ -438,6 +467,7 @@ class PairMeasurer:
         self.since_search = 0  # pairs since the last search over speeds
         self.in_fit = np.ones(len(self.road_pts), bool)  # this pair's points the fit uses (steps 2-3)
         self.masked = np.zeros(len(self.road_pts), bool)  # this pair's persistent outliers (step 2)
+        self.apertures: Apertures | None = None  # this pair's points' axes (aperture_weights)
         self.photo = PhotoCheck(self.plane, self.top) if cfg.photo_check_s > 0 else None
         far = FarField(k, mount, cfg) if cfg.far_field else None
         self.far = far if far is not None and len(far.points) >= FAR_MIN_POINTS else None
@@ -494,13 +524,21 @@ class PairMeasurer:
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(self.road_pts), bool)
         self.masked = masked
         texture = None
-        if self.cfg.min_point_texture > 0:
+        self.apertures = None
+        if self.cfg.min_point_texture > 0 or self.cfg.aperture_weights:
             band = quality.smooth(prev[self.top:self.bottom]) if prev_smooth is None else prev_smooth
-            texture = point_texture(band, self.crop_pts)
+            if self.cfg.min_point_texture > 0:
+                texture = point_texture(band, self.crop_pts)
+            if self.cfg.aperture_weights:
+                self.apertures = point_apertures(band, self.crop_pts)
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
         fit, vec, score, self.pair_warped = max(self._trials(prev, frame, starts), key=lambda trial: trial[2])
-        if self.far is not None and np.isfinite(fit.p).all():
-            fit = self._with_far_field(prev, frame, fit, vec)
+        if np.isfinite(fit.p).all():
+            rows = self._far_rows(prev, frame, fit) if self.far is not None else None
+            joint = self._with_far_field(fit, vec, rows) if rows is not None else None
+            fit = fit if joint is None else joint
+            if self.apertures is not None:  # the far field's rows only where the joint fit took them
+                fit = self._across_edges(fit, vec, rows if joint is not None else None)
         if self.cfg.mask_persistent and np.isfinite(fit.p).all():
             where = self.in_fit | masked
             if self.pair_warped:  # a point the warp dropped has no flow this pair, not a miss
@@ -517,17 +555,29 @@ class PairMeasurer:
             self.last[_FORWARD] = held
         return fit, vec
 
-    def _with_far_field(self, prev: np.ndarray, frame: np.ndarray, fit: Fit, vec: np.ndarray) -> Fit:
-        """The pair's fit again with the far field's rows (``features.far_field``; the FOE from
-        ``fit``), or ``fit`` where they are too few or the joint fit fails."""
+    def _far_rows(self, prev: np.ndarray, frame: np.ndarray, fit: Fit) -> FarRows | None:
+        """The far field's rows for the pair (``features.far_field``; the FOE from ``fit``), or
+        None where too few."""
         texture = point_texture(quality.smooth(prev[:self.far.bottom]), self.far.points)
-        rows = self.far.rows(self.far.measure(self.far_flow, prev, frame, texture), texture, fit.p)
-        if rows is None:
-            return fit
+        return self.far.rows(self.far.measure(self.far_flow, prev, frame, texture), texture, fit.p)
+
+    def _with_far_field(self, fit: Fit, vec: np.ndarray, rows: FarRows) -> Fit | None:
+        """The pair's fit again with the far field's ``rows``, or None where the joint fit fails."""
         self.plane.last_forward = float(fit.p[_FORWARD])
         joint = plausible(fit_motion(self.plane, np.where(~self.in_fit[:, None], np.nan, vec), self.cfg, self.prior,
                                      extra=rows), self.fps)
-        return joint if np.isfinite(joint.p).all() else fit
+        return joint if np.isfinite(joint.p).all() else None
+
+    def _across_edges(self, fit: Fit, vec: np.ndarray, rows: FarRows | None) -> Fit:
+        """``fit``'s pitch, roll and heave fitted again with each point's flow in its own axes
+        (``apertures``) and the far field's ``rows`` (if any), the rest held; ``fit`` where that fails.
+        The refit's sd (pitch, roll, heave) is conditional on the held parameters; the residual
+        scale and points used stay ``fit``'s."""
+        refit = plausible(fit_motion(self.plane, np.where(~self.in_fit[:, None], np.nan, vec), self.cfg, self.prior,
+                                     extra=rows, apertures=self.apertures, start=fit.p, free=APERTURE_FREE), self.fps)
+        if not np.isfinite(refit.p).all():
+            return fit
+        return Fit(refit.p, np.where(APERTURE_FREE, refit.sd, fit.sd), fit.resid_px, fit.n_used)
 
     def _trials(self, prev: np.ndarray, frame: np.ndarray, starts: list[np.ndarray]) -> list[tuple]:
         """(fit, flow, score, warped) from each first guess: plain, and, where its step zooms the near

@@ -111,6 +111,22 @@ def remux_index_first(src, dst):
                 o.mux(pkt)
 
 
+def posed_road(base, plane, poses):
+    """Frames of the image ``base`` moved by the road ``plane``'s homography of each pose (PARAMS,
+    from the first frame), uint8, and each pair's exact displacement of the plane's points (px)."""
+    import cv2
+    import numpy as np
+
+    hom = [plane.homography(np.asarray(p, dtype=float)) for p in poses]
+    frames = [np.clip(cv2.warpPerspective(base, h, base.shape[::-1]), 0, 255).astype(np.uint8) for h in hom]
+    ones = np.column_stack([plane.points, np.ones(len(plane.points))])
+    exact = []
+    for a, b in zip(hom, hom[1:], strict=False):
+        pts = ones @ (b @ np.linalg.inv(a)).T
+        exact.append(pts[:, :2] / pts[:, 2:] - plane.points)
+    return frames, exact
+
+
 @pytest.fixture
 def load_bench():
     """A function loading bench/<name>.py as a module (benches are scripts, not a package)."""

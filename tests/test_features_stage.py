@@ -155,38 +155,45 @@ def test_a_setting_added_at_its_old_value_keeps_the_motion_identity(monkeypatch)
     method, off = METHODS["dis"], MotionConfig(min_point_texture=MOTION_FIELDS_ADDED["min_point_texture"])
     on = dataclasses.replace(off, min_point_texture=0.1)
 
-    def formula(c, leave_out=()):
+    off_fields = ("aperture_weights",)  # added switched off: left out of these configs' identity
+
+    def formula(c, leave_out=off_fields):
         motion = {k: v for k, v in dataclasses.asdict(c).items() if k not in leave_out}
         text = json.dumps({"method": dataclasses.asdict(method), "motion": motion, "model": MOTION_MODEL_VERSION,
                            "schema": layout.MOTION.schema, "video": "abc"}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     # motion model 15 counts every setting but the far field's, the matched-scale statistic's and
-    # the held photometric step's as first guess, each left out at its old value; the far field's
-    # flow method (far_flow, MOTION_FIELDS_NEEDS) also whenever the far field is off, and
-    # photo_guides whenever the photometric check is
-    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow", "matched_corr", "photo_guides")
+    # the held photometric step's as first guess and the aperture refit's, each left out at its old
+    # value; the far field's flow method (far_flow, MOTION_FIELDS_NEEDS) also whenever the far
+    # field is off, and photo_guides whenever the photometric check is
+    assert MOTION_FIELDS_UNHASHED == ("far_field", "far_flow", "matched_corr", "photo_guides", "aperture_weights")
+    assert MotionConfig().aperture_weights == MOTION_FIELDS_ADDED["aperture_weights"]  # off: left out by default
     unguided = MotionConfig(photo_guides=MOTION_FIELDS_ADDED["photo_guides"])
-    assert motion_identity(method, unguided, "abc") == formula(unguided, ("photo_guides",))
+    assert motion_identity(method, unguided, "abc") == formula(unguided, ("photo_guides", *off_fields))
     assert motion_identity(method, unguided, "abc") != motion_identity(method, MotionConfig(), "abc")
     unchecked = MotionConfig(photo_check_s=0.0)
-    assert motion_identity(method, unchecked, "abc") == formula(unchecked, ("photo_guides",))
+    assert motion_identity(method, unchecked, "abc") == formula(unchecked, ("photo_guides", *off_fields))
+    weighed = MotionConfig(aperture_weights=True)
+    assert motion_identity(method, weighed, "abc") == formula(weighed, ())
+    assert motion_identity(method, weighed, "abc") != motion_identity(method, MotionConfig(), "abc")
     far_off = MotionConfig(far_field=MOTION_FIELDS_ADDED["far_field"])
-    fields = ("far_field", "far_flow")
-    assert motion_identity(method, far_off, "abc") == formula(far_off, fields) != formula(far_off, ("far_field",))
+    fields = ("far_field", "far_flow", *off_fields)
+    assert motion_identity(method, far_off, "abc") == formula(far_off, fields)
+    assert formula(far_off, fields) != formula(far_off, ("far_field", *off_fields))
     assert motion_identity(method, dataclasses.replace(far_off, far_flow="road"), "abc") == formula(far_off, fields)
     dense, lk = MotionConfig(far_flow=MOTION_FIELDS_ADDED["far_flow"]), MotionConfig(far_flow="lk")
-    assert motion_identity(method, dense, "abc") == formula(dense, ("far_flow",))
+    assert motion_identity(method, dense, "abc") == formula(dense, ("far_flow", *off_fields))
     assert motion_identity(method, lk, "abc") == formula(lk) != motion_identity(method, dense, "abc")
     point_for_point = MotionConfig(matched_corr=MOTION_FIELDS_ADDED["matched_corr"])
-    assert motion_identity(method, point_for_point, "abc") == formula(point_for_point, ("matched_corr",))
+    assert motion_identity(method, point_for_point, "abc") == formula(point_for_point, ("matched_corr", *off_fields))
     assert motion_identity(method, point_for_point, "abc") != motion_identity(method, MotionConfig(), "abc")
-    assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture",))
+    assert motion_identity(method, off, "abc") == formula(off) != formula(off, ("min_point_texture", *off_fields))
     monkeypatch.setattr(features_stage, "MOTION_FIELDS_UNHASHED", ("min_point_texture",))
     # The identity before the setting existed, for the default and for a prior switched off.
     for c in (off, dataclasses.replace(off, heave_prior_mps=0.0)):
         assert motion_identity(method, c, "abc") == formula(c, ("min_point_texture",))
-    assert motion_identity(method, on, "abc") == formula(on)
+    assert motion_identity(method, on, "abc") == formula(on, ())
     assert len({motion_identity(method, c, "abc") for c in (off, on, dataclasses.replace(off, grid_step_px=6))}) == 3
     assert motion_identity(method, off, "abd") != motion_identity(method, off, "abc")
 

@@ -8,6 +8,7 @@ import dataclasses
 import cv2
 import numpy as np
 import pytest
+from conftest import posed_road
 
 from features import quality
 from features.flow import sample
@@ -129,12 +130,8 @@ def test_the_held_step_guides_the_next_pair_off_a_still_lock():
     base = road_texture(11)
     n = int(FPS)
     pitch = 0.004 * np.sin(2 * np.pi * 2.0 * np.arange(n) / FPS)  # rad: the car's pose at each frame
-    hom = [plane.homography(np.array([pitch[i], 0.0, 0.0, 0.0, i * step, 0.0])) for i in range(n)]
-    frames = [np.clip(cv2.warpPerspective(base, h, base.shape[::-1]), 0, 255).astype(np.uint8) for h in hom]
-    exact = []  # each pair's true displacement of the road band's points (px)
-    for i in range(n - 1):
-        pts = np.column_stack([road.points, np.ones(len(road.points))]) @ (hom[i + 1] @ np.linalg.inv(hom[i])).T
-        exact.append(pts[:, :2] / pts[:, 2:] - road.points)
+    # frames, and each pair's true displacement of the road band's points (px)
+    frames, exact = posed_road(base, plane, [[pitch[i], 0.0, 0.0, 0.0, i * step, 0.0] for i in range(n)])
 
     def flows(nearest: bool):
         def flow(prev, nxt, points, init=None):
