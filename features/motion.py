@@ -180,9 +180,9 @@ class MotionConfig:
     # eigenvalue of the gradient's outer product (features.road_tracker.point_apertures);
     # forward, lateral and yaw are held. A patch on an edge fixes the flow across it only; along
     # it DIS returns what its search drifted to, often a standstill (a paver joint running along
-    # the road). Off: on ray-traced pavers and asphalt it lifts a_z r by 0.025 and 0.010 (paired,
+    # the road). Off: on ray-traced pavers and asphalt it lifts a_z r by 0.027 and 0.010 (paired,
     # 24 drives each), but on MuJoCo's held-out drives the gain is within noise, a dusk drive's
-    # noise floor grows 25-fold, and the motion stage takes about a sixth longer
+    # noise floor triples, and the motion stage takes about a sixth longer
     # (bench/bench_raytraced_fidelity.py, bench/bench_fidelity.py: "flow along an edge weighed down").
     aperture_weights: bool = False
     # Where the predicted step grows the nearest road point's image by more than this share

@@ -34,7 +34,8 @@ Per pair (``MotionConfig`` switches each step):
    instance, no first guess) and the winning fit is solved again with its rows
    (``features.far_field``): they pin the rotation, and with it the heave. With
    ``aperture_weights`` (off), its pitch, roll and heave are then fitted once more with each
-   point's flow in its own axes (``point_apertures``): the flow along an edge weighed down.
+   point's flow in its own axes (``point_apertures``): the flow along an edge weighed down;
+   not where too few points passed the texture gate (step 3), whose tensors are noise.
 
 5. **The forward step against the frames** (``PhotoCheck``; ``MotionConfig.photo_check_s``):
    on the first pair and then every ``photo_check_s``, a scan of forward steps, the fit's
@@ -532,6 +533,9 @@ class PairMeasurer:
             if self.cfg.aperture_weights:
                 self.apertures = point_apertures(band, self.crop_pts)
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
+        if self.apertures is not None and texture is not None and \
+                self.in_fit.sum() == (~masked).sum() and (texture[~masked] < self.cfg.min_point_texture).any():
+            self.apertures = None  # too little texture passed the gate: the band's tensors are its noise's
         fit, vec, score, self.pair_warped = max(self._trials(prev, frame, starts), key=lambda trial: trial[2])
         if np.isfinite(fit.p).all():
             rows = self._far_rows(prev, frame, fit) if self.far is not None else None

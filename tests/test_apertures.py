@@ -130,3 +130,25 @@ def test_a_stream_with_noise_along_its_edges_keeps_its_pitch_and_heave():
         moved[weighed] = [np.abs(noisy[col] - clean[col]).max() for col in ("pitch_fit", "heave_fit")]
         assert np.median(noisy.forward) == pytest.approx(step, rel=0.01)
     assert moved[True][0] < moved[False][0] / 3 and moved[True][1] < moved[False][1] / 3
+
+
+def test_a_band_the_texture_gate_lets_too_little_through_is_not_refitted():
+    """Where too few points pass the texture gate (all are fitted, road_tracker.fit_points), the
+    band's structure tensors are its noise's: the refit is skipped, the motion is the plain one."""
+    fps, n = 30.0, 12
+    faint = (100 + 0.02 * np.mgrid[:K.height, :K.width][1]).astype(np.float32)  # 0.02 grey levels/px
+    road = RoadBand.of(K, MOUNT, MotionConfig())
+    plane = RoadPlane(road.points, K, MOUNT)
+    poses = [[0.002 * np.sin(i), 0, 0, 0, 0.5 * i, 0] for i in range(n)]
+    frames, exact = posed_road(faint, plane, poses)
+
+    def flow(prev, nxt, points, init=None):
+        i = next(j for j in range(n - 1) if np.array_equal(prev, frames[j][road.top:road.bottom]))
+        return exact[i] + np.random.default_rng(i).normal(0, 0.3, exact[i].shape)
+
+    cfg = MotionConfig(far_field=False, photo_check_s=0.0)
+    plain = estimate_motion(frames, fps, K, MOUNT, cfg, flow=flow)
+    weighed = estimate_motion(frames, fps, K, MOUNT, dataclasses.replace(cfg, aperture_weights=True), flow=flow)
+    assert plain.pitch_fit.abs().max() > 1e-4  # the flow's noise moves the fit: a refit would show
+    pd_equal = [np.array_equal(plain[c].to_numpy(), weighed[c].to_numpy(), equal_nan=True) for c in plain.columns]
+    assert all(pd_equal)
