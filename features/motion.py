@@ -408,6 +408,13 @@ class Apertures:
     axes: np.ndarray
     along: np.ndarray
 
+    @classmethod
+    def across(cls, theta: np.ndarray, along: np.ndarray) -> Apertures:
+        """Axes whose first lies at the angle ``theta`` (N,; rad, from x towards y) across each
+        point's edge, the second at a right angle to it, along the edge."""
+        c, s = np.cos(theta), np.sin(theta)
+        return cls(np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1), np.asarray(along, dtype=float))
+
     def rotate(self, x: np.ndarray) -> np.ndarray:
         """Stacked flow rows (2N,: all dx then all dy; or (2N, k) columns of them) in the points'
         axes, stacked the same way: all across components, then all along."""

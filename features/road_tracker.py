@@ -265,9 +265,7 @@ def point_apertures(band: np.ndarray, points: np.ndarray) -> Apertures:
     big, small = mean + spread, np.clip(mean - spread, 0, None)
     along = np.where(big > 1e-12, small / np.maximum(big, 1e-12), 1.0)
     theta = 0.5 * np.arctan2(2 * xy, xx - yy)  # the larger eigenvector's angle
-    c, s = np.cos(theta), np.sin(theta)
-    axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
-    return Apertures(axes, np.maximum(along, APERTURE_MIN_WEIGHT))
+    return Apertures.across(theta, np.maximum(along, APERTURE_MIN_WEIGHT))
 
 
 def fit_points(texture: np.ndarray | None, masked: np.ndarray, min_texture: float) -> np.ndarray:
@@ -524,18 +522,15 @@ class PairMeasurer:
         self.started = True
         masked = self.outliers.masked() if self.cfg.mask_persistent else np.zeros(len(self.road_pts), bool)
         self.masked = masked
-        texture = None
-        self.apertures = None
+        texture = band = None
         if self.cfg.min_point_texture > 0 or self.cfg.aperture_weights:
             band = quality.smooth(prev[self.top:self.bottom]) if prev_smooth is None else prev_smooth
-            if self.cfg.min_point_texture > 0:
-                texture = point_texture(band, self.crop_pts)
-            if self.cfg.aperture_weights:
-                self.apertures = point_apertures(band, self.crop_pts)
+        if self.cfg.min_point_texture > 0:
+            texture = point_texture(band, self.crop_pts)
         self.in_fit = fit_points(texture, masked, self.cfg.min_point_texture)
-        if self.apertures is not None and texture is not None and \
-                self.in_fit.sum() == (~masked).sum() and (texture[~masked] < self.cfg.min_point_texture).any():
-            self.apertures = None  # too little texture passed the gate: the band's tensors are its noise's
+        # the gate let too little texture through (it fits points under it): the band's tensors are its noise's
+        fell_back = texture is not None and (self.in_fit & (texture < self.cfg.min_point_texture)).any()
+        self.apertures = point_apertures(band, self.crop_pts) if self.cfg.aperture_weights and not fell_back else None
         fit, vec, score, self.pair_warped = max(self._trials(prev, frame, starts), key=lambda trial: trial[2])
         if np.isfinite(fit.p).all():
             rows = self._far_rows(prev, frame, fit) if self.far is not None else None
@@ -565,11 +560,14 @@ class PairMeasurer:
         texture = point_texture(quality.smooth(prev[:self.far.bottom]), self.far.points)
         return self.far.rows(self.far.measure(self.far_flow, prev, frame, texture), texture, fit.p)
 
+    def _fitted(self, vec: np.ndarray) -> np.ndarray:
+        """The flow ``vec`` (N, 2; px) with the points the fit leaves out (``in_fit``) NaN."""
+        return np.where(~self.in_fit[:, None], np.nan, vec)
+
     def _with_far_field(self, fit: Fit, vec: np.ndarray, rows: FarRows) -> Fit | None:
         """The pair's fit again with the far field's ``rows``, or None where the joint fit fails."""
         self.plane.last_forward = float(fit.p[_FORWARD])
-        joint = plausible(fit_motion(self.plane, np.where(~self.in_fit[:, None], np.nan, vec), self.cfg, self.prior,
-                                     extra=rows), self.fps)
+        joint = plausible(fit_motion(self.plane, self._fitted(vec), self.cfg, self.prior, extra=rows), self.fps)
         return joint if np.isfinite(joint.p).all() else None
 
     def _across_edges(self, fit: Fit, vec: np.ndarray, rows: FarRows | None) -> Fit:
@@ -577,8 +575,8 @@ class PairMeasurer:
         (``apertures``) and the far field's ``rows`` (if any), the rest held; ``fit`` where that fails.
         The refit's sd (pitch, roll, heave) is conditional on the held parameters; the residual
         scale and points used stay ``fit``'s."""
-        refit = plausible(fit_motion(self.plane, np.where(~self.in_fit[:, None], np.nan, vec), self.cfg, self.prior,
-                                     extra=rows, apertures=self.apertures, start=fit.p, free=APERTURE_FREE), self.fps)
+        refit = plausible(fit_motion(self.plane, self._fitted(vec), self.cfg, self.prior, extra=rows,
+                                     apertures=self.apertures, start=fit.p, free=APERTURE_FREE), self.fps)
         if not np.isfinite(refit.p).all():
             return fit
         return Fit(refit.p, np.where(APERTURE_FREE, refit.sd, fit.sd), fit.resid_px, fit.n_used)
@@ -630,13 +628,11 @@ class PairMeasurer:
         """Flow from the first guess p0 (through the frame warped by it: ``warp``) and its fit,
         scored by the share of points it explains."""
         vec = self._flow(prev, frame, p0, warp)
-        left_out = ~self.in_fit
         self.plane.last_forward = float(p0[_FORWARD])
-        fit = plausible(fit_motion(self.plane, np.where(left_out[:, None], np.nan, vec), self.cfg, self.prior),
-                        self.fps)
+        fit = plausible(fit_motion(self.plane, self._fitted(vec), self.cfg, self.prior), self.fps)
         if not np.isfinite(fit.p).all():
             return fit, vec, -1.0
-        return fit, vec, float(np.mean(self.misses(fit, vec)[~left_out] < 3 * self.cfg.huber_px))
+        return fit, vec, float(np.mean(self.misses(fit, vec)[self.in_fit] < 3 * self.cfg.huber_px))
 
 
 class MotionStream:

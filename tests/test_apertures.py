@@ -53,9 +53,7 @@ def plane_and_flow():
 
 
 def random_apertures(n: int, along: float, seed: int = 0) -> Apertures:
-    theta = np.random.default_rng(seed).uniform(0, np.pi, n)
-    c, s = np.cos(theta), np.sin(theta)
-    return Apertures(np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1), np.full(n, along))
+    return Apertures.across(np.random.default_rng(seed).uniform(0, np.pi, n), np.full(n, along))
 
 
 def test_flow_known_only_across_each_edge_gives_the_motion_back():
